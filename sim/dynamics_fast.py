@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,7 +40,7 @@ from sim.environment import Environment
 from sim.kinematics import COS_THETA_MIN
 from sim.params import NpsAuvParams
 
-__all__ = ["FastNpsAuv"]
+__all__ = ["FastNpsAuv", "KernelConstants", "kernel_constants"]
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -49,9 +50,166 @@ _Kernel = Callable[
 ]
 
 
-def _make_kernel(params: NpsAuvParams, rho: float) -> _Kernel:
-    """Build the scalar right-hand side with every constant bound in its closure."""
-    sqrt, cos, sin = math.sqrt, math.cos, math.sin
+class KernelConstants(NamedTuple):
+    """Everything the NPS AUV II right-hand side needs that does not depend on the state.
+
+    Built once per (parameters, water density) by :func:`kernel_constants` and shared by
+    both backends: the pure-Python kernel binds the fields as closure constants, the
+    numba kernel (:mod:`sim.dynamics_jit`) reads them from a float64 array in field order.
+    Names follow the kernel: ``aXvv`` is the prime-scaled hydrodynamic coefficient
+    ``q2 · Xvv``, ``b*`` the control coefficients, ``aij`` the entries of the inverse mass
+    matrix (the 5x5 block for held surge, zero in row/column 1), ``stations`` the
+    cross-flow strip midpoints along the hull (m, from the origin).
+    """
+
+    m: float
+    xg: float
+    yg: float
+    zg: float
+    ix: float
+    iy: float
+    iz: float
+    ixy: float
+    iyz: float
+    ixz: float
+    mss: bool
+    z_sign: float
+    m_pr_corr: float
+    hold: bool
+    u_hold: float
+    aXvv: float
+    aXww: float
+    aXvr: float
+    aXwq: float
+    aXvp: float
+    aXqq: float
+    aXrr: float
+    aXpr: float
+    aXpp: float
+    aYv: float
+    aYvw: float
+    aYp: float
+    aYr: float
+    aYvq: float
+    aYwp: float
+    aYwr: float
+    aYpq: float
+    aYqr: float
+    aZw: float
+    aZvv: float
+    aZq: float
+    aZvp: float
+    aZvr: float
+    aZpp: float
+    aZpr: float
+    aZrr: float
+    aKv: float
+    aKvw: float
+    aKp: float
+    aKr: float
+    aKvq: float
+    aKwp: float
+    aKwr: float
+    aKpq: float
+    aKqr: float
+    aMuw: float
+    aMvv: float
+    aMuq: float
+    aMvp: float
+    aMvr: float
+    aMpp: float
+    aMpr: float
+    aMrr: float
+    aNv: float
+    aNvw: float
+    aNp: float
+    aNr: float
+    aNvq: float
+    aNwp: float
+    aNwr: float
+    aNpq: float
+    aNqr: float
+    bXrdr: float
+    bXqds: float
+    bXqdb: float
+    bXvdr: float
+    bXwds: float
+    bXwdb: float
+    bXdsds: float
+    bXdrdr: float
+    bXqdsn: float
+    bXwdsn: float
+    bXdsdsn: float
+    bYdr: float
+    bZds: float
+    bZdb: float
+    bZqn: float
+    bZwn: float
+    bZdsn: float
+    bKpn: float
+    bKdb: float
+    bKprop: float
+    bMds: float
+    bMdb: float
+    bMqn: float
+    bMwn: float
+    bMdsn: float
+    bNdr: float
+    bNprop: float
+    k_adv: float
+    x_prop_gain: float
+    kk: float
+    half_c_l2: float
+    inv_den_eps: float
+    cyh: float
+    czb: float
+    hrdx: float
+    w_b: float
+    gx_: float
+    gy_: float
+    gz_: float
+    a11: float
+    a12: float
+    a13: float
+    a14: float
+    a15: float
+    a16: float
+    a21: float
+    a22: float
+    a23: float
+    a24: float
+    a25: float
+    a26: float
+    a31: float
+    a32: float
+    a33: float
+    a34: float
+    a35: float
+    a36: float
+    a41: float
+    a42: float
+    a43: float
+    a44: float
+    a45: float
+    a46: float
+    a51: float
+    a52: float
+    a53: float
+    a54: float
+    a55: float
+    a56: float
+    a61: float
+    a62: float
+    a63: float
+    a64: float
+    a65: float
+    a66: float
+    stations: tuple[float, ...]
+
+
+def kernel_constants(params: NpsAuvParams, rho: float) -> KernelConstants:
+    """The state-independent constants of the right-hand side at water density ``rho`` (kg/m^3)."""
+    sqrt = math.sqrt
     c = params.hydro
     q2, q3, q4, q5 = prime_scales(params.length_m, rho)
     m = params.mass_kg
@@ -131,6 +289,40 @@ def _make_kernel(params: NpsAuvParams, rho: float) -> _Kernel:
             (a31, a32, a33, a34, a35, a36), (a41, a42, a43, a44, a45, a46), \
             (a51, a52, a53, a54, a55, a56), (a61, a62, a63, a64, a65, a66) = (
                 tuple(tuple(float(a) for a in row) for row in inv6))
+    return KernelConstants(m=m, xg=xg, yg=yg, zg=zg, ix=ix, iy=iy, iz=iz, ixy=ixy, iyz=iyz,
+        ixz=ixz, mss=mss, z_sign=z_sign, m_pr_corr=m_pr_corr, hold=hold, u_hold=u_hold,
+        aXvv=aXvv, aXww=aXww, aXvr=aXvr, aXwq=aXwq, aXvp=aXvp, aXqq=aXqq, aXrr=aXrr, aXpr=aXpr,
+        aXpp=aXpp, aYv=aYv, aYvw=aYvw, aYp=aYp, aYr=aYr, aYvq=aYvq, aYwp=aYwp, aYwr=aYwr,
+        aYpq=aYpq, aYqr=aYqr, aZw=aZw, aZvv=aZvv, aZq=aZq, aZvp=aZvp, aZvr=aZvr, aZpp=aZpp,
+        aZpr=aZpr, aZrr=aZrr, aKv=aKv, aKvw=aKvw, aKp=aKp, aKr=aKr, aKvq=aKvq, aKwp=aKwp,
+        aKwr=aKwr, aKpq=aKpq, aKqr=aKqr, aMuw=aMuw, aMvv=aMvv, aMuq=aMuq, aMvp=aMvp, aMvr=aMvr,
+        aMpp=aMpp, aMpr=aMpr, aMrr=aMrr, aNv=aNv, aNvw=aNvw, aNp=aNp, aNr=aNr, aNvq=aNvq,
+        aNwp=aNwp, aNwr=aNwr, aNpq=aNpq, aNqr=aNqr, bXrdr=bXrdr, bXqds=bXqds, bXqdb=bXqdb,
+        bXvdr=bXvdr, bXwds=bXwds, bXwdb=bXwdb, bXdsds=bXdsds, bXdrdr=bXdrdr, bXqdsn=bXqdsn,
+        bXwdsn=bXwdsn, bXdsdsn=bXdsdsn, bYdr=bYdr, bZds=bZds, bZdb=bZdb, bZqn=bZqn, bZwn=bZwn,
+        bZdsn=bZdsn, bKpn=bKpn, bKdb=bKdb, bKprop=bKprop, bMds=bMds, bMdb=bMdb, bMqn=bMqn,
+        bMwn=bMwn, bMdsn=bMdsn, bNdr=bNdr, bNprop=bNprop, k_adv=k_adv, x_prop_gain=x_prop_gain,
+        kk=kk, half_c_l2=half_c_l2, inv_den_eps=inv_den_eps, cyh=cyh, czb=czb, hrdx=hrdx,
+        w_b=w_b, gx_=gx_, gy_=gy_, gz_=gz_, a11=a11, a12=a12, a13=a13, a14=a14, a15=a15,
+        a16=a16, a21=a21, a22=a22, a23=a23, a24=a24, a25=a25, a26=a26, a31=a31, a32=a32,
+        a33=a33, a34=a34, a35=a35, a36=a36, a41=a41, a42=a42, a43=a43, a44=a44, a45=a45,
+        a46=a46, a51=a51, a52=a52, a53=a53, a54=a54, a55=a55, a56=a56, a61=a61, a62=a62,
+        a63=a63, a64=a64, a65=a65, a66=a66, stations=stations)
+
+
+def _make_kernel(params: NpsAuvParams, rho: float) -> _Kernel:
+    """Build the scalar right-hand side with every constant bound in its closure."""
+    sqrt, cos, sin = math.sqrt, math.cos, math.sin
+    (m, xg, yg, zg, ix, iy, iz, ixy, iyz, ixz, mss, z_sign, m_pr_corr, hold, u_hold, aXvv, aXww,
+        aXvr, aXwq, aXvp, aXqq, aXrr, aXpr, aXpp, aYv, aYvw, aYp, aYr, aYvq, aYwp, aYwr, aYpq,
+        aYqr, aZw, aZvv, aZq, aZvp, aZvr, aZpp, aZpr, aZrr, aKv, aKvw, aKp, aKr, aKvq, aKwp,
+        aKwr, aKpq, aKqr, aMuw, aMvv, aMuq, aMvp, aMvr, aMpp, aMpr, aMrr, aNv, aNvw, aNp, aNr,
+        aNvq, aNwp, aNwr, aNpq, aNqr, bXrdr, bXqds, bXqdb, bXvdr, bXwds, bXwdb, bXdsds, bXdrdr,
+        bXqdsn, bXwdsn, bXdsdsn, bYdr, bZds, bZdb, bZqn, bZwn, bZdsn, bKpn, bKdb, bKprop, bMds,
+        bMdb, bMqn, bMwn, bMdsn, bNdr, bNprop, k_adv, x_prop_gain, kk, half_c_l2, inv_den_eps,
+        cyh, czb, hrdx, w_b, gx_, gy_, gz_, a11, a12, a13, a14, a15, a16, a21, a22, a23, a24,
+        a25, a26, a31, a32, a33, a34, a35, a36, a41, a42, a43, a44, a45, a46, a51, a52, a53,
+        a54, a55, a56, a61, a62, a63, a64, a65, a66, stations) = kernel_constants(params, rho)
 
     def kernel(x: Sequence[float], act: Sequence[float], cur: Sequence[float],
                text: Sequence[float]) -> list[float]:
