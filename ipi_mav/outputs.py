@@ -203,7 +203,11 @@ def run_summary(
             break
         nxt = schedule.steps[k + 1].time_s if k + 1 < len(schedule.steps) else math.inf
         sel = (log.time_s >= st.time_s) & (log.time_s <= nxt)
-        start = float(depth[sel][0]) if prev_target is None else prev_target
+        if prev_target is None:  # the depth at the start; the truth's when the log has it
+            first_truth = sel & has_truth if truth_ok else sel
+            start = float(depth[first_truth if np.any(first_truth) else sel][0])
+        else:
+            start = prev_target
         prev_target = st.depth_m
         if np.count_nonzero(sel) < 2 or abs(st.depth_m - start) < 1e-9:
             continue
