@@ -43,14 +43,15 @@ configures (pymavlink checks signatures inside ``decode`` and signs inside
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.errors import ConfigError
 
-__all__ = ["CodecStats", "MavCodec", "SigningHook", "mavlink2"]
+__all__ = ["CodecStats", "EncodedAhead", "MavCodec", "SigningHook", "mavlink2"]
 
 _V2_MARKER = 0xFD
 _V1_MARKER = 0xFE
@@ -106,6 +107,14 @@ class CodecStats:
     unknown_messages: int = 0
     fast_path: int = 0
     oversize_datagrams: int = 0
+
+
+class EncodedAhead(NamedTuple):
+    """Frames packed by :meth:`MavCodec.encode_ahead`, not yet sent (see there)."""
+
+    seq: int  #: the codec's sequence number when they were packed (the first frame's)
+    msgs: tuple[mavlink2.MAVLink_message, ...]
+    frames: tuple[bytes, ...]
 
 
 class MavCodec:
@@ -192,6 +201,49 @@ class MavCodec:
         stats.messages_out += 1
         stats.bytes_out += len(data)
         return data
+
+    def encode_ahead(self, msgs: Sequence[mavlink2.MAVLink_message]) -> EncodedAhead | None:
+        """Pack ``msgs`` as the next frames *without* using up their sequence numbers.
+
+        For a shell that knows what it will probably send next (the sim's speculative
+        lockstep step): :meth:`take_ahead` later returns these frames, and only then
+        advances the sequence number and the counters, as :meth:`encode` of each would
+        have. ``None`` when signing is on (a signature's timestamp cannot be taken back).
+        """
+        mav = self.mav
+        signing = mav.signing
+        if signing is not None and signing.sign_outgoing:
+            return None
+        seq0 = mav.seq
+        frames: list[bytes] = []
+        try:
+            for msg in msgs:
+                frames.append(msg.pack(mav))
+                mav.seq = (mav.seq + 1) & 0xFF
+        finally:
+            mav.seq = seq0
+        return EncodedAhead(seq0, tuple(msgs), tuple(frames))
+
+    def take_ahead(self, ahead: EncodedAhead,
+                   msgs: Sequence[mavlink2.MAVLink_message]) -> tuple[bytes, ...] | None:
+        """The frames of :meth:`encode_ahead` if ``msgs`` are the very message objects it
+        packed and nothing was encoded since (same sequence number); else ``None``.
+
+        On success the sequence number and counters advance as after :meth:`encode`
+        of each message, so the bytes on the wire do not depend on the shortcut.
+        """
+        mav = self.mav
+        if mav.seq != ahead.seq or len(msgs) != len(ahead.msgs):
+            return None
+        for a, b in zip(msgs, ahead.msgs, strict=True):
+            if a is not b:
+                return None
+        frames = ahead.frames
+        mav.seq = (ahead.seq + len(frames)) & 0xFF
+        stats = self.stats
+        stats.messages_out += len(frames)
+        stats.bytes_out += sum(len(f) for f in frames)
+        return frames
 
     def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Decode one whole datagram into messages; garbage is counted, never raised.

@@ -49,9 +49,10 @@ Vehicles
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -355,6 +356,19 @@ def _initial_npsauv(cfg: SimConfig, params: NpsAuvParams) -> tuple[list[float], 
     return x, tp.stern_plane_rad, (None if params.hold_u else tp.prop_rpm)
 
 
+#: What SimCore.snapshot captures (time, steps, state, command, actuator positions,
+#: noise-generator state, cached sample, specific force, IPDT plant copy).
+_Snapshot = tuple[int, int, list[float], ActuatorCommand, tuple[float, float, float, float, float],
+                  dict[str, Any], "SensorSample | None", "Vec3", "IpdtPlant | None"]
+
+
+def _copy_ipdt(plant: IpdtPlant) -> IpdtPlant:
+    """An independent copy of an IPDT plant (its delay line is its only mutable member)."""
+    dup = copy.copy(plant)
+    dup._buf = copy.copy(plant._buf)
+    return dup
+
+
 class SimCore:
     """Stepping simulator: actuators, vehicle (NPS AUV II or IPDT), disturbance, sensors.
 
@@ -535,6 +549,30 @@ class SimCore:
             (v_ - v_start[1]) * inv + r_ * u_ - p_ * w_,
             (w_ - v_start[2]) * inv + p_ * v_ - q_ * u_,
         )
+
+    # -- snapshots (lockstep speculation, sim/sitl_core.py) ----------------------------
+    def snapshot(self) -> object:
+        """An opaque copy of everything :meth:`set_command`, :meth:`advance` and
+        :meth:`sensors` change (state, time, actuator positions, noise generator).
+
+        :meth:`restore` puts it back, so that advancing, restoring and advancing again
+        gives bit-identical results to advancing once. Cheap (no deep copies: the state
+        list is replaced, never mutated, by :meth:`advance`).
+        """
+        plant = self._plant
+        ipdt = None if plant is None else _copy_ipdt(plant)
+        return (self._t_us, self._steps, self._x, self._command, self._actuators.positions,
+                self._sensors._rng.bit_generator.state, self._sample, self._accel_body, ipdt)
+
+    def restore(self, snapshot: object) -> None:
+        """Return to the state captured by :meth:`snapshot` (of this core)."""
+        snap = cast(_Snapshot, snapshot)
+        (self._t_us, self._steps, self._x, self._command, _, _, self._sample,
+         self._accel_body, _) = snap
+        self._actuators.reset(ActuatorCommand(*snap[4]))  # positions are within the limits
+        self._sensors._rng.bit_generator.state = snap[5]
+        if snap[8] is not None:
+            self._plant = _copy_ipdt(snap[8])
 
     # -- outputs ---------------------------------------------------------------------
     def _specific_force(self) -> Vec3:

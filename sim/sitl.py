@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import IO
 
 from ipi_mav import hil
-from ipi_mav.codec import MavCodec, mavlink2
+from ipi_mav.codec import EncodedAhead, MavCodec, mavlink2
 from ipi_mav.endpoint import LOOPBACK
 from ipi_mav.errors import ConfigError, LinkTimeout
 from ipi_mav.fileio import atomic_write_text
@@ -149,6 +149,9 @@ class SimSummary:
         Why the run ended.
     failed : bool
         True if it ended on an error (no autopilot, give-up, stop on timeout).
+    speculated, speculation_hits : int
+        Lockstep steps taken ahead while the autopilot worked, and those its answer
+        confirmed (:meth:`sim.sitl_core.SitlCore.speculate`).
     """
 
     steps: int
@@ -166,6 +169,8 @@ class SimSummary:
     age_median_us: float
     stop_reason: str
     failed: bool
+    speculated: int = 0
+    speculation_hits: int = 0
 
     @property
     def real_time_factor(self) -> float:
@@ -310,6 +315,11 @@ class SimProcess:
         sent_at = self._sent_at
         rtts = self._rtt_s
         spin_window = cfg.realtime_spin_s if cfg.sitl.mode == "realtime" else 0.0
+        speculate = core.speculate
+        encode = codec.encode
+        send = tr.send
+        # the speculative step's messages, packed ahead (see SitlCore.speculate)
+        ahead: EncodedAhead | None = None
         start_wait = clock()
         t_first: float | None = None
         peer_rx = -math.inf
@@ -362,9 +372,11 @@ class SimProcess:
                 if out:
                     peer = self.peer
                     if peer is not None:
+                        frames = None if ahead is None else codec.take_ahead(ahead, out)
+                        ahead = None
                         truths = 0
-                        for msg in out:
-                            data = codec.encode(msg)
+                        for i, msg in enumerate(out):
+                            data = encode(msg) if frames is None else frames[i]
                             mid = msg.get_msgId()
                             if mid == _ID_SENSOR:
                                 # stamp before sending: the peer may answer (and be
@@ -372,7 +384,7 @@ class SimProcess:
                                 if len(sent_at) > 1000:
                                     del sent_at[next(iter(sent_at))]
                                 sent_at[int(msg.time_usec)] = clock()
-                            tr.send(data, peer)
+                            send(data, peer)
                             if mid == _ID_TRUTH:
                                 truths += 1
                         # after the sends (the plant does not move in between): the
@@ -382,6 +394,12 @@ class SimProcess:
                             stern_cmd = core.applied_command.stern_rad
                             for _ in range(truths):
                                 truth_csv.write(tr_row, stern_cmd)
+                        # then, while the autopilot works on its answer, the next step
+                        # ahead (bit-identical either way; after the truth row, which
+                        # reads the plant)
+                        pre = speculate()
+                        if pre:
+                            ahead = codec.encode_ahead(pre)
                 if core.has_events:
                     self._log_events()
             ok = True
@@ -409,4 +427,5 @@ class SimProcess:
             age_median_us=float(statistics.median(ages)) if ages else math.nan,
             stop_reason=self.core.stop_reason or "stopped",
             failed=self.core.failed,
+            speculated=st.speculated, speculation_hits=st.speculation_hits,
         )

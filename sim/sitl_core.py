@@ -68,17 +68,18 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Literal, Protocol, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav import hil
-from ipi_mav.errors import ConfigError
+from ipi_mav.errors import ConfigError, SimulationError
 from sim.actuators import ActuatorCommand
 from sim.core import TruthState
 from sim.sensors import SensorSample
 
-__all__ = ["OnTimeout", "Plant", "SitlConfig", "SitlCore", "SitlMode", "SitlStats"]
+__all__ = ["OnTimeout", "Plant", "SitlConfig", "SitlCore", "SitlMode", "SitlStats",
+           "SnapshotPlant"]
 
 SitlMode = Literal["lockstep", "realtime"]
 OnTimeout = Literal["wait", "hold", "stop"]
@@ -100,6 +101,26 @@ class Plant(Protocol):
     def advance(self, dt_s: float) -> None: ...
     def sensors(self) -> SensorSample: ...
     def truth(self) -> TruthState: ...
+
+
+class SnapshotPlant(Plant, Protocol):
+    """A plant that can be put back to an earlier state (:class:`sim.core.SimCore` can)."""
+
+    def snapshot(self) -> object: ...
+    def restore(self, snapshot: object) -> None: ...
+
+
+@dataclass(slots=True)
+class _Speculation:
+    """One step taken ahead under the last command, waiting for the answer to confirm it."""
+
+    snapshot: object  # the plant before the step
+    key: tuple[float, ...]  # controls[:5] the answer must repeat
+    t0_us: int  # sim time before the step (the outstanding HIL_SENSOR's)
+    cmd: ActuatorCommand
+    msgs: list[mavlink2.MAVLink_message]  # what the step emits (truth, heartbeat, sensor)
+    next_hb_us: int
+    next_truth_us: int
 
 
 def _check(name: str, value: float, lo: float, hi: float, unit: str, *,
@@ -153,6 +174,14 @@ class SitlConfig:
         link failed; issue 7): ``"neutral"`` (default) planes and rudder to 0,
         propeller held; ``"stop"`` everything 0; ``"hold"`` keep the last command.
         The autopilot's next command is applied as soon as it arrives.
+    speculate
+        Lockstep only: while the autopilot computes its answer, step the plant ahead
+        under the last command (:meth:`SitlCore.speculate`) and keep that step if the
+        answer repeats the command, as a zero-order-hold autopilot does between its
+        control updates. The results are bit-identical either way (the plant is put back
+        when the answer differs); it moves the physics off the lockstep critical path
+        when a second core is free. Needs a plant with ``snapshot``/``restore``.
+        Default True.
     """
 
     mode: SitlMode = "lockstep"
@@ -170,11 +199,14 @@ class SitlConfig:
     scaling: hil.HilScaling = field(default_factory=hil.HilScaling)
     origin: hil.HilOrigin = field(default_factory=hil.HilOrigin)
     silence_action: Literal["neutral", "stop", "hold"] = "neutral"
+    speculate: bool = True
 
     def __post_init__(self) -> None:
         if self.silence_action not in ("neutral", "stop", "hold"):
             raise ConfigError(f"silence_action={self.silence_action!r} is invalid: must be "
                               "one of ('neutral', 'stop', 'hold')")
+        if not isinstance(self.speculate, bool):
+            raise ConfigError(f"speculate={self.speculate!r} is invalid: must be True or False")
         if self.mode not in _MODES:
             raise ConfigError(f"mode={self.mode!r} is invalid: must be one of {_MODES}")
         if self.on_timeout not in _ON_TIMEOUT:
@@ -232,6 +264,9 @@ class SitlStats:
         Real time: skips ahead after falling behind.
     ignored_messages : int
         Other messages from the autopilot (HEARTBEAT etc.).
+    speculated, speculation_hits : int
+        Lockstep steps taken ahead (:meth:`SitlCore.speculate`) and those the answer
+        confirmed (the others were put back and stepped again).
     age_usec : deque of int
         Per applied actuator message: sim time at application minus its echoed
         ``time_usec`` (0 in lockstep without delay; the dead time in real time).
@@ -248,6 +283,8 @@ class SitlStats:
     clipped_values: int = 0
     overruns: int = 0
     ignored_messages: int = 0
+    speculated: int = 0
+    speculation_hits: int = 0
     age_usec: deque[int] = field(default_factory=lambda: deque(maxlen=_MAX_SAMPLES))
 
 
@@ -313,6 +350,11 @@ class SitlCore:
         self._pending: ActuatorCommand | None = None  # real time: newest answer, next step
         self._failed = False
         self._stop_reason: str | None = None
+        self._spec: _Speculation | None = None
+        self._can_speculate = (
+            cfg.speculate and self._lockstep and cfg.actuator_delay_steps == 0
+            and callable(getattr(plant, "snapshot", None))
+            and callable(getattr(plant, "restore", None)))
 
     # -- read-only views --------------------------------------------------------------
     @property
@@ -342,8 +384,9 @@ class SitlCore:
 
     @property
     def sim_time_usec(self) -> int:
-        """Sim time, µs."""
-        return self._plant.time_usec
+        """Sim time, µs (of the last step taken; a speculative step does not count)."""
+        spec = self._spec
+        return self._plant.time_usec if spec is None else spec.t0_us
 
     @property
     def applied_command(self) -> ActuatorCommand:
@@ -367,6 +410,7 @@ class SitlCore:
 
     # -- internals --------------------------------------------------------------------
     def _finish(self, reason: str, *, failed: bool) -> None:
+        self._unspeculate()
         if self._state != "finished":
             self._state = "finished"
             self._failed = failed
@@ -377,21 +421,31 @@ class SitlCore:
     def _t_s(self) -> float:
         return (self._plant.time_usec - self._t0_us) / _US_PER_S
 
-    def _emit_step(self, out: list[mavlink2.MAVLink_message]) -> None:
-        """Append truth/heartbeat (if due) and the HIL_SENSOR of the current sim time."""
+    def _step_messages(self) -> tuple[list[mavlink2.MAVLink_message], int, int]:
+        """Heartbeat and truth (if due) and the HIL_SENSOR of the current sim time, with
+        the next heartbeat and truth times (not stored: :meth:`_emit_step` does that)."""
         plant = self._plant
         t_us = plant.time_usec
-        if self._hb_us and t_us >= self._next_hb_us:
+        out: list[mavlink2.MAVLink_message] = []
+        next_hb, next_truth = self._next_hb_us, self._next_truth_us
+        if self._hb_us and t_us >= next_hb:
             out.append(hil.sim_heartbeat_msg())
-            self._next_hb_us += self._hb_us * (1 + (t_us - self._next_hb_us) // self._hb_us)
-        if self._truth_us and t_us >= self._next_truth_us:
+            next_hb += self._hb_us * (1 + (t_us - next_hb) // self._hb_us)
+        if self._truth_us and t_us >= next_truth:
             out.append(self._truth_msg(plant.truth()))
-            self._next_truth_us += self._truth_us * (
-                1 + (t_us - self._next_truth_us) // self._truth_us)
-        msg = hil.sensor_to_msg(plant.sensors(), time_usec=t_us)
-        self._sensor_msg = msg
-        self._awaiting_us = t_us
-        out.append(msg)
+            next_truth += self._truth_us * (1 + (t_us - next_truth) // self._truth_us)
+        out.append(hil.sensor_to_msg(plant.sensors(), time_usec=t_us))
+        return out, next_hb, next_truth
+
+    def _emit_step(self, out: list[mavlink2.MAVLink_message]) -> None:
+        """Append truth/heartbeat (if due) and the HIL_SENSOR of the current sim time."""
+        msgs, self._next_hb_us, self._next_truth_us = self._step_messages()
+        self._sent_step(msgs[-1])
+        out += msgs
+
+    def _sent_step(self, sensor: mavlink2.MAVLink_message) -> None:
+        self._sensor_msg = sensor
+        self._awaiting_us = self._plant.time_usec
         self.stats.sensors_sent += 1
 
     def _truth_msg(self, tr: TruthState) -> mavlink2.MAVLink_message:
@@ -504,6 +558,14 @@ class SitlCore:
             self._start(now_s, out)
             state = self._state
         mid = msg.get_msgId()
+        spec = self._spec
+        if spec is not None:
+            if (mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+                    and int(msg.time_usec) == spec.t0_us):
+                c = msg.controls
+                if (c[0], c[1], c[2], c[3], c[4]) == spec.key:
+                    return self._adopt(spec, now_s)
+            self._unspeculate()
         if mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
             self.stats.actuators_received += 1
             if self._lockstep:
@@ -535,6 +597,73 @@ class SitlCore:
         self._emit_step(out)
         self._last_send_s = self._wait_start_s = now_s
         self._next_timeout_s = now_s + self._cfg.lockstep_timeout_s
+
+    # -- speculation (lockstep) -------------------------------------------------------
+    def speculate(self) -> list[mavlink2.MAVLink_message]:
+        """Take the next lockstep step ahead, under the command the last answer gave.
+
+        Call it after sending the outstanding HIL_SENSOR (and after reading the
+        plant for anything else), while the autopilot computes its answer. If that
+        answer repeats the last controls (an autopilot holds its output between
+        control updates: 9 of 10 answers at a 10 Hz controller and a 100 Hz
+        exchange), :meth:`handle` returns the messages computed here (the same list
+        objects, so a shell may encode them ahead) without stepping again;
+        otherwise, or on any other message, timeout or stop, the plant is put back
+        first and the step taken as usual. Every output is bit-identical to a run
+        without speculation: the speculative step is the step the answer would give.
+
+        Returns
+        -------
+        list of MAVLink_message
+            The messages the step would send if confirmed (empty: no speculation,
+            because it is off, not lockstep, not running, or the last answer's
+            controls were rejected or clipped, or the next step would end the run).
+        """
+        if (not self._can_speculate or self._spec is not None or self._state != "running"
+                or self._awaiting_us is None or self._last_key is None):
+            return []
+        plant = cast(SnapshotPlant, self._plant)
+        t0 = plant.time_usec
+        if self._end_us is not None and t0 + self._period_us >= self._end_us:
+            return []
+        snap = plant.snapshot()
+        cmd = self._last_cmd
+        try:
+            plant.set_command(cmd)
+            plant.advance(self._dt_s)
+            msgs, next_hb, next_truth = self._step_messages()
+        except SimulationError:  # the real step will raise it again, in its place
+            plant.restore(snap)
+            return []
+        self._spec = _Speculation(snap, self._last_key, t0, cmd, msgs, next_hb, next_truth)
+        self.stats.speculated += 1
+        return msgs
+
+    def _unspeculate(self) -> None:
+        spec = self._spec
+        if spec is not None:
+            self._spec = None
+            cast(SnapshotPlant, self._plant).restore(spec.snapshot)
+
+    def _adopt(self, spec: _Speculation, now_s: float) -> list[mavlink2.MAVLink_message]:
+        """The answer confirmed the speculative step: the bookkeeping of
+        :meth:`_lockstep_answer` (through :meth:`_decode`'s repeat path), nothing else."""
+        self._spec = None
+        stats = self.stats
+        stats.actuators_received += 1
+        stats.speculation_hits += 1
+        cmd = spec.cmd
+        self._latest = cmd
+        stats.actuators_applied += 1
+        stats.age_usec.append(0)  # the echo is the outstanding sensor's time
+        self._applied = cmd
+        stats.steps += 1
+        self._next_hb_us, self._next_truth_us = spec.next_hb_us, spec.next_truth_us
+        msgs = spec.msgs
+        self._sent_step(msgs[-1])
+        self._last_send_s = self._wait_start_s = now_s
+        self._next_timeout_s = now_s + self._cfg.lockstep_timeout_s
+        return msgs
 
     def _through_delay(self, cmd: ActuatorCommand) -> ActuatorCommand:
         """The command for this step: ``cmd`` itself, or the one k steps old."""
@@ -575,6 +704,7 @@ class SitlCore:
             return out
         if now_s < self._next_timeout_s:
             return out
+        self._unspeculate()
         cfg = self._cfg
         waited = now_s - self._wait_start_s
         if state == "starting":

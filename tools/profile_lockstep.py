@@ -10,6 +10,12 @@ model, sensors, socket/select, logging, glue).
 Usage::
 
     python tools/profile_lockstep.py [--sim-s 60] [--top 25] [--keep DIR]
+    python tools/profile_lockstep.py --plain [--sim-s 60] [--sim-arg=--no-speculate]
+
+``--plain`` runs the same pair without the profiler and prints the real-time
+factor, the cycle, the CPU of both processes per cycle (``getrusage`` of the
+children) and the sim's speculation counters: the quick A/B measurement.
+``--sim-arg`` / ``--autopilot-arg`` (repeatable) pass extra options to one process.
 
 The profiles count CPU time (``time.process_time``), so time spent waiting for the
 peer or preempted by other jobs is left out: the shares are of the work each
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import pstats
+import resource
 import subprocess
 import sys
 import tempfile
@@ -86,14 +93,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-s", type=float, default=60.0, help="sim time to fly [s]")
     ap.add_argument("--top", type=int, default=25, help="functions to list per process")
     ap.add_argument("--keep", type=Path, default=None, help="keep the profiles in this dir")
+    ap.add_argument("--plain", action="store_true",
+                    help="no profiler: print RTF, cycle and CPU per cycle only")
+    ap.add_argument("--sim-arg", action="append", default=[],
+                    help="extra option for the sim process (repeatable)")
+    ap.add_argument("--autopilot-arg", action="append", default=[],
+                    help="extra option for the autopilot process (repeatable)")
     args = ap.parse_args(argv)
     work = args.keep or Path(tempfile.mkdtemp(prefix="ipi-mav-prof-"))
     work.mkdir(parents=True, exist_ok=True)
-    spec = RunSpec(schedule=parse_depth_steps("0:20,5:30"), duration_s=args.sim_s)
+    spec = RunSpec(schedule=parse_depth_steps("0:20,5:30"), duration_s=args.sim_s,
+                   sim_args=tuple(args.sim_arg), autopilot_args=tuple(args.autopilot_arg))
     ready = work / "sim.ready"
     ready.unlink(missing_ok=True)
 
     def profiled(cmd: list[str], out: Path) -> list[str]:
+        if args.plain:
+            return cmd
         # CPU-time profile (time.process_time): waiting and being preempted by other
         # jobs on a loaded machine do not count, only the work each process does
         i = cmd.index("-m")
@@ -137,6 +153,18 @@ def main(argv: list[str] | None = None) -> int:
                 p.wait(timeout=10.0)
     wall = time.monotonic() - t0
     stats = json.loads((work / "autopilot.json").read_text())
+    if args.plain:
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        sim_sum = json.loads((work / "sim.json").read_text())
+        cycles = max(1, int(stats["sensor_messages"]))
+        rtf = float(stats["realtime_factor"])
+        print(f"RTF {rtf:.1f}  cycle {1e6 / (100.0 * rtf):.0f} us  median interval "
+              f"{stats['sensor_interval_us']['median']:.0f} us  CPU/cycle (both, with "
+              f"start-up) {1e6 * (ru.ru_utime + ru.ru_stime) / cycles:.0f} us  AP processing "
+              f"p50 {stats['processing_us']['median']:.0f} us  sim RTT p50 "
+              f"{sim_sum['rtt_median_us']:.0f} us  speculated {sim_sum.get('speculated')} "
+              f"hits {sim_sum.get('speculation_hits')}")
+        return 0
     print(f"flew {args.sim_s:g} s sim in {wall:.1f} s wall (with start-up), profiled RTF "
           f"{stats.get('realtime_factor')}")
     report(work / "sim.prof", "sim process", args.top)

@@ -67,6 +67,9 @@ def add_parser(subparsers: Any) -> None:
                            "(default 60)")
     link.add_argument("--actuator-delay-steps", type=int, default=0,
                       help="lockstep: delay actuator commands by this many exchange steps")
+    link.add_argument("--no-speculate", dest="speculate", action="store_false", default=True,
+                      help="lockstep: do not step the physics ahead while the autopilot "
+                           "works (same results either way; speculation uses an idle core)")
     link.add_argument("--spin-us", type=float, default=0.0,
                       help="busy-poll this long before sleeping when waiting [µs] (default 0; "
                            "~200 shortens the lockstep cycle, burns a core)")
@@ -144,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         lockstep_timeout_s=args.lockstep_timeout_s, on_timeout=args.on_timeout,
         silence_action=args.on_silence,
         give_up_s=args.give_up_s, actuator_delay_steps=args.actuator_delay_steps,
-        duration_s=args.duration_s,
+        duration_s=args.duration_s, speculate=args.speculate,
     )
     cfg = SimProcessConfig(
         host=args.host, port=args.port, sim=sim_cfg, sitl=sitl_cfg, spin_s=args.spin_us * 1e-6,

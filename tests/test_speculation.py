@@ -1,0 +1,224 @@
+"""Lockstep speculation: the sim steps ahead under the last command while the autopilot works.
+
+The property that matters is that it changes nothing: every byte each side sends
+(hence every log) is the same with and without it, on hits, misses, foreign
+messages, timeouts and stops. Plus the pieces it rests on: ``SimCore.snapshot`` /
+``restore`` and ``MavCodec.encode_ahead`` / ``take_ahead``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import pytest
+
+from ipi_mav import hil
+from ipi_mav.autopilot import AutopilotConfig, AutopilotCore
+from ipi_mav.codec import EncodedAhead, MavCodec, mavlink2
+from ipi_mav.schedule import parse_depth_steps
+from sim.core import ActuatorCommand, SimConfig, SimCore
+from sim.sitl_core import SitlConfig, SitlCore
+
+
+def _sim_codec() -> MavCodec:
+    return MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
+
+
+@pytest.mark.parametrize("vehicle", ["npsauv", "ipdt"])
+def test_snapshot_restore_gives_the_same_future(vehicle: Literal["npsauv", "ipdt"]) -> None:
+    a = SimCore(SimConfig(vehicle=vehicle, seed=3))
+    b = SimCore(SimConfig(vehicle=vehicle, seed=3))
+    for i in range(150):
+        cmd = ActuatorCommand(stern_rad=0.02 * ((i // 10) % 3 - 1), prop_rpm=a.command.prop_rpm)
+        snap = a.snapshot()
+        a.set_command(ActuatorCommand(stern_rad=0.3, prop_rpm=1200.0))  # a wrong guess
+        a.advance(0.01)
+        a.sensors()  # draws noise: the generator must be put back too
+        a.restore(snap)
+        a.set_command(cmd)
+        a.advance(0.01)
+        b.set_command(cmd)
+        b.advance(0.01)
+        assert a.time_usec == b.time_usec
+        assert a.sensors() == b.sensors()
+        assert a.truth() == b.truth()
+        assert a.state_vector().tolist() == b.state_vector().tolist()
+
+
+def test_encode_ahead_uses_no_sequence_number_until_taken() -> None:
+    ahead_codec, plain = _sim_codec(), _sim_codec()
+    msgs = [hil.sim_heartbeat_msg(),
+            mavlink2.MAVLink_hil_sensor_message(10_000, *([0.5] * 13), 0x3F, 0)]
+    ahead = ahead_codec.encode_ahead(msgs)
+    assert ahead is not None
+    assert ahead_codec.mav.seq == 0 and ahead_codec.stats.messages_out == 0
+    frames = ahead_codec.take_ahead(ahead, list(msgs))
+    assert frames == tuple(plain.encode(m) for m in msgs)
+    assert ahead_codec.mav.seq == plain.mav.seq == 2
+    assert ahead_codec.stats.messages_out == 2
+    assert ahead_codec.stats.bytes_out == plain.stats.bytes_out
+
+
+def test_take_ahead_refuses_after_another_encode_or_other_messages() -> None:
+    codec = _sim_codec()
+    msgs = [hil.sim_heartbeat_msg()]
+    ahead = codec.encode_ahead(msgs)
+    assert ahead is not None
+    assert codec.take_ahead(ahead, [hil.sim_heartbeat_msg()]) is None  # not the same objects
+    codec.encode(hil.sim_heartbeat_msg())  # the sequence moved on
+    assert codec.take_ahead(ahead, msgs) is None
+    assert codec.mav.seq == 1
+
+
+class _Loop:
+    """Sim (SitlCore on a SimCore) and autopilot in one process, through MAVLink bytes,
+    with or without speculation, driven the way sim/sitl.py drives its core."""
+
+    def __init__(self, *, speculate: bool, vehicle: Literal["npsauv", "ipdt"] = "npsauv",
+                 delay: int = 0) -> None:
+        self.plant = SimCore(SimConfig(vehicle=vehicle, seed=7))
+        self.sitl = SitlCore(self.plant, SitlConfig(duration_s=20.0, speculate=speculate,
+                                                    actuator_delay_steps=delay))
+        self.ap = AutopilotCore(AutopilotConfig(), schedule=parse_depth_steps("0:20,3:22,9:19"))
+        self.sc, self.ac = _sim_codec(), MavCodec(system_id=1, component_id=1)
+        self.ahead: EncodedAhead | None = None
+        self.to_ap: list[bytes] = []  # every frame the sim sent, in order
+        self.to_sim: list[bytes] = []
+
+    def sim_gets(self, frames: list[bytes], now_s: float = 0.0) -> list[bytes]:
+        out: list[mavlink2.MAVLink_message] = []
+        for data in frames:
+            for msg in self.sc.feed(data):
+                out += self.sitl.handle(msg, now_s=now_s)
+        out += self.sitl.poll(now_s=now_s)
+        return self._send(out)
+
+    def _send(self, out: list[mavlink2.MAVLink_message]) -> list[bytes]:
+        if not out:
+            return []
+        taken = None if self.ahead is None else self.sc.take_ahead(self.ahead, out)
+        self.ahead = None
+        sent = list(taken) if taken is not None else [self.sc.encode(m) for m in out]
+        self.to_ap += sent
+        pre = self.sitl.speculate()
+        if pre:
+            self.ahead = self.sc.encode_ahead(pre)
+        return sent
+
+    def ap_gets(self, frames: list[bytes]) -> list[bytes]:
+        answers: list[bytes] = []
+        for data in frames:
+            for msg in self.ac.feed(data):
+                answers += [self.ac.encode(m) for m in self.ap.handle(msg)]
+        self.to_sim += answers
+        return answers
+
+    def run(self, steps: int) -> None:
+        to_sim = self.ap_gets([]) or [self.ac.encode(m) for m in self.ap.hello()]
+        for _ in range(steps):
+            to_sim = self.ap_gets(self.sim_gets(to_sim))
+            if self.sitl.finished:
+                break
+
+
+@pytest.mark.parametrize("vehicle", ["npsauv", "ipdt"])
+def test_speculation_changes_no_byte(vehicle: Literal["npsauv", "ipdt"]) -> None:
+    plain, fast = _Loop(speculate=False, vehicle=vehicle), _Loop(speculate=True, vehicle=vehicle)
+    plain.run(3000)
+    fast.run(3000)
+    assert plain.sitl.finished and fast.sitl.finished
+    assert fast.to_ap == plain.to_ap
+    assert fast.to_sim == plain.to_sim
+    assert fast.plant.state_vector().tolist() == plain.plant.state_vector().tolist()
+    st = fast.sitl.stats
+    assert plain.sitl.stats.speculated == 0
+    # a 10 Hz controller answering a 100 Hz exchange repeats itself 9 times in 10
+    assert st.speculation_hits >= 0.8 * st.steps
+    assert st.speculated > st.speculation_hits  # and the misses were put back
+    assert st.steps == plain.sitl.stats.steps
+    assert list(st.age_usec) == list(plain.sitl.stats.age_usec)
+
+
+def test_speculation_is_undone_by_any_other_message() -> None:
+    plain, fast = _Loop(speculate=False), _Loop(speculate=True)
+    for loop in (plain, fast):
+        loop.run(50)
+    t0 = fast.sitl.sim_time_usec
+    assert fast.sitl._spec is not None  # a step is outstanding, taken ahead
+    assert fast.plant.time_usec > t0
+    # the autopilot says something else first (a heartbeat), then answers
+    extra = [fast.ac.encode(fast.ap.heartbeat())]
+    plain_extra = [plain.ac.encode(plain.ap.heartbeat())]
+    assert fast.sim_gets(extra) == plain.sim_gets(plain_extra) == []
+    assert fast.plant.time_usec == t0 == plain.plant.time_usec
+    for loop in (plain, fast):
+        loop.run(100)
+    assert fast.to_ap == plain.to_ap and fast.to_sim == plain.to_sim
+
+
+def test_speculation_is_undone_by_a_timeout_and_by_stop() -> None:
+    plain, fast = _Loop(speculate=False), _Loop(speculate=True)
+    for loop in (plain, fast):
+        loop.run(40)
+    t0 = fast.sitl.sim_time_usec
+    # the answer is late: the timeout re-sends the same HIL_SENSOR, at the same sim time
+    resent = fast.sim_gets([], now_s=5.0)
+    assert resent == plain.sim_gets([], now_s=5.0)
+    assert fast.sitl.stats.timeouts == 1 and fast.sitl.sim_time_usec == t0
+    (msg,) = fast.ac.feed(resent[-1])
+    assert msg.get_type() == "HIL_SENSOR" and msg.time_usec == t0
+    # the shell speculated again after the re-send
+    assert fast.sitl._spec is not None and fast.plant.time_usec > t0
+    fast.sitl.stop("test")
+    assert fast.plant.time_usec == t0 == fast.sitl.sim_time_usec
+
+
+@pytest.mark.parametrize("config", [
+    SitlConfig(speculate=False),
+    SitlConfig(actuator_delay_steps=3),
+    SitlConfig(mode="realtime"),
+])
+def test_no_speculation_where_it_does_not_apply(config: SitlConfig) -> None:
+    plant = SimCore(SimConfig())
+    sitl = SitlCore(plant, config)
+    codec = MavCodec(system_id=1, component_id=1)
+    ap = AutopilotCore(AutopilotConfig())
+    now = 0.0
+    out = sitl.handle(ap.hello()[0], now_s=now)
+    for _ in range(20):
+        answers = [m for s in out if s.get_type() == "HIL_SENSOR" for m in ap.handle(s)]
+        out = []
+        for m in answers:
+            out += sitl.handle(codec.feed(codec.encode(m))[0], now_s=now)
+        now += 0.01
+        out += sitl.poll(now_s=now)
+        assert sitl.speculate() == []
+    assert sitl.stats.speculated == 0 and sitl.stats.steps > 0
+
+
+def test_config_rejects_a_non_bool_speculate() -> None:
+    with pytest.raises(ValueError, match="speculate"):
+        SitlConfig(speculate="yes")  # type: ignore[arg-type]
+
+
+def test_a_diverging_speculative_step_is_left_to_the_real_step() -> None:
+    # a plant whose advance fails: speculation backs off without a trace, the real
+    # step raises in its place
+    class Failing(SimCore):
+        fail = False
+
+        def advance(self, dt_s: float) -> None:
+            if self.fail:
+                from ipi_mav.errors import SimulationError
+                raise SimulationError("diverged")
+            super().advance(dt_s)
+
+    loop = _Loop(speculate=True)
+    loop.plant = plant = Failing(SimConfig(seed=7))
+    loop.sitl = SitlCore(plant, SitlConfig(duration_s=20.0))
+    loop.run(30)
+    t0 = plant.time_usec
+    plant.fail = True
+    assert loop.sitl.speculate() == [] or loop.sitl._spec is None
+    assert plant.time_usec == t0 and math.isfinite(loop.sitl.sim_time_usec)
