@@ -80,7 +80,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav import hil
 from ipi_mav.errors import ConfigError, LocalProtocolError
-from ipi_mav.failsafe import SensorGate
+from ipi_mav.failsafe import SensorGate, param_value
 from ipi_mav.ipdt import IpdtModel
 from ipi_mav.ipi import IpiConfig, IpiController, IpiStep
 from ipi_mav.modes import Mode
@@ -127,6 +127,13 @@ _REORDER_MAX_US = 100_000
 _TWO_PI = 2.0 * math.pi
 #: Straight-and-level NPS AUV II self-propulsion: u = 0.012 n with n in rad/s, as rpm per m/s.
 _RPM_PER_M_S = 60.0 / (_TWO_PI * 0.012)
+
+#: Open-loop surfacing pitch hold (see :meth:`AutopilotCore._open_loop_surface`):
+#: ``δs = kθ (θ − θref) + kq q + ki ∫(θ − θref) dt`` [rad], θref ramped at 2°/s.
+_SURF_K_THETA = 3.0
+_SURF_K_Q_S = 8.0
+_SURF_K_I_PER_S = 0.1
+_SURF_RAMP_RAD_S = math.radians(2.0)
 
 
 def _finite(name: str, value: float, lo: float = -math.inf, hi: float = math.inf,
@@ -329,6 +336,20 @@ class _Truth:
     surge_m_s: float = math.nan
     heave_m_s: float = math.nan
     valid: bool = False
+
+
+@dataclass
+class _SurfaceRun:
+    """State of one open-loop surfacing climb (``ControlKind.OPEN_LOOP_SURFACE``)."""
+
+    start_s: float
+    start_depth_m: float
+    budget_m: float
+    tmax_s: float
+    theta_ref_rad: float
+    climbed_m: float = 0.0
+    integral: float = 0.0
+    done: bool = False
 
 
 def _wrap_pi(angle_rad: float) -> float:
@@ -569,6 +590,7 @@ class AutopilotCore:
         self._heading_ref: float | None = None
         self._surge_integral = 0.0
         self._last_step: IpiStep | None = None
+        self._surf: _SurfaceRun | None = None
         self._ctl.disable()
         self.gate.reset()
 
@@ -629,8 +651,13 @@ class AutopilotCore:
             depth = (pressure_to_depth_m(p, atmosphere_hpa=self.config.atmosphere_hpa,
                                          density_kg_m3=self.config.density_kg_m3)
                      if math.isfinite(p) and p >= 0.0 else math.nan)
-            max_rate = self.state.params.get("FS_DRATE_MAX", 5.0)
-            if self.gate.accept(now_s=t_us / 1e6, depth_m=depth, max_rate_m_s=max_rate):
+            params = self.state.params
+            max_rate = params.get("FS_DRATE_MAX", 5.0)
+            xtol = params.get("FS_PRESS_XTOL", 1.0)
+            tr = self._truth
+            vd = tr.v_ned_m_s[2] if tr.valid else math.nan
+            if self.gate.accept(now_s=t_us / 1e6, depth_m=depth, max_rate_m_s=max_rate,
+                                vd_m_s=vd, xtol_m=xtol):
                 self._pressure_hpa = p
                 self._depth_m = depth
                 self._temperature_c = float(msg.temperature)
@@ -697,8 +724,8 @@ class AutopilotCore:
         kind = st.control_kind()
         tr = self._truth
         heading = tr.yaw_rad if tr.valid else math.nan
-        steering = kind in (ControlKind.DEPTH_HOLD, ControlKind.STABILIZE)
-        was_steering = self._kind in (ControlKind.DEPTH_HOLD, ControlKind.STABILIZE)
+        steering = kind in _STEERING
+        was_steering = self._kind in _STEERING
         if tr.valid and (self._heading_ref is None or (steering and not was_steering)):
             self._heading_ref = heading  # hold the heading we have when the loop engages
         prev = self._cmd
@@ -729,6 +756,14 @@ class AutopilotCore:
         elif kind is ControlKind.STABILIZE:
             man = st.manual.effective(now_s)
             stern = _clip(man.pitch, 1.0) * PLANE_LIMIT_RAD
+        if kind is ControlKind.OPEN_LOOP_SURFACE:
+            stern_ol = self._open_loop_surface(now_s, dt_s)
+            if stern_ol is None:  # climb over (or no attitude): everything neutral
+                steering = False
+            else:
+                stern = stern_ol
+        else:
+            self._surf = None
         if steering:
             rudder = self._heading_loop(heading)
             rpm = self._surge_loop(dt_s)
@@ -772,6 +807,82 @@ class AutopilotCore:
         )
         self._records.append(rec)
         self._publish(now_s, dt_s, step, setpoint)
+
+    def _open_loop_surface(self, now_s: float, dt_s: float) -> float | None:
+        """The stern plane [rad] of the open-loop surfacing climb; None when it is over.
+
+        No depth is used (the depth sensor failed). The stern plane holds the
+        pitch ``θref`` = ``FS_SURF_PITCH`` nose up (ramped from the pitch at
+        entry at 2°/s, so the planes do not slam over) from the attitude
+        (``HIL_STATE_QUATERNION``) and the pitch rate q (``HIL_SENSOR.ygyro``)::
+
+            δs = kθ (θ − θref) + kq q + ki ∫(θ − θref) dt,   |δs| <= 20°
+
+        with kθ = 3, kq = 8 s, ki = 0.1 /s and conditional integration (no
+        wind-up into the limit). Signs: θ > 0 nose up, q > 0 nose-up rate,
+        δs > 0 pitches the NPS AUV II nose *down* (``M'δs < 0``,
+        docs/npsauv.md §4), so a nose-up error is answered by a negative
+        (trailing edge up) stern plane. The heading and surge loops keep
+        running, so the propeller holds the cruise speed. At 0.8 m/s the NPS
+        AUV II holds 15° with about −15° of stern plane (−19.7° at fixed rpm
+        in free surge, where the speed sags to 0.69 m/s); a pitch the planes
+        cannot hold saturates them and levels off below θref (30° gives
+        19.9°): the integrator does not wind up, so the vehicle never loops.
+
+        The climb ends on a budget: the estimated climb ``∫ u sin θ dt``
+        (surge speed through the water times the pitch; the heave w is
+        neglected, so it over-estimates the climb: at 15° and 0.8 m/s the
+        true climb is 0.76 of it, the planes' lift pushing the hull down)
+        reaching ``FS_SURF_MARGIN`` times the depth at the start (the last
+        good depth dead-reckoned by the INS, or ``FS_DEPTH_MAX`` if none was
+        ever good), or ``FS_SURF_TMAX`` of sim time. Then every actuator goes
+        neutral, propeller off (a STATUSTEXT says so): a vehicle at the
+        surface stays there on its reserve buoyancy, and a propeller turning
+        at the surface with no depth information is a hazard.
+        """
+        st = self.state
+        tr = self._truth
+        run = self._surf
+        if run is None:
+            start = self.gate.dead_reckoned_depth_m
+            if not math.isfinite(start):
+                start = param_value(st, "FS_DEPTH_MAX")
+            start = max(start, 0.0)
+            run = _SurfaceRun(start_s=now_s, start_depth_m=start,
+                              budget_m=param_value(st, "FS_SURF_MARGIN") * start,
+                              tmax_s=param_value(st, "FS_SURF_TMAX"),
+                              theta_ref_rad=tr.pitch_rad if tr.valid else 0.0)
+            self._surf = run
+        if run.done:
+            return None
+        if not tr.valid:  # no attitude either: nothing safe to hold
+            return None
+        u = tr.surge_m_s
+        if not math.isfinite(u):
+            tgt = st.speed_target_m_s
+            u = tgt if tgt is not None and math.isfinite(tgt) else self.config.surge.speed_m_s
+        theta = tr.pitch_rad
+        run.climbed_m += u * math.sin(theta) * dt_s
+        elapsed = now_s - run.start_s
+        if run.climbed_m >= run.budget_m or elapsed >= run.tmax_s:
+            run.done = True
+            why = "estimated climb reached" if run.climbed_m >= run.budget_m else "FS_SURF_TMAX"
+            st.post_status(2, f"Open-loop surfacing over after {elapsed:.0f} s ({why}: "
+                              f"{run.climbed_m:.1f} m for {run.start_depth_m:.1f} m): planes "
+                              "neutral, propeller off")
+            return None
+        target = math.radians(param_value(st, "FS_SURF_PITCH"))
+        ramp = _SURF_RAMP_RAD_S * dt_s
+        ref = run.theta_ref_rad
+        run.theta_ref_rad = ref = min(target, ref + ramp) if ref <= target else max(target,
+                                                                                   ref - ramp)
+        err = theta - ref
+        lim = PLANE_LIMIT_RAD
+        raw = (_SURF_K_THETA * err + _SURF_K_Q_S * self._gyro[1]
+               + _SURF_K_I_PER_S * (run.integral + err * dt_s))
+        if abs(raw) < lim or (raw > 0.0) != (err > 0.0):
+            run.integral += err * dt_s
+        return _clip(raw, lim)
 
     def _heading_target(self) -> float | None:
         tgt = self.state.heading_target_rad
@@ -838,9 +949,14 @@ class AutopilotCore:
             output=cmd.stern_rad,
             saturated=bool(step is not None and step.saturated),
             sim_link_ok=not self._blind,
-            sensor_ok=math.isfinite(self._depth_m) and self.gate.consecutive == 0,
+            sensor_ok=(math.isfinite(self._depth_m) and self.gate.consecutive == 0
+                       and "depth_sensor" not in self.state.failsafes),
             loop_rate_hz=1.0 / dt_s if dt_s > 0.0 else math.nan,
         )
+
+
+_STEERING = frozenset({ControlKind.DEPTH_HOLD, ControlKind.STABILIZE,
+                       ControlKind.OPEN_LOOP_SURFACE})
 
 
 def _clip(value: float, limit: float) -> float:

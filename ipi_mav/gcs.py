@@ -21,8 +21,9 @@ Wire behaviour (ArduSub's where ArduSub defines it; sources in
   MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode CUSTOM_MODE_ENABLED |
   STABILIZE_ENABLED | MANUAL_INPUT_ENABLED (| GUIDED_ENABLED in AUTO, GUIDED,
   CIRCLE, POSHOLD) | SAFETY_ARMED when armed; custom_mode = ArduSub mode
-  number; system_status BOOT (no sensor data yet), STANDBY, ACTIVE (armed)
-  or CRITICAL (a failsafe is active);
+  number; system_status BOOT (no sensor data yet), STANDBY, ACTIVE (armed),
+  CRITICAL (a failsafe is active) or EMERGENCY (the depth-sensor failsafe is
+  surfacing open loop, without depth control);
 * targeting: a message whose target system is neither 0 nor ours is
   ignored (no answer); target component 0 is accepted;
 * commands: every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to
@@ -386,7 +387,9 @@ class GcsCore:
             base |= _M.MAV_MODE_FLAG_GUIDED_ENABLED
         if st.armed:
             base |= _M.MAV_MODE_FLAG_SAFETY_ARMED
-        if st.failsafes:
+        if st.open_loop_surface:  # depth control lost: flying a blind failsafe climb
+            status = _M.MAV_STATE_EMERGENCY
+        elif st.failsafes:
             status = _M.MAV_STATE_CRITICAL
         elif not st.telemetry.valid:
             status = _M.MAV_STATE_BOOT
@@ -806,6 +809,9 @@ class GcsCore:
         roll = axis(msg.t) if ext & 2 else 0.0
         z = int(msg.z)
         heave = 0.0 if z == _INT16_MAX else _clip1((float(z) - 500.0) / 500.0)
+        # ArduSub (GCS_Mavlink.cpp): pilot input from the ground station counts as its
+        # heartbeat for the GCS failsafe (which watches SYSID_MYGCS only).
+        self.state.gcs_heartbeat_s[src[0]] = now_s
         self.state.manual = ManualInputs(
             pitch=pitch, roll=roll, heave=heave, yaw=axis(msg.r), forward=axis(msg.x),
             lateral=axis(msg.y), buttons=int(msg.buttons), time_s=now_s,
@@ -816,6 +822,7 @@ class GcsCore:
             self._text(out, _WARNING, f"RC override from sys {src[0]} ignored: not SYSID_MYGCS",
                        key="rc-sysid", now_s=now_s)
             return
+        self.state.gcs_heartbeat_s[src[0]] = now_s  # a heartbeat, as in ArduSub
         for ch in range(1, 19):
             raw = int(getattr(msg, f"chan{ch}_raw"))
             release = raw == 0 if ch <= 8 else raw in (0, _UINT16_MAX - 1)

@@ -180,7 +180,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
        "GCS heartbeat-loss failsafe: 0 off, 1 warn, 2 disarm, 3 depth hold, 4 surface "
        "(ArduSub; only after a heartbeat from SYSID_MYGCS was seen)"),
     _p("FS_GCS_TIMEOUT", _REAL32, 5.0, 0.5, 120.0, "s",
-       "GCS heartbeat timeout, in sim time"),
+       "GCS heartbeat timeout, in wall time (heartbeats come at 1 Hz of wall time)"),
     _p("FS_PILOT_INPUT", _INT8, 1, 0, 2, "",
        "pilot-input failsafe: 0 off, 1 warn and neutral inputs, 2 disarm (ArduSub default 2; "
        "1 here so scripts that send MANUAL_CONTROL once are not disarmed)"),
@@ -226,7 +226,20 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("FS_DRATE_MAX", _REAL32, 5.0, 0.1, 100.0, "m/s",
        "pressure samples implying a faster depth change are rejected as implausible"),
     _p("FS_BAD_SAMPLES", _INT16, 10, 1, 1000, "",
-       "consecutive rejected samples before the vehicle surfaces"),
+       "consecutive rejected samples that trip the depth-sensor failsafe (FS_PRESS_ACTION)"),
+    _p("FS_PRESS_XTOL", _REAL32, 1.0, 0.0, 50.0, "m",
+       "pressure depth vs the INS vertical velocity integrated (high-passed over 20 s): a "
+       "larger disagreement is implausible (catches a stuck sensor while moving); 0 = off"),
+    _p("FS_PRESS_ACTION", _INT8, 2, 0, 2, "",
+       "depth-sensor failsafe: 0 warn only, 1 MANUAL with planes neutral and propeller off "
+       "(ArduSub), 2 surface open loop (pitch FS_SURF_PITCH, cruise speed, time budget)"),
+    _p("FS_SURF_PITCH", _REAL32, 15.0, 5.0, 30.0, "deg",
+       "open-loop surfacing: nose-up pitch held by the stern plane from the attitude"),
+    _p("FS_SURF_MARGIN", _REAL32, 1.5, 1.0, 3.0, "",
+       "open-loop surfacing: climb until the estimated climb (integral of u sin(pitch)) is "
+       "this times the last good depth"),
+    _p("FS_SURF_TMAX", _REAL32, 600.0, 10.0, 3600.0, "s",
+       "open-loop surfacing: longest climb (sim time); then planes neutral, propeller off"),
 )
 
 

@@ -42,6 +42,13 @@ Call :meth:`VehicleState.control_kind` once per control step:
     this kind is returned; the GcsCore keeps it within the depth limits).
     ``heading_target_rad`` / ``speed_target_m_s`` are the targets of the
     heading and surge loops; ``None`` means "the autopilot's own default".
+``ControlKind.OPEN_LOOP_SURFACE``
+    SURFACE while ``open_loop_surface`` is set (the depth-sensor failsafe
+    with ``FS_PRESS_ACTION`` = 2, :mod:`ipi_mav.failsafe`): no depth is
+    trusted, so the depth loop is off; the stern plane holds a nose-up pitch
+    (``FS_SURF_PITCH``) from the attitude, heading and surge loops run, and
+    the climb ends on a time/distance budget estimated from the last good
+    depth (:class:`ipi_mav.autopilot.AutopilotCore`).
 
 Tuning parameters: when ``state.params_revision`` differs from the value the
 control side saw last, re-read the values it needs from ``state.params``
@@ -85,6 +92,7 @@ class ControlKind(Enum):
     MANUAL = "manual"
     STABILIZE = "stabilize"
     DEPTH_HOLD = "depth_hold"
+    OPEN_LOOP_SURFACE = "open_loop_surface"
 
 
 @dataclass(frozen=True)
@@ -277,6 +285,12 @@ class VehicleState:
         id (written by the GcsCore; read by the GCS failsafe).
     telemetry : Telemetry
         Latest snapshot from the control side.
+    open_loop_surface : bool
+        Set by the depth-sensor failsafe (``FS_PRESS_ACTION`` = 2) together
+        with ``mode = SURFACE``: the control side surfaces open loop (no depth)
+        while the mode stays SURFACE. Cleared when the sensor is plausible
+        again (SURFACE then continues closed loop). The GcsCore reports
+        ``MAV_STATE_EMERGENCY`` while it is set.
     """
 
     mode: Mode = Mode.MANUAL
@@ -294,11 +308,14 @@ class VehicleState:
     mode_requests: list[tuple[Mode, str]] = field(default_factory=list)
     gcs_heartbeat_s: dict[int, float] = field(default_factory=dict)
     telemetry: Telemetry = field(default_factory=Telemetry)
+    open_loop_surface: bool = False
 
     def control_kind(self) -> ControlKind:
         """What the control side must do this step (the contract in the module docstring)."""
         if not self.armed:
             return ControlKind.NEUTRAL
+        if self.open_loop_surface and self.mode == Mode.SURFACE:
+            return ControlKind.OPEN_LOOP_SURFACE
         if self.mode in DEPTH_HOLD_MODES:
             if self.depth_target_m is None or not math.isfinite(self.depth_target_m):
                 # Should not happen (the GcsCore sets a target on mode entry); hold

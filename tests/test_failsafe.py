@@ -220,8 +220,9 @@ def test_depth_limit_surfaces_and_clears() -> None:
     assert "Depth limit failsafe cleared" in rig.texts()
 
 
-def test_implausible_samples_rejected_counted_then_surface_and_recover() -> None:
-    rig = Rig(depth_m=10.0, target_m=10.0, FS_BAD_SAMPLES=5)
+def test_implausible_samples_rejected_counted_then_ardusub_manual_and_recover() -> None:
+    """FS_PRESS_ACTION = 1: ArduSub's behaviour, MANUAL with planes neutral, propeller off."""
+    rig = Rig(depth_m=10.0, target_m=10.0, FS_BAD_SAMPLES=5, FS_PRESS_ACTION=1)
     rig.fly(2.0)
     depth_before = rig.state.telemetry.depth_m
     for bad in (math.nan, math.inf, -5.0, depth_to_pressure_hpa(60.0)):  # a 50 m jump
@@ -240,8 +241,12 @@ def test_implausible_samples_rejected_counted_then_surface_and_recover() -> None
     assert rig.ap.command.stern_rad == 0.0 and rig.ap.command.prop_rpm == 0.0
     assert any(t.startswith("Depth sensor error!") for t in rig.texts())
     assert rig.ap.gate.rejected == 9
-    rig.fly(1.0)  # plausible again
+    assert not rig.state.open_loop_surface
+    rig.fly(1.0)  # plausible again, but not yet for SENSOR_RECOVERY_S (2 s)
+    assert "depth_sensor" in rig.state.failsafes
+    rig.fly(1.5)
     assert "depth_sensor" not in rig.state.failsafes
+    assert rig.state.mode == Mode.MANUAL  # stays MANUAL until the pilot changes it
     health = int(rig.gcs._sys_status(rig.t_us / 1e6).onboard_control_sensors_health)
     assert health & M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
 
