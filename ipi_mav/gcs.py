@@ -400,6 +400,14 @@ class GcsCore:
         return _M.MAVLink_heartbeat_message(
             _M.MAV_TYPE_SUBMARINE, _M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, int(st.mode), status, 3)
 
+    def status_messages(self, now_s: float) -> list[Msg]:
+        """HEARTBEAT and SYS_STATUS as of now (sim time ``now_s`` [s]), outside the schedule.
+
+        For the process shell to keep the ground station informed in **wall**
+        time while sim time stands still (:class:`ipi_mav.gcs_port.GcsPort`).
+        """
+        return [self.heartbeat(), self._sys_status(now_s)]
+
     def facts(self, now_s: float) -> VehicleFacts:
         """The :class:`~ipi_mav.modes.VehicleFacts` the mode/arming rules see now."""
         st = self.state

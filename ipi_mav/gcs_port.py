@@ -25,6 +25,19 @@ a second).
 
 Telemetry is stamped and paced in sim time; before the first sensor message
 only the heartbeat, SYS_STATUS and similar status messages flow (sim time 0).
+
+**When sim time stands still** (the simulator is not started yet, paused,
+killed), a schedule in sim time would send nothing, and the ground station
+would think the vehicle gone. ArduSub sends its 1 Hz HEARTBEAT in wall time
+whatever happens, so once sim time has not moved for ``stall_after_s``
+(1.5 s) of wall time the port sends HEARTBEAT and SYS_STATUS
+(:meth:`GcsCore.status_messages`) every ``stall_interval_s`` (1 s) of wall
+time: ``system_status`` CRITICAL while the simulator-link failsafe is active
+(BOOT before the first sensor message), the sensor health bits of the
+simulated sensors cleared. As soon as sim time moves again the sim-time
+schedule alone paces them, as before: a run whose sim time never stalls
+sends exactly what it sent without this (``stats["wall_heartbeats"]`` counts
+the extra ones).
 A datagram that the codec rejects is dropped and counted; a message the core
 cannot process is counted in ``stats["errors"]`` and never stops the loop.
 """
@@ -83,6 +96,9 @@ class GcsPort:
         MAVLink 2 signing for every ground-station link (e.g.
         :class:`ipi_mav.signing.MavSigning`), installed on each link's codec:
         incoming frames are verified there, outgoing ones signed.
+    stall_after_s, stall_interval_s : float
+        Wall seconds without sim-time progress before HEARTBEAT and SYS_STATUS
+        are sent in wall time, and their interval then (module docstring).
     max_datagrams : int
         At most this many datagrams are taken from each endpoint per
         :meth:`service` call; the rest wait for the next call (and, under a
@@ -99,7 +115,18 @@ class GcsPort:
     def __init__(self, core: GcsCore, endpoints: Sequence[Endpoint], *,
                  transports: Sequence[Transport] | None = None,
                  peer_timeout_s: float = 30.0, signing: SigningHook | None = None,
-                 max_datagrams: int = 200) -> None:
+                 max_datagrams: int = 200, stall_after_s: float = 1.5,
+                 stall_interval_s: float = 1.0) -> None:
+        for name, value in (("stall_after_s", stall_after_s),
+                            ("stall_interval_s", stall_interval_s)):
+            if not (isinstance(value, int | float) and math.isfinite(value)
+                    and 0.0 < value <= 60.0):
+                raise ConfigError(f"{name}={value!r} is invalid: valid range is (0, 60] s")
+        self._stall_after_s = float(stall_after_s)
+        self._stall_interval_s = float(stall_interval_s)
+        self._last_sim_s = -math.inf
+        self._progress_wall_s: float | None = None
+        self._next_wall_status_s: float | None = None
         if not (isinstance(max_datagrams, int) and max_datagrams >= 1):
             raise ConfigError(f"max_datagrams={max_datagrams!r} is invalid: must be an int >= 1")
         self._max_datagrams = max_datagrams
@@ -122,7 +149,7 @@ class GcsPort:
             self.close()
             raise
         self.stats: dict[str, int] = {"datagrams_in": 0, "messages_in": 0, "messages_out": 0,
-                                      "send_errors": 0, "errors": 0}
+                                      "send_errors": 0, "errors": 0, "wall_heartbeats": 0}
         self._closed = False
 
     @property
@@ -161,11 +188,33 @@ class GcsPort:
                         _log.exception("ground-station message %s not processed", msg.get_type())
         try:
             out.extend(core.tick(sim_time_s))
+            if sim_time_s != self._last_sim_s:  # sim time moves: its own schedule paces all
+                self._last_sim_s = sim_time_s
+                self._progress_wall_s = wall_s
+                self._next_wall_status_s = None
+            else:
+                self._wall_status(sim_time_s, wall_s, out)
         except Exception:
             stats["errors"] += 1
             _log.exception("ground-station tick failed")
         if out:
             self._broadcast(out, wall_s)
+
+    def _wall_status(self, sim_time_s: float, wall_s: float, out: list[Any]) -> None:
+        """Sim time stands still: HEARTBEAT and SYS_STATUS at 1 Hz of wall time."""
+        since = self._progress_wall_s
+        if since is None:
+            self._progress_wall_s = wall_s
+            return
+        if wall_s - since < self._stall_after_s:
+            return
+        nxt = self._next_wall_status_s
+        if nxt is not None and wall_s < nxt:
+            return
+        out.extend(self.core.status_messages(sim_time_s))
+        self.stats["wall_heartbeats"] += 1
+        late = nxt is None or wall_s - nxt > self._stall_interval_s
+        self._next_wall_status_s = (wall_s if late else nxt) + self._stall_interval_s
 
     def _remember(self, link: _Link, addr: Address, wall_s: float) -> None:
         peers = link.peers
