@@ -213,8 +213,8 @@ class GcsPort:
             return
         out.extend(self.core.status_messages(sim_time_s))
         self.stats["wall_heartbeats"] += 1
-        late = nxt is None or wall_s - nxt > self._stall_interval_s
-        self._next_wall_status_s = (wall_s if late else nxt) + self._stall_interval_s
+        base = wall_s if nxt is None or wall_s - nxt > self._stall_interval_s else nxt
+        self._next_wall_status_s = base + self._stall_interval_s
 
     def _remember(self, link: _Link, addr: Address, wall_s: float) -> None:
         peers = link.peers
