@@ -127,6 +127,25 @@ def test_gcs_heartbeat_loss_takes_the_configured_action_and_clears(
     assert rig.fs.stats.gcs_losses == 1
 
 
+def test_pilot_input_from_mygcs_counts_as_its_heartbeat_as_in_ardusub() -> None:
+    """ArduSub (GCS_Mavlink.cpp): MANUAL_CONTROL from SYSID_MYGCS refreshes the GCS failsafe."""
+
+    def manual(rig: Rig, codec: MavCodec) -> None:
+        mc = M.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0)
+        for m in rig.ap_codec.feed(codec.encode(mc)):
+            rig.gcs.handle(m, rig.t_us / 1e6)
+
+    for sysid, trips in ((255, False), (254, True)):
+        rig = Rig(mode=Mode.MANUAL, FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2.0)
+        rig.gcs_heartbeat()
+        codec = MavCodec(system_id=sysid, component_id=190)
+        for _ in range(8):  # 8 s without HEARTBEAT, pilot input at 2 Hz
+            for _ in range(2):
+                manual(rig, codec)
+                rig.fly(0.5)
+        assert ("gcs" in rig.state.failsafes) is trips, sysid
+
+
 def test_gcs_failsafe_needs_a_ground_station_seen_and_respects_off() -> None:
     never_seen = Rig(FS_GCS_TIMEOUT=1.0)
     never_seen.fly(10.0)
