@@ -23,9 +23,11 @@ Inside :meth:`~SimCore.advance` the interval is cut into fixed physics steps of
 2. adds the load disturbance once its start time is reached (a stern-plane offset and/or
    a body force/moment in :class:`sim.environment.Environment`);
 3. integrates the vehicle: the NPS AUV II by one classical RK4 step of the fast
-   pure-Python right-hand side (:meth:`sim.dynamics_fast.FastNpsAuv.rk4_step`, tested
-   against the reference :func:`sim.dynamics.rhs` to round-off), or the pure IPDT plant
-   exactly (:class:`sim.ipdt_plant.IpdtPlant`).
+   right-hand side (:meth:`sim.dynamics_fast.FastNpsAuv.rk4_step`, tested against the
+   reference :func:`sim.dynamics.rhs` to round-off, or the same kernel compiled by numba,
+   :class:`sim.dynamics_jit.JitNpsAuv`, bit-identical; :attr:`SimConfig.model_backend`
+   and :mod:`sim.model_backend` choose), or the pure IPDT plant exactly
+   (:class:`sim.ipdt_plant.IpdtPlant`).
 
 The state is kept as a list of Python floats (no numpy arrays per step: the lockstep
 loop's per-call overhead matters).
@@ -52,7 +54,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, cast
+from typing import Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,9 +63,9 @@ from ipi_mav.errors import ConfigError, SimulationError
 from sim.actuators import ActuatorCommand, ActuatorConfig, Actuators
 from sim.dynamics import initial_state
 from sim.dynamics import rpm_for_speed as _rpm_for_speed
-from sim.dynamics_fast import FastNpsAuv
 from sim.environment import Environment
 from sim.ipdt_plant import IpdtPlant
+from sim.model_backend import MODEL_BACKENDS, ModelBackend, VehicleModel, make_model
 from sim.params import NpsAuvParams
 from sim.sensors import SensorConfig, Sensors, SensorSample, euler_to_quaternion, ned_to_body
 from sim.trim import trim_level
@@ -191,6 +193,11 @@ class SimConfig:
         vertical through the origin, an external load, or a density override). The stern
         plane then starts, and is commanded, at its trim deflection. Default True; with
         False (or in the trivial case) the start is level with all planes at zero.
+    model_backend
+        NPS AUV II only: which implementation steps the model, ``"python"``, ``"numba"``
+        or ``"auto"`` (default: the environment variable ``IPI_MAV_MODEL``, else numba
+        when installed, else Python; :mod:`sim.model_backend`). Both give bit-identical
+        states; numba steps about 10x faster after about 0.5 s of start-up per process.
     """
 
     vehicle: Vehicle = "npsauv"
@@ -209,6 +216,7 @@ class SimConfig:
     disturbance: LoadDisturbance | None = None
     seed: int = 0
     trim: bool = True
+    model_backend: ModelBackend = "auto"
 
     def __post_init__(self) -> None:
         if self.vehicle not in _VEHICLES:
@@ -250,6 +258,9 @@ class SimConfig:
             raise ConfigError(f"seed={self.seed!r} is invalid: must be an integer >= 0")
         if not isinstance(self.trim, bool):
             raise ConfigError(f"trim={self.trim!r} is invalid: must be a bool")
+        if self.model_backend not in MODEL_BACKENDS:
+            raise ConfigError(f"model_backend={self.model_backend!r} is invalid: must be one "
+                              f"of {MODEL_BACKENDS}")
 
     @property
     def physics_dt_us(self) -> int:
@@ -328,6 +339,13 @@ def _body_to_ned(v: Vec3, phi: float, theta: float, psi: float) -> Vec3:
     )
 
 
+def _all_finite(x: list[float]) -> bool:
+    isfinite = math.isfinite
+    return (isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2]) and isfinite(x[3])
+            and isfinite(x[4]) and isfinite(x[5]) and isfinite(x[6]) and isfinite(x[7])
+            and isfinite(x[8]) and isfinite(x[9]) and isfinite(x[10]) and isfinite(x[11]))
+
+
 def _needs_trim(params: NpsAuvParams, env: Environment) -> bool:
     """False when level flight with zero planes is exactly an equilibrium."""
     xg, yg, _ = params.r_g_m
@@ -359,7 +377,7 @@ def _initial_npsauv(cfg: SimConfig, params: NpsAuvParams) -> tuple[list[float], 
 #: What SimCore.snapshot captures (time, steps, state, command, actuator positions,
 #: noise-generator state, cached sample, specific force, IPDT plant copy).
 _Snapshot = tuple[int, int, list[float], ActuatorCommand, tuple[float, float, float, float, float],
-                  dict[str, Any], "SensorSample | None", "Vec3", "IpdtPlant | None"]
+                  object, "SensorSample | None", "Vec3", "IpdtPlant | None"]
 
 
 def _copy_ipdt(plant: IpdtPlant) -> IpdtPlant:
@@ -391,6 +409,8 @@ class SimCore:
         self._h_s = self._h_us / _US_PER_S
         self._t_us = 0
         self._steps = 0
+        self._dt_ok_s = math.nan  # the last validated advance() interval, and its steps
+        self._dt_ok_n = 0
         prop0 = cfg.initial_prop_rpm()
         stern0 = 0.0
         self._x: list[float]
@@ -417,7 +437,7 @@ class SimCore:
             self._env_disturbed = replace(cfg.environment, tau_ext_body=tau)  # type: ignore[arg-type]
         self._accel_body: Vec3 = (0.0, 0.0, 0.0)
         self._plant: IpdtPlant | None = None
-        self._model: FastNpsAuv | None = None
+        self._model: VehicleModel | None = None
         if cfg.vehicle == "ipdt":
             self._plant = IpdtPlant(kp=cfg.ipdt_kp, dead_time_s=cfg.ipdt_dead_time_s,
                                     dt_s=self._h_s, initial_output=cfg.initial_depth_m)
@@ -426,7 +446,7 @@ class SimCore:
             self._x[5] = cfg.heading_rad
         else:
             assert self._params is not None
-            self._model = FastNpsAuv(self._params)
+            self._model = make_model(self._params, cfg.model_backend)
 
     # -- read-only views -------------------------------------------------------------
     @property
@@ -455,6 +475,11 @@ class SimCore:
         return self._command
 
     @property
+    def model_backend(self) -> str | None:
+        """The backend stepping the NPS AUV II (``"python"`` or ``"numba"``); None for IPDT."""
+        return None if self._model is None else self._model.backend
+
+    @property
     def params(self) -> NpsAuvParams | None:
         """The NPS AUV II parameters in use (surge mode applied); None for ``"ipdt"``."""
         return self._params
@@ -471,6 +496,20 @@ class SimCore:
         self._command = cmd
 
     # -- stepping --------------------------------------------------------------------
+    def _steps_for(self, dt_s: float) -> int:
+        """Physics steps in ``dt_s`` (validated; remembered for the next call)."""
+        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0.0):
+            raise ConfigError(f"dt_s={dt_s!r} is invalid: must be finite and > 0 s")
+        dt_us = round(dt_s * _US_PER_S)
+        n, rem = divmod(dt_us, self._h_us)
+        if n == 0 or rem != 0 or abs(dt_s * _US_PER_S - dt_us) > 1e-3:
+            raise ConfigError(
+                f"dt_s={dt_s!r} is invalid: must be a whole multiple of physics_dt_s="
+                f"{self._config.physics_dt_s} s"
+            )
+        self._dt_ok_s, self._dt_ok_n = float(dt_s), n
+        return n
+
     def advance(self, dt_s: float) -> None:
         """Advance sim time by ``dt_s`` in fixed physics steps.
 
@@ -486,27 +525,21 @@ class SimCore:
         SimulationError
             If the state becomes non-finite or leaves the model's envelope (pitch ±90°).
         """
-        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0.0):
-            raise ConfigError(f"dt_s={dt_s!r} is invalid: must be finite and > 0 s")
-        dt_us = round(dt_s * _US_PER_S)
-        n, rem = divmod(dt_us, self._h_us)
-        if n == 0 or rem != 0 or abs(dt_s * _US_PER_S - dt_us) > 1e-3:
-            raise ConfigError(
-                f"dt_s={dt_s!r} is invalid: must be a whole multiple of physics_dt_s="
-                f"{self._config.physics_dt_s} s"
-            )
+        # the interval of the previous call is already validated
+        n = self._dt_ok_n if dt_s == self._dt_ok_s else self._steps_for(dt_s)
         x = self._x
         v_start = (x[6], x[7], x[8])
         act = self._actuators
-        cmd = self._command
-        h = self._h_s
+        advance_to = act.advance_to
+        h, h_us = self._h_s, self._h_us
+        t_us = self._t_us
         # (the command is validated when built; saturation once per call)
+        target = act.saturate(self._command)
         dist_us = self._dist_start_us
         plant, model = self._plant, self._model
-        target = act.saturate(cmd)
         for _ in range(n):
-            u_model = act.advance_to(target, h)  # exact mean actuator positions over the step
-            disturbed = dist_us is not None and self._t_us >= dist_us
+            u_model = advance_to(target, h)  # exact mean actuator positions over the step
+            disturbed = dist_us is not None and t_us >= dist_us
             if plant is not None:
                 stern = u_model[1]
                 if disturbed:
@@ -519,15 +552,14 @@ class SimCore:
                 if disturbed:
                     u_model[1] += self._stern_offset
                 env = self._env_disturbed if disturbed else self._env
-                x = model.rk4_step(self._t_us / _US_PER_S, x, u_model, h, env)
-            self._t_us += self._h_us
+                x = model.rk4_step(t_us / _US_PER_S, x, u_model, h, env)
+            t_us += h_us
+            self._t_us = t_us
             self._steps += 1
             self._x = x
-        isfinite = math.isfinite  # written out: 5x cheaper than all() over a generator
-        if not (isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2]) and isfinite(x[3])
-                and isfinite(x[4]) and isfinite(x[5]) and isfinite(x[6]) and isfinite(x[7])
-                and isfinite(x[8]) and isfinite(x[9]) and isfinite(x[10])
-                and isfinite(x[11])):
+        # one sum is non-finite iff a term is (or the finite terms overflow: then the
+        # written-out check below decides)
+        if not math.isfinite(sum(x)) and not _all_finite(x):
             raise SimulationError(
                 f"the simulation diverged at t = {self.t_s:.3f} s (non-finite state "
                 f"{x}); reduce physics_dt_s or check the parameters"
@@ -562,7 +594,7 @@ class SimCore:
         plant = self._plant
         ipdt = None if plant is None else _copy_ipdt(plant)
         return (self._t_us, self._steps, self._x, self._command, self._actuators.positions,
-                self._sensors._rng.bit_generator.state, self._sample, self._accel_body, ipdt)
+                self._sensors.snapshot(), self._sample, self._accel_body, ipdt)
 
     def restore(self, snapshot: object) -> None:
         """Return to the state captured by :meth:`snapshot` (of this core)."""
@@ -570,7 +602,7 @@ class SimCore:
         (self._t_us, self._steps, self._x, self._command, _, _, self._sample,
          self._accel_body, _) = snap
         self._actuators.reset(ActuatorCommand(*snap[4]))  # positions are within the limits
-        self._sensors._rng.bit_generator.state = snap[5]
+        self._sensors.restore(snap[5])
         if snap[8] is not None:
             self._plant = _copy_ipdt(snap[8])
 
@@ -586,16 +618,19 @@ class SimCore:
 
     def sensors(self) -> SensorSample:
         """The sensor sample at the current sim time (noise drawn once per sim time)."""
-        if self._sample is None:
+        sample = self._sample
+        if sample is None:
             x = self._x
-            self._sample = self._sensors.sample(
-                time_usec=self._t_us,
-                depth_m=x[2],
-                euler_rad=(x[3], x[4], x[5]),
-                rates_body_rad_s=(x[9], x[10], x[11]),
-                specific_force_body_m_s2=self._specific_force(),
-            )
-        return self._sample
+            phi, theta = x[3], x[4]
+            g = self._gravity_m_s2
+            cth = math.cos(theta)
+            a = self._accel_body
+            # the specific force of _specific_force(), inline
+            sample = self._sample = self._sensors.read(
+                self._t_us, x[2], phi, theta, x[5], x[9], x[10], x[11],
+                a[0] + g * math.sin(theta), a[1] - g * cth * math.sin(phi),
+                a[2] - g * cth * math.cos(phi))
+        return sample
 
     def truth(self) -> TruthState:
         """Ground truth at the current sim time."""

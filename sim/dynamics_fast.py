@@ -12,8 +12,9 @@ dominates (perf-baselines: ~485 us per RK4 step with numpy against ~52 us in
 scalar Python). Everything that does not depend on the state is prepared once
 per (params, water density): the prime-scaled coefficients, the inverse mass
 matrix (6x6, and the 5x5 lower block for held surge), the cross-flow stations
-and the restoring lever arms. numba would be faster still (~3 us) but is a
-heavy compiled dependency; it is not used.
+and the restoring lever arms. The same kernel compiled by numba
+(:mod:`sim.dynamics_jit`, ~3-4 us per step) is the optional fast backend;
+:func:`sim.model_backend.make_model` picks one.
 
 Use::
 
@@ -510,6 +511,9 @@ class FastNpsAuv:
     """
 
     __slots__ = ("_calm", "_kernels", "_last_env", "_last_prep", "params")
+
+    #: Which implementation this is (:mod:`sim.model_backend`).
+    backend = "python"
 
     def __init__(self, params: NpsAuvParams) -> None:
         if not isinstance(params, NpsAuvParams):
