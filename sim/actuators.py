@@ -278,10 +278,15 @@ class Actuators:
         """The command clipped to the limits, model input order."""
         lim = self._config.deflection_limit_rad
         plim = self._config.prop_limit_rpm
-        return (min(max(command.rudder_rad, -lim), lim), min(max(command.stern_rad, -lim), lim),
-                min(max(command.bow_port_rad, -lim), lim),
-                min(max(command.bow_stbd_rad, -lim), lim),
-                min(max(command.prop_rpm, -plim), plim))
+        nlim, nplim = -lim, -plim
+        a, b, c = command.rudder_rad, command.stern_rad, command.bow_port_rad
+        d, e = command.bow_stbd_rad, command.prop_rpm
+        # min(max(v, -lim), lim) written out (the values are finite: ActuatorCommand)
+        return (nlim if a < nlim else (lim if a > lim else a),
+                nlim if b < nlim else (lim if b > lim else b),
+                nlim if c < nlim else (lim if c > lim else c),
+                nlim if d < nlim else (lim if d > lim else d),
+                nplim if e < nplim else (plim if e > plim else e))
 
     def reset(self, positions: ActuatorCommand) -> None:
         """Set the actual positions directly (saturated), e.g. to a trim."""
@@ -323,11 +328,11 @@ class Actuators:
         """:meth:`advance` toward an already saturated target (:meth:`saturate`), without
         re-validating ``dt_s`` (finite, >= 0): the hot path of :class:`sim.core.SimCore`."""
         pos = self._pos
-        means = [0.0] * 5
-        for i, (_, tau, rate) in enumerate(self._channels):
-            xi, ci = pos[i], target[i]
-            if xi == ci:
-                means[i] = ci
-                continue
-            pos[i], means[i] = _lag_rate_step(xi, ci, tau, rate, dt_s)
+        means = list(target)  # a channel at its target stays there: its mean is the target
+        channels = self._channels
+        for i in range(5):
+            xi = pos[i]
+            if xi != target[i]:
+                _, tau, rate = channels[i]
+                pos[i], means[i] = _lag_rate_step(xi, target[i], tau, rate, dt_s)
         return means

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
@@ -237,24 +238,95 @@ class Sensors:
         Noise, bias and quantization; default :class:`SensorConfig()`.
     seed
         Seed of the ``numpy.random.default_rng`` that draws every noise value.
+
+    Notes
+    -----
+    The 13 standard normals of each sample are the next 13 of the generator's stream, in
+    sample order (pressure, gyro x/y/z, accel x/y/z, mag x/y/z, attitude φ/θ/ψ). They are
+    drawn in blocks of :attr:`BLOCK_SAMPLES` samples (one ``standard_normal`` call per
+    block instead of one per sample); numpy's ``Generator.standard_normal(size=k·n)`` gives
+    the same numbers as k calls of size n, so the noise values do not depend on the block
+    size (tested). :meth:`snapshot` / :meth:`restore` capture the generator and the block.
     """
 
     _DRAWS = 13  # pressure 1, gyro 3, accel 3, mag 3, attitude 3
+    #: Samples of noise drawn per generator call.
+    BLOCK_SAMPLES = 64
 
-    __slots__ = ("_config", "_noiseless", "_rho_g", "_rng")
+    __slots__ = (
+        "_ab",
+        "_as",
+        "_at",
+        "_atm",
+        "_block",
+        "_config",
+        "_gb",
+        "_gs",
+        "_i",
+        "_mag_ned",
+        "_ms",
+        "_noiseless",
+        "_pbias",
+        "_pstd",
+        "_res",
+        "_rho_g",
+        "_rng",
+        "_temp",
+    )
 
     def __init__(self, config: SensorConfig | None = None, *, seed: int = 0) -> None:
-        self._config = config if config is not None else SensorConfig()
+        self._config = cfg = config if config is not None else SensorConfig()
         self._rng = np.random.default_rng(seed)
-        self._noiseless = self._config.is_noiseless
+        self._noiseless = cfg.is_noiseless
         # the constants were validated by SensorConfig; same arithmetic order as
         # ipi_mav.pressure.depth_to_pressure_hpa, so a noiseless reading round-trips exactly
-        self._rho_g = self._config.water_density_kg_m3 * self._config.gravity_m_s2
+        self._rho_g = cfg.water_density_kg_m3 * cfg.gravity_m_s2
+        # the configuration as plain floats/tuples (read once per sample)
+        self._atm = float(cfg.atmosphere_hpa)
+        self._pbias = float(cfg.pressure_bias_hpa)
+        self._pstd = float(cfg.pressure_noise_std_hpa)
+        self._res = float(cfg.pressure_resolution_hpa)
+        self._temp = cfg.temperature_c
+        self._gs = float(cfg.gyro_noise_std_rad_s)
+        self._gb = cfg.gyro_bias_rad_s
+        self._as = float(cfg.accel_noise_std_m_s2)
+        self._ab = cfg.accel_bias_m_s2
+        mf = cfg.mag_field_ned_gauss
+        self._mag_ned: Vec3 | None = (None if mf is None
+                                      else (float(mf[0]), float(mf[1]), float(mf[2])))
+        self._ms = float(cfg.mag_noise_std_gauss)
+        self._at = float(cfg.attitude_noise_std_rad)
+        # noise block (a list never mutated once drawn) and the index of the next value
+        self._block: list[float] = [0.0] * self._DRAWS if self._noiseless else []
+        self._i = 0
 
     @property
     def config(self) -> SensorConfig:
         """The configuration this model was built with."""
         return self._config
+
+    def snapshot(self) -> object:
+        """An opaque copy of the noise state (generator, drawn block, position in it)."""
+        return (self._rng.bit_generator.state, self._block, self._i)
+
+    def restore(self, snapshot: object) -> None:
+        """Return to a :meth:`snapshot` of this object: the same noise follows again."""
+        state, block, i = cast(tuple[dict[str, Any], list[float], int], snapshot)
+        self._rng.bit_generator.state = state
+        self._block, self._i = block, i
+
+    def _noise(self) -> tuple[list[float], int]:
+        """The noise block and the offset of this sample's 13 values in it."""
+        if self._noiseless:
+            return self._block, 0
+        i = self._i
+        block = self._block
+        if i >= len(block):
+            block = self._rng.standard_normal(self._DRAWS * self.BLOCK_SAMPLES).tolist()
+            self._block = block
+            i = 0
+        self._i = i + self._DRAWS
+        return block, i
 
     def sample(
         self,
@@ -280,40 +352,40 @@ class Sensors:
         specific_force_body_m_s2
             True specific force in body axes, m/s² (acceleration minus gravity).
         """
-        cfg = self._config
-        if self._noiseless:
-            n = [0.0] * self._DRAWS
-        else:
-            n = self._rng.standard_normal(self._DRAWS).tolist()
+        phi, theta, psi = euler_rad
+        p, q, r = rates_body_rad_s
+        f0, f1, f2 = specific_force_body_m_s2
+        return self.read(int(time_usec), depth_m, phi, theta, psi, p, q, r, f0, f1, f2)
+
+    def read(self, time_usec: int, depth_m: float, phi: float, theta: float, psi: float,
+             p: float, q: float, r: float, f0: float, f1: float, f2: float) -> SensorSample:
+        """:meth:`sample` with the true values as positional floats (the sim's hot path).
+
+        Arguments: sim time (µs, an int), depth (m), attitude φ, θ, ψ (rad), body rates
+        p, q, r (rad/s), specific force in body axes (m/s²).
+        """
+        n, k = self._noise()  # drawn first: a rejected sample still uses its noise
         if not math.isfinite(depth_m):
             raise ConfigError(f"depth_m={depth_m!r} is invalid: must be finite")
-        pressure = (cfg.atmosphere_hpa + self._rho_g * max(depth_m, 0.0) / 100.0
-                    + cfg.pressure_bias_hpa + cfg.pressure_noise_std_hpa * n[0])
-        res = cfg.pressure_resolution_hpa
+        pressure = (self._atm + self._rho_g * (depth_m if depth_m > 0.0 else 0.0) / 100.0
+                    + self._pbias + self._pstd * n[k])
+        res = self._res
         if res > 0.0:
             pressure = math.floor(pressure / res + 0.5) * res
-        pressure = max(pressure, 0.0)
-        gs, gb = cfg.gyro_noise_std_rad_s, cfg.gyro_bias_rad_s
-        gyro = (rates_body_rad_s[0] + gb[0] + gs * n[1], rates_body_rad_s[1] + gb[1] + gs * n[2],
-                rates_body_rad_s[2] + gb[2] + gs * n[3])
-        as_, ab = cfg.accel_noise_std_m_s2, cfg.accel_bias_m_s2
-        f = specific_force_body_m_s2
-        accel = (f[0] + ab[0] + as_ * n[4], f[1] + ab[1] + as_ * n[5], f[2] + ab[2] + as_ * n[6])
-        phi, theta, psi = euler_rad
+        if pressure < 0.0:
+            pressure = 0.0
+        gs, gb = self._gs, self._gb
+        gyro = (p + gb[0] + gs * n[k + 1], q + gb[1] + gs * n[k + 2], r + gb[2] + gs * n[k + 3])
+        as_, ab = self._as, self._ab
+        accel = (f0 + ab[0] + as_ * n[k + 4], f1 + ab[1] + as_ * n[k + 5],
+                 f2 + ab[2] + as_ * n[k + 6])
         mag: Vec3 | None = None
-        if cfg.mag_field_ned_gauss is not None:
-            mb = ned_to_body(cfg.mag_field_ned_gauss, phi, theta, psi)
-            ms = cfg.mag_noise_std_gauss
-            mag = (mb[0] + ms * n[7], mb[1] + ms * n[8], mb[2] + ms * n[9])
-        at = cfg.attitude_noise_std_rad
-        att = (phi + at * n[10], theta + at * n[11], psi + at * n[12])
-        return SensorSample(
-            time_usec=int(time_usec),
-            abs_pressure_hpa=pressure,
-            temperature_c=cfg.temperature_c,
-            gyro_body_rad_s=gyro,
-            accel_body_m_s2=accel,
-            mag_body_gauss=mag,
-            euler_rad=att,
-            quaternion=euler_to_quaternion(*att),
-        )
+        field = self._mag_ned
+        if field is not None:
+            mb = ned_to_body(field, phi, theta, psi)
+            ms = self._ms
+            mag = (mb[0] + ms * n[k + 7], mb[1] + ms * n[k + 8], mb[2] + ms * n[k + 9])
+        at = self._at
+        a0, a1, a2 = phi + at * n[k + 10], theta + at * n[k + 11], psi + at * n[k + 12]
+        return SensorSample(time_usec, pressure, self._temp, gyro, accel, mag, (a0, a1, a2),
+                            euler_to_quaternion(a0, a1, a2))

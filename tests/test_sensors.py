@@ -191,3 +191,52 @@ def test_no_magnetometer_option() -> None:
 def test_bad_sensor_config_names_the_field(kwargs: dict[str, object], field: str) -> None:
     with pytest.raises(ConfigError, match=field):
         SensorConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_noise_is_the_generator_stream_in_sample_order() -> None:
+    """Each sample takes the next 13 normals of default_rng(seed) (pressure, gyro, accel, mag,
+    attitude): the block draws give exactly the numbers of one standard_normal(13) call per
+    sample, across block boundaries (so no run's noise changed when blocks came in)."""
+    n = 3 * Sensors.BLOCK_SAMPLES + 5
+    ref = np.random.default_rng(11).standard_normal((n, 13))
+    cfg = SensorConfig(gyro_noise_std_rad_s=0.5, accel_noise_std_m_s2=0.25,
+                       attitude_noise_std_rad=0.125, mag_field_ned_gauss=None)
+    s = Sensors(cfg, seed=11)
+    for k in range(n):
+        out = s.sample(time_usec=k, depth_m=5.0, euler_rad=LEVEL, rates_body_rad_s=LEVEL,
+                       specific_force_body_m_s2=LEVEL)
+        assert out.gyro_body_rad_s == tuple(0.5 * ref[k, 1:4])
+        assert out.accel_body_m_s2 == tuple(0.25 * ref[k, 4:7])
+        assert out.euler_rad == tuple(0.125 * ref[k, 10:13])
+        exact = depth_to_pressure_hpa(5.0)
+        assert out.abs_pressure_hpa == pytest.approx(exact + 0.2 * ref[k, 0], abs=0.05 + 1e-9)
+
+
+def test_snapshot_restore_replays_the_same_noise_across_a_block_boundary() -> None:
+    s = Sensors(seed=5)
+    for k in range(Sensors.BLOCK_SAMPLES - 3):
+        _sample(s, 12.0, k)
+    snap = s.snapshot()
+    first = [_sample(s, 12.0, k) for k in range(10)]  # draws the next block
+    s.restore(snap)
+    again = [_sample(s, 12.0, k) for k in range(10)]
+    assert again == first
+    fresh = Sensors(seed=5)
+    for k in range(Sensors.BLOCK_SAMPLES - 3):
+        _sample(fresh, 12.0, k)
+    assert [_sample(fresh, 12.0, k) for k in range(10)] == first
+
+
+def test_positional_read_is_the_keyword_sample() -> None:
+    a, b = Sensors(seed=2), Sensors(seed=2)
+    for k in range(5):
+        kw = a.sample(time_usec=k * 10_000, depth_m=7.5, euler_rad=(0.1, -0.2, 1.3),
+                      rates_body_rad_s=(0.01, 0.02, -0.03),
+                      specific_force_body_m_s2=(0.1, 0.0, -G))
+        pos = b.read(k * 10_000, 7.5, 0.1, -0.2, 1.3, 0.01, 0.02, -0.03, 0.1, 0.0, -G)
+        assert pos == kw
+
+
+def test_a_non_finite_depth_is_refused() -> None:
+    with pytest.raises(ConfigError, match="depth_m=nan"):
+        _sample(Sensors(), math.nan)

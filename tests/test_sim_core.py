@@ -244,3 +244,38 @@ def test_heavy_vehicle_starts_in_its_level_trim_and_holds_depth(surge: str) -> N
     assert plain.command.stern_rad == 0.0
     plain.advance(30.0)
     assert abs(plain.truth().euler_rad[1]) > math.radians(0.5)
+
+
+def test_noiseless_sensors_read_the_truth_while_manoeuvring() -> None:
+    """The sensor path (specific force written out in SimCore.sensors) and the truth path
+    (SimCore.truth) compute the same IMU quantities."""
+    core = SimCore(SimConfig(sensors=QUIET, surge="free"))
+    for k in range(400):
+        core.set_command(ActuatorCommand(rudder_rad=0.2, stern_rad=0.1 * math.sin(k / 40),
+                                         prop_rpm=900.0))
+        core.advance(0.01 if k % 3 else 0.02)
+        s, tr = core.sensors(), core.truth()
+        assert s.accel_body_m_s2 == tr.specific_force_body_m_s2
+        assert s.gyro_body_rad_s == tr.rates_body_rad_s
+        assert s.euler_rad == tr.euler_rad
+    assert abs(tr.rates_body_rad_s[2]) > 0.01  # it was turning
+
+
+def test_snapshot_and_restore_replay_bit_identically_across_a_noise_block() -> None:
+    """Restoring a snapshot and stepping again gives the same samples and truth, also when
+    the steps in between drew a new block of sensor noise (sim.sensors.Sensors)."""
+    def step(core: SimCore, k: int) -> tuple[object, object]:
+        out = (core.sensors(), core.truth())
+        core.set_command(ActuatorCommand(stern_rad=0.05 * math.cos(k / 7), prop_rpm=700.0))
+        core.advance(0.01)
+        return out
+
+    core = SimCore(SimConfig(seed=12))
+    for k in range(60):
+        step(core, k)
+    snap = core.snapshot()
+    ahead = [step(core, k) for k in range(60, 75)]
+    core.restore(snap)
+    assert [step(core, k) for k in range(60, 75)] == ahead
+    plain = SimCore(SimConfig(seed=12))
+    assert [step(plain, k) for k in range(75)][60:] == ahead
