@@ -51,7 +51,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.errors import ConfigError
 
-__all__ = ["CodecStats", "EncodedAhead", "MavCodec", "SigningHook", "mavlink2"]
+__all__ = ["CodecStats", "EncodedAhead", "ExpectedFrame", "MavCodec", "SigningHook",
+           "mavlink2"]
 
 _V2_MARKER = 0xFD
 _V1_MARKER = 0xFE
@@ -95,6 +96,9 @@ class CodecStats:
         Datagrams decoded by the single-frame fast path.
     oversize_datagrams : int
         Datagrams longer than the codec's ``max_datagram_bytes``, refused unparsed.
+    predicted : int
+        Datagrams recognised as a frame predicted by :meth:`MavCodec.expect` (no decoding;
+        also counted in ``fast_path``).
     """
 
     datagrams_in: int = 0
@@ -107,6 +111,7 @@ class CodecStats:
     unknown_messages: int = 0
     fast_path: int = 0
     oversize_datagrams: int = 0
+    predicted: int = 0
 
 
 class EncodedAhead(NamedTuple):
@@ -115,6 +120,13 @@ class EncodedAhead(NamedTuple):
     seq: int  #: the codec's sequence number when they were packed (the first frame's)
     msgs: tuple[mavlink2.MAVLink_message, ...]
     frames: tuple[bytes, ...]
+
+
+class ExpectedFrame(NamedTuple):
+    """A frame a peer will probably send, packed ahead by :meth:`MavCodec.expect`."""
+
+    frame: bytes
+    msg: mavlink2.MAVLink_message  #: what decoding ``frame`` gives (it was packed from this)
 
 
 class MavCodec:
@@ -148,7 +160,7 @@ class MavCodec:
     ['HEARTBEAT']
     """
 
-    __slots__ = ("_decode", "_max_datagram_bytes", "mav", "stats")
+    __slots__ = ("_decode", "_max_datagram_bytes", "_peer_mavs", "mav", "stats")
 
     def __init__(self, *, system_id: int, component_id: int,
                  signing: SigningHook | None = None,
@@ -170,6 +182,7 @@ class MavCodec:
         self.mav = mav
         self.stats = CodecStats()
         self._decode = mav.decode
+        self._peer_mavs: dict[tuple[int, int], mavlink2.MAVLink] = {}
 
     @property
     def system_id(self) -> int:
@@ -245,13 +258,42 @@ class MavCodec:
         stats.bytes_out += sum(len(f) for f in frames)
         return frames
 
-    def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+    def expect(self, msg: mavlink2.MAVLink_message, *, seq: int, src_system: int,
+               src_component: int) -> ExpectedFrame | None:
+        """Pack ``msg`` as the frame a peer with these ids would send with sequence ``seq``.
+
+        For a shell that can predict the peer's next message (the sim, when the
+        autopilot repeats its controls): :meth:`feed` given the result recognises a
+        datagram equal to that frame byte for byte and returns ``msg`` itself instead
+        of decoding it; equal bytes decode to equal fields, so nothing downstream can
+        tell. ``None`` when this codec checks signatures (a peer's signature cannot
+        be predicted). ``msg`` should carry wire values (floats that survive float32),
+        e.g. the fields of a message decoded earlier.
+        """
+        mav = self.mav
+        if mav.signing.secret_key is not None:
+            return None
+        key = (src_system, src_component)
+        peer = self._peer_mavs.get(key)
+        if peer is None:
+            if len(self._peer_mavs) > 16:
+                self._peer_mavs.clear()
+            peer = mavlink2.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+            self._peer_mavs[key] = peer
+        peer.seq = seq & 0xFF
+        return ExpectedFrame(msg.pack(peer), msg)
+
+    def feed(self, data: bytes,
+             expected: ExpectedFrame | None = None) -> list[mavlink2.MAVLink_message]:
         """Decode one whole datagram into messages; garbage is counted, never raised.
 
         Parameters
         ----------
         data : bytes
             One datagram (zero or more concatenated MAVLink 1/2 frames).
+        expected : ExpectedFrame, optional
+            A prediction from :meth:`expect`: if ``data`` equals its frame, its
+            message is returned without decoding (counted as a fast-path datagram).
 
         Returns
         -------
@@ -262,10 +304,15 @@ class MavCodec:
         n = len(data)
         stats.datagrams_in += 1
         stats.bytes_in += n
+        if expected is not None and data == expected.frame:
+            stats.predicted += 1
+            stats.fast_path += 1
+            stats.messages_in += 1
+            return [expected.msg]
         if n >= _V2_OVERHEAD and data[0] == _V2_MARKER:
             iflags = data[2]
-            expected = data[1] + _V2_OVERHEAD + (_SIGNATURE_LEN if iflags & _IFLAG_SIGNED else 0)
-            if expected == n and not iflags & ~_IFLAG_SIGNED:
+            length = data[1] + _V2_OVERHEAD + (_SIGNATURE_LEN if iflags & _IFLAG_SIGNED else 0)
+            if length == n and not iflags & ~_IFLAG_SIGNED:
                 stats.fast_path += 1
                 return self._decode_one(data)
         elif n >= _V1_OVERHEAD and data[0] == _V1_MARKER and data[1] + _V1_OVERHEAD == n:

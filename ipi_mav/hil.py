@@ -105,6 +105,7 @@ __all__ = [
     "msg_to_actuator_command",
     "msg_to_sensor",
     "msg_to_truth",
+    "repeat_actuator_msg",
     "sensor_to_msg",
     "sim_heartbeat_msg",
     "truth_to_msg",
@@ -425,6 +426,15 @@ def controls_to_msg(controls: list[float], *, time_usec: int, lockstep: bool = T
     return mavlink2.MAVLink_hil_actuator_controls_message(
         int(time_usec), controls, _MODE_ARMED if armed else 0, LOCKSTEP_FLAG if lockstep else 0,
     )
+
+
+def repeat_actuator_msg(msg: mavlink2.MAVLink_hil_actuator_controls_message, *,
+                        time_usec: int) -> mavlink2.MAVLink_hil_actuator_controls_message:
+    """The HIL_ACTUATOR_CONTROLS with ``msg``'s controls, mode and flags answering the
+    HIL_SENSOR stamped ``time_usec``: what an autopilot holding its output sends next
+    (the sim predicts it, :meth:`ipi_mav.codec.MavCodec.expect`)."""
+    return mavlink2.MAVLink_hil_actuator_controls_message(
+        int(time_usec), list(msg.controls), int(msg.mode), int(msg.flags))
 
 
 def msg_to_actuator_command(msg: mavlink2.MAVLink_hil_actuator_controls_message, *,

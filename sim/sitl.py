@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import IO
 
 from ipi_mav import hil
-from ipi_mav.codec import EncodedAhead, MavCodec, mavlink2
+from ipi_mav.codec import EncodedAhead, ExpectedFrame, MavCodec, mavlink2
 from ipi_mav.endpoint import LOOPBACK
 from ipi_mav.errors import ConfigError, LinkTimeout
 from ipi_mav.fileio import atomic_write_text
@@ -320,6 +320,10 @@ class SimProcess:
         send = tr.send
         # the speculative step's messages, packed ahead (see SitlCore.speculate)
         ahead: EncodedAhead | None = None
+        # the autopilot's last answer, and its predicted next one (same controls): a
+        # datagram equal to it byte for byte needs no decoding (MavCodec.expect)
+        last_answer: mavlink2.MAVLink_message | None = None
+        expected: ExpectedFrame | None = None
         start_wait = clock()
         t_first: float | None = None
         peer_rx = -math.inf
@@ -349,7 +353,7 @@ class SimProcess:
                     if known:
                         peer_rx = now
                     if known or self.peer is None or now - peer_rx >= _PEER_SILENCE_S:
-                        msgs = codec.feed(data)
+                        msgs = codec.feed(data, expected if known else None)
                         if msgs and not known:
                             # the first autopilot, or (after its silence) a restarted one
                             # on a new port: adopted at its first valid frame
@@ -365,6 +369,7 @@ class SimProcess:
                                 t_sent = sent_at.pop(int(msg.time_usec), None)
                                 if t_sent is not None:
                                     rtts.append(now - t_sent)
+                                last_answer = msg
                             out += core.handle(msg, now_s=now)
                     else:
                         self.foreign_datagrams += 1
@@ -375,10 +380,12 @@ class SimProcess:
                         frames = None if ahead is None else codec.take_ahead(ahead, out)
                         ahead = None
                         truths = 0
+                        t_sensor: int | None = None
                         for i, msg in enumerate(out):
                             data = encode(msg) if frames is None else frames[i]
                             mid = msg.get_msgId()
                             if mid == _ID_SENSOR:
+                                t_sensor = int(msg.time_usec)
                                 # stamp before sending: the peer may answer (and be
                                 # scheduled) before sendto returns to us
                                 if len(sent_at) > 1000:
@@ -400,6 +407,12 @@ class SimProcess:
                         pre = speculate()
                         if pre:
                             ahead = codec.encode_ahead(pre)
+                        if t_sensor is not None and last_answer is not None:
+                            expected = codec.expect(
+                                hil.repeat_actuator_msg(last_answer, time_usec=t_sensor),
+                                seq=last_answer.get_seq() + 1,
+                                src_system=last_answer.get_srcSystem(),
+                                src_component=last_answer.get_srcComponent())
                 if core.has_events:
                     self._log_events()
             ok = True

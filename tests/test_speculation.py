@@ -9,6 +9,7 @@ messages, timeouts and stops. Plus the pieces it rests on: ``SimCore.snapshot`` 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Literal
 
 import pytest
@@ -222,3 +223,66 @@ def test_a_diverging_speculative_step_is_left_to_the_real_step() -> None:
     plant.fail = True
     assert loop.sitl.speculate() == [] or loop.sitl._spec is None
     assert plant.time_usec == t0 and math.isfinite(loop.sitl.sim_time_usec)
+
+
+class _HoldingLink:
+    """The far end of a real :class:`sim.sitl.SimProcess`: an in-process autopilot that
+    answers every HIL_SENSOR and changes its controls only every 10th (a 10 Hz loop)."""
+
+    local_address = ("memory", 1)
+    peer = ("memory", 2)
+
+    def __init__(self) -> None:
+        self.codec = MavCodec(system_id=1, component_id=1)
+        self.inbox: list[tuple[bytes, tuple[str, int]]] = [
+            (self.codec.encode(self.codec.mav.heartbeat_encode(12, 3, 0, 0, 4)), self.peer)]
+        self.sensors = 0
+        self.received: list[bytes] = []
+        self.cmd = hil.HilCommand(prop_rpm=636.6)
+
+    def send(self, data: bytes, addr: tuple[str, int] | None = None) -> None:
+        self.received.append(data)
+        for m in self.codec.feed(data):
+            if m.get_type() != "HIL_SENSOR":
+                continue
+            if self.sensors % 10 == 0:
+                depth = (m.abs_pressure - 1013.25) * 100.0 / (1025.0 * 9.80665)
+                self.cmd = hil.HilCommand(stern_rad=0.05 * (21.0 - depth), prop_rpm=636.6)
+            self.sensors += 1
+            answer = hil.actuator_command_to_msg(self.cmd, time_usec=m.time_usec)
+            self.inbox.append((self.codec.encode(answer), self.peer))
+
+    def recv(self, timeout_s: float) -> tuple[bytes, tuple[str, int]] | None:
+        return self.inbox.pop(0) if self.inbox else None
+
+    def recv_all(self) -> list[tuple[bytes, tuple[str, int]]]:
+        out, self.inbox = self.inbox, []
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+def test_sim_shell_with_speculation_and_predicted_answers_sends_the_same_bytes(
+        tmp_path: Path) -> None:
+    from sim.sitl import SimProcess, SimProcessConfig
+
+    results = {}
+    for spec in (False, True):
+        csv = tmp_path / f"truth-{spec}.csv"
+        link = _HoldingLink()
+        proc = SimProcess(SimProcessConfig(port=0, sim=SimConfig(seed=5), truth_csv=csv,
+                                           sitl=SitlConfig(duration_s=3.0, speculate=spec)),
+                          transport=link)
+        summary = proc.run()
+        results[spec] = (link.received, csv.read_bytes(), summary, proc.codec.stats)
+    (plain_rx, plain_csv, plain_sum, _), (fast_rx, fast_csv, fast_sum, stats) = (
+        results[False], results[True])
+    assert fast_rx == plain_rx  # every frame the sim sent, byte for byte
+    assert fast_csv == plain_csv
+    assert fast_sum.steps == plain_sum.steps == 300
+    assert plain_sum.speculated == 0
+    assert fast_sum.speculation_hits >= 0.85 * fast_sum.steps
+    # the held answers were recognised by their bytes, not decoded
+    assert stats.predicted >= 0.85 * fast_sum.steps
+    assert stats.messages_in == plain_sum.steps + 1  # + the opening heartbeat
