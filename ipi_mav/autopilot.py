@@ -61,6 +61,12 @@ station) starts with ``VehicleState(mode=Mode.ALT_HOLD, armed=True)`` and a
 :class:`~ipi_mav.schedule.DepthSchedule`, which then sets ``depth_target_m``
 at each control update.
 
+Open-loop surfacing (``ControlKind.OPEN_LOOP_SURFACE``): when the depth sensor
+has failed and ``FS_PRESS_ACTION`` = 2 (:mod:`ipi_mav.failsafe`), the depth
+loop is off, the stern plane holds ``FS_SURF_PITCH`` nose up from the attitude
+and pitch rate, the heading and surge loops keep running, and the climb ends on
+a budget estimated from the last good depth (:meth:`AutopilotCore._open_loop_surface`).
+
 Bumpless engage: on entering depth hold the controller starts from the stern
 plane currently commanded (``IpiController.enable(last_output=...)``); on
 leaving it, it is disabled and tracks the held output. With no depth target

@@ -10,7 +10,9 @@ Two pieces, both free of sockets and clocks (times are arguments):
     **rejected** (the controller keeps the last good depth) and counted.
     Because the rate is measured against the last accepted sample, a true
     depth change is accepted again as soon as the elapsed time makes it
-    plausible; a single spike is dropped.
+    plausible; a single spike is dropped. A cross-check with the INS
+    vertical velocity (``FS_PRESS_XTOL``) catches a sensor stuck while the
+    vehicle moves.
 
 :class:`FailsafeMonitor`
     Watches the shared :class:`~ipi_mav.vehicle_state.VehicleState` and acts.
@@ -56,14 +58,27 @@ its cause goes away:
 ``depth_limit`` -- depth deeper than ``FS_DEPTH_MAX`` (``FS_DEPTH_ENABLE``)
     Evaluated in sim time on the telemetry; 1 warn, 2 SURFACE; clears when
     the depth is back above 98 % of the limit.
-``depth_sensor`` -- implausible sensor (``FS_BAD_SAMPLES``)
-    ``FS_BAD_SAMPLES`` consecutive rejected samples: "Depth sensor error!" and,
-    as ArduSub does, the depth-holding modes are left for MANUAL (SURFACE
-    itself needs a depth sensor, and the GcsCore refuses it without one):
-    with no pilot input the planes go neutral and the propeller stops, so the
-    vehicle rises on its reserve buoyancy -- the sensorless way up (ArduSub
-    autotest ``SurfaceSensorless``). Clears at the first accepted sample; the
-    mode stays MANUAL until the pilot changes it.
+``depth_sensor`` -- implausible sensor (``FS_BAD_SAMPLES``, ``FS_PRESS_ACTION``)
+    ``FS_BAD_SAMPLES`` consecutive rejected samples: "Depth sensor error!" and
+    the :class:`SensorGate` is latched (:meth:`SensorGate.latch`). The action:
+
+    0 -- warning only (the depth loop flies on the last good depth);
+    1 -- as ArduSub: the depth-holding modes are left for MANUAL; with no pilot
+         input the planes go neutral and the propeller stops, and a positively
+         buoyant vehicle rises (ArduSub autotest ``SurfaceSensorless``). A
+         neutrally buoyant NPS AUV II does not;
+    2 -- (default) **open-loop surfacing**: ``state.open_loop_surface`` is set
+         and the mode set to SURFACE directly (a pilot's SURFACE needs a depth
+         sensor); the control side holds ``FS_SURF_PITCH`` nose up from the
+         attitude at cruise speed until a climb budget estimated from the last
+         good depth is spent, then goes neutral
+         (:meth:`ipi_mav.autopilot.AutopilotCore._open_loop_surface`); the
+         GcsCore reports ``MAV_STATE_EMERGENCY``.
+
+    Not armed: warning only. Clears after :data:`SENSOR_RECOVERY_S` (2 s) of
+    accepted samples in a row ("Depth sensor plausible again"); after option
+    2 the mode stays SURFACE, now closed loop (the I + PI to SURFACE_DEPTH);
+    after option 1 it stays MANUAL until the pilot changes it.
 
 Mode changes go through ``state.request_mode`` (the GcsCore applies them with
 their entry actions and a STATUSTEXT); disarm sets ``state.armed = False``.
