@@ -78,6 +78,23 @@ def test_set_checks_range_type_and_finiteness_and_never_raises() -> None:
         s.get("NO_SUCH")
 
 
+@pytest.mark.parametrize(("name", "default", "good", "bad"), [
+    ("FS_PRESS_ACTION", 2.0, 1.0, (3.0, -1.0, 1.5)),
+    ("FS_PRESS_XTOL", 1.0, 0.0, (-0.1, 51.0)),
+    ("FS_SURF_PITCH", 15.0, 20.0, (4.9, 30.5, math.nan)),
+    ("FS_SURF_MARGIN", 1.5, 2.0, (0.9, 3.1)),
+    ("FS_SURF_TMAX", 600.0, 900.0, (9.0, 3601.0)),
+])
+def test_depth_sensor_failsafe_params_defaults_and_ranges(name: str, default: float, good: float,
+                                                          bad: tuple[float, ...]) -> None:
+    s = ParamStore()
+    assert s.get(name) == default
+    assert s.set(name, good).accepted
+    for value in bad:  # refused: the stored value (echoed in PARAM_VALUE) is unchanged
+        r = s.set(name, value)
+        assert not r.accepted and r.value == good and name in r.reason
+
+
 def test_param_request_list_gives_every_index_once_with_the_count() -> None:
     link = GcsLink()
     replies = link.send(M.MAVLink_param_request_list_message(1, 1))
