@@ -5,11 +5,20 @@ transport, GcsCore, FailsafeMonitor and AutopilotCore on one VehicleState, drive
 fake wall clock exactly as ``AutopilotProcess`` drives them (every side port serviced after
 each simulator datagram and every ``idle_poll_s`` = 50 ms of wall time when nothing comes).
 An IPDT plant answers the autopilot so sim time runs while the "simulator" talks.
+And once with real processes: ``ipi-mav sim`` paused by SIGSTOP under ``ipi-mav
+autopilot --gcs``, the ground station a UDP socket of the test (free loopback ports).
 """
 
 from __future__ import annotations
 
 import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -24,10 +33,11 @@ from ipi_mav.gcs import GcsCore
 from ipi_mav.gcs_port import GcsPort
 from ipi_mav.modes import Mode
 from ipi_mav.pressure import depth_to_pressure_hpa
-from ipi_mav.transport import Address
+from ipi_mav.transport import Address, UdpTransport
 from ipi_mav.vehicle_state import VehicleState
 
 M = mavlink2
+_ROOT = Path(__file__).resolve().parents[1]
 IDLE_POLL_S = 0.05
 SIM_LOST = M.MAV_SYS_STATUS_SENSOR_3D_GYRO
 
@@ -164,3 +174,62 @@ def test_stall_settings_are_range_checked(bad: float) -> None:
     with pytest.raises(ConfigError, match="stall_after_s"):
         GcsPort(GcsCore(st), [parse_endpoint("udpout:127.0.0.1:9")],
                 transports=[MemoryTransport()], stall_after_s=bad)
+
+
+# ====================================================================== with real processes
+def _collect(gcs: Any, codec: MavCodec, seconds: float) -> list[tuple[float, Any]]:
+    """HEARTBEATs from the vehicle (sys 1) for ``seconds`` of wall time, with arrival times."""
+    out: list[tuple[float, Any]] = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:  # bounded in time
+        got = gcs.recv(0.05)
+        if got is None:
+            continue
+        for m in codec.feed(got[0]):
+            if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                out.append((time.monotonic(), m))
+    return out
+
+
+@pytest.mark.integration
+def test_paused_simulator_vehicle_keeps_heartbeating_critical_then_active(tmp_path: Path) -> None:
+    """ipi-mav sim + ipi-mav autopilot --gcs; SIGSTOP the sim for 5 s, then SIGCONT."""
+    gcs = UdpTransport.open(parse_endpoint("udpin:127.0.0.1:0"))
+    codec = MavCodec(system_id=255, component_id=190)
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        sim = subprocess.Popen(
+            [sys.executable, "-m", "ipi_mav", "sim", "--port", "0", "--duration-s", "3000",
+             "--ready-file", str(tmp_path / "sim.json")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=_ROOT)
+        procs.append(sim)
+        deadline = time.monotonic() + 30.0
+        while not (tmp_path / "sim.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        port = json.loads((tmp_path / "sim.json").read_text())["port"]
+        ap = subprocess.Popen(
+            [sys.executable, "-m", "ipi_mav", "autopilot", "--sim", f"udpout:127.0.0.1:{port}",
+             "--depth-steps", "0:20", "--gcs", f"udpout:127.0.0.1:{gcs.local_address[1]}"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=_ROOT)
+        procs.append(ap)
+        running = _collect(gcs, codec, 4.0)
+        assert running and int(running[-1][1].system_status) == M.MAV_STATE_ACTIVE
+        os.kill(sim.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        paused = _collect(gcs, codec, 5.0)
+        os.kill(sim.pid, signal.SIGCONT)
+        resumed = _collect(gcs, codec, 3.0)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGCONT)
+                p.kill()
+                p.wait(timeout=10)
+        gcs.close()
+    # lockstep runs faster than real time, so heartbeats in sim time come many per second;
+    # during the pause: none for the first ~1.5 s, then about one per wall second, CRITICAL
+    late = [(t, m) for t, m in paused if t - t_stop > 2.0]
+    assert 2 <= len(late) <= 4, [round(t - t_stop, 2) for t, _ in paused]
+    assert {int(m.system_status) for _, m in late} == {M.MAV_STATE_CRITICAL}
+    assert len(paused) <= 6  # wall-time paced, not a burst
+    assert resumed and int(resumed[-1][1].system_status) == M.MAV_STATE_ACTIVE
