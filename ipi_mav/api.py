@@ -45,12 +45,15 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ipi_mav.autopilot import DepthLoopConfig
 from ipi_mav.errors import ConfigError, LinkTimeout, SimulationError
 from ipi_mav.runlog import RunLog
 from ipi_mav.schedule import parse_depth_steps
+
+if TYPE_CHECKING:
+    from ipi_mav.runner import LinkSpec
 
 __all__ = ["Sitl", "gcs_available", "sitl"]
 
@@ -92,6 +95,10 @@ class Sitl:
         Bound on the start-up of each process [wall s].
     sim_args, autopilot_args
         Extra command-line arguments for the two processes.
+    link
+        The link emulator between the autopilot and the simulator
+        (:class:`ipi_mav.runner.LinkSpec`: delay, jitter, loss, reordering in sim
+        time; a third process), or None (default) for a direct link.
     """
 
     def __init__(self, *, vehicle: str = "npsauv", realtime: bool = True, speedup: float = 1.0,
@@ -100,7 +107,7 @@ class Sitl:
                  depth_loop: DepthLoopConfig | None = None,
                  gcs: bool | Sequence[str] = True, work_dir: str | Path | None = None,
                  ready_timeout_s: float = 30.0, sim_args: Sequence[str] = (),
-                 autopilot_args: Sequence[str] = ()) -> None:
+                 autopilot_args: Sequence[str] = (), link: LinkSpec | None = None) -> None:
         from ipi_mav.runner import RunSpec
 
         schedule = parse_depth_steps(depth_steps) if depth_steps else None
@@ -129,7 +136,7 @@ class Sitl:
                             lockstep=not realtime, speedup=speedup, seed=seed,
                             depth_loop=depth_loop or DepthLoopConfig(),
                             initial_depth_m=initial_depth_m, sim_args=tuple(sim_args),
-                            autopilot_args=tuple(ap_args))
+                            autopilot_args=tuple(ap_args), link=link)
         self._ready_timeout_s = ready_timeout_s
         self._procs: Any = None
 

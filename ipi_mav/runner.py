@@ -16,6 +16,8 @@ then SIGKILL after a grace period), and collects their outputs:
     depth / stern plane / θ, q, w figure;
 ``truth.csv``
     the simulator's ground truth at full precision (its ``--truth-csv``);
+``link.json``
+    with a link emulator in the loop: its statistics (``ipi-mav link --stats-json``);
 ``summary.json``
     step metrics, peak stern plane, measured link latency and real-time factor.
 
@@ -24,6 +26,24 @@ into place only when the run succeeded, so a failed run leaves no half-written
 files (``summary.json`` is renamed last). :class:`SitlProcesses` is the
 lower-level handle (also behind :mod:`ipi_mav.api` and ``ipi-mav up``): two
 child processes with their ports, logs and a clean ``stop()``.
+
+**Link emulator in the loop** (``RunSpec.link``, a :class:`LinkSpec`): a third
+process, ``ipi-mav link``, between the autopilot and the simulator. Start-up
+order, every port chosen by the kernel (port 0 + ready files): the simulator,
+then the link forwarding to the port the simulator reported, then the
+autopilot pointed at the port the link reported. The link's statistics
+(datagrams in / out / dropped / reordered per direction) go into
+``summary.json`` under ``link``.
+
+**CPU pinning** (``RunSpec.cpu``, Linux only): a lockstep exchange is strictly
+serial, so the two (or three) processes never need two cores at once, and
+waking a peer on the other core costs more than it saves (measured in
+``docs/bench.md``: +22 % sim s per wall s pinned). ``"auto"`` pins a lockstep
+run's children to one CPU, the idlest of those this process may use; a
+real-time run is not pinned (its simulator and link busy-wait to hold the wall
+clock and want a core each). An integer pins to that CPU; ``"none"`` leaves the
+affinity to the scheduler. Pinning changes no output (lockstep is
+bit-reproducible whatever the timing).
 
 Latency: the simulator measures the per-cycle round trip from the sensor
 ``time_usec`` the autopilot echoes in ``HIL_ACTUATOR_CONTROLS`` and reports it
@@ -54,9 +74,80 @@ from ipi_mav.autopilot import DepthLoopConfig
 from ipi_mav.errors import ConfigError, LinkTimeout, SimulationError
 from ipi_mav.schedule import DepthSchedule
 
-__all__ = ["RunResult", "RunSpec", "SitlProcesses", "run_sitl"]
+__all__ = ["LinkSpec", "RunResult", "RunSpec", "SitlProcesses", "idlest_cpu", "link_argv",
+           "run_sitl"]
 
 _VEHICLES = ("npsauv", "ipdt")
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """The link emulator (``ipi-mav link``, :mod:`ipi_mav.link`) on the simulator link.
+
+    The same impairments in both directions (``up``: autopilot -> sim, actuator
+    commands; ``down``: sim -> autopilot, sensor messages). Times are **sim time**,
+    per direction: in real time the link holds to the wall clock, so they are
+    divided by the speed-up (``delay_s = 0.02`` at ``speedup = 10`` is 2 ms of wall
+    time each way); in lockstep the whole loop delay becomes
+    ``k = round(2 delay_s / h)`` exchange periods ``h`` (docs/link.md, "Lockstep").
+
+    Parameters
+    ----------
+    delay_s
+        One-way delay, each direction [s of sim time], 0..600.
+    jitter_s
+        Standard deviation of the delay, each direction [s of sim time], 0..60.
+    loss
+        Bernoulli loss probability, each direction, [0, 1).
+    reorder
+        Probability that a datagram is held back by ``reorder_delay_s`` and
+        overtaken, each direction, [0, 1) (real time only: lockstep has one
+        answer per step and nothing to reorder).
+    reorder_delay_s
+        Extra hold of a reordered datagram [s of sim time]; None: 1.5 exchange
+        periods (the datagram moves one or two places).
+    seed
+        The link's random seed; None: the run's seed.
+    """
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    reorder: float = 0.0
+    reorder_delay_s: float | None = None
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        for name, hi in (("delay_s", 600.0), ("jitter_s", 60.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= hi):
+                raise ConfigError(f"link {name}={v!r} is invalid: valid range [0, {hi:g}] s")
+        for name in ("loss", "reorder"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v < 1.0):
+                raise ConfigError(f"link {name}={v!r} is invalid: valid range [0, 1)")
+        r = self.reorder_delay_s
+        if r is not None and not (math.isfinite(r) and 0.0 < r <= 60.0):
+            raise ConfigError(f"link reorder_delay_s={r!r} is invalid: valid range (0, 60] s")
+        if self.seed is not None and not 0 <= self.seed < 2**32:
+            raise ConfigError(f"link seed={self.seed!r} is invalid: valid range [0, 2**32)")
+
+    def check_lockstep(self) -> None:
+        """Raise ConfigError if this link cannot run in lockstep (reordering)."""
+        if self.reorder > 0.0:
+            raise ConfigError(f"link reorder={self.reorder!r} needs a real-time run: in lockstep "
+                              "the sim gets exactly one answer per step, nothing to reorder "
+                              "(add --realtime, or drop the reordering)")
+
+    def hold_wall_s(self, spec: RunSpec) -> float:
+        """Longest wall time the link holds a round trip (real time), without jitter [s]."""
+        return (2.0 * self.delay_s + self._reorder_delay_s(spec)) / spec.speedup
+
+    def _reorder_delay_s(self, spec: RunSpec) -> float:
+        if self.reorder <= 0.0:
+            return 0.0
+        return (self.reorder_delay_s if self.reorder_delay_s is not None
+                else 1.5 / spec.sim_rate_hz)
 
 
 @dataclass(frozen=True)
@@ -90,6 +181,11 @@ class RunSpec:
         Extra command-line arguments for ``ipi-mav sim`` / ``ipi-mav autopilot``.
     wall_timeout_s
         Bound on the whole run's wall time [s] (None: derived from the duration).
+    link
+        The link emulator between autopilot and simulator (None: direct).
+    cpu
+        ``"auto"`` (default: a lockstep run on one CPU, a real-time run unpinned),
+        ``"none"``, or the CPU number to pin the children to (Linux; elsewhere ignored).
     """
 
     schedule: DepthSchedule | None
@@ -105,6 +201,8 @@ class RunSpec:
     sim_args: tuple[str, ...] = ()
     autopilot_args: tuple[str, ...] = ()
     wall_timeout_s: float | None = None
+    link: LinkSpec | None = None
+    cpu: int | str = "auto"
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (
@@ -127,6 +225,12 @@ class RunSpec:
                 f"sim_rate_hz={self.sim_rate_hz!r} is invalid: valid range [1, 1000] Hz")
         if self.wall_timeout_s is not None and not self.wall_timeout_s > 0.0:
             raise ConfigError(f"wall_timeout_s={self.wall_timeout_s!r} is invalid: must be > 0")
+        if isinstance(self.cpu, bool) or not (
+                self.cpu in ("auto", "none") or (isinstance(self.cpu, int) and self.cpu >= 0)):
+            raise ConfigError(f"cpu={self.cpu!r} is invalid: use 'auto', 'none' or a CPU "
+                              "number >= 0")
+        if self.link is not None and self.lockstep:
+            self.link.check_lockstep()
 
     def wall_budget_s(self) -> float:
         """The wall-clock bound used when ``wall_timeout_s`` is None."""
@@ -135,8 +239,17 @@ class RunSpec:
         if self.duration_s is None:
             return math.inf
         if self.lockstep:
-            return 60.0 + self.duration_s / 2.0  # lockstep runs well above 2x real time
+            # lockstep runs well above 2x real time (through the link emulator, above 1x)
+            return 60.0 + self.duration_s / (2.0 if self.link is None else 1.0)
         return 60.0 + 1.5 * self.duration_s / self.speedup
+
+    def pin_cpu(self) -> int | None:
+        """The CPU the children are pinned to (None: not pinned); see the module docstring."""
+        if self.cpu == "none" or not hasattr(os, "sched_setaffinity"):
+            return None
+        if isinstance(self.cpu, int):
+            return self.cpu
+        return idlest_cpu() if self.lockstep else None
 
 
 @dataclass(frozen=True)
@@ -166,7 +279,8 @@ def sim_argv(spec: RunSpec, *, ready_path: Path, summary_path: Path,
 
     With a duration the simulator runs one exchange period longer than the
     autopilot, so that it applies the autopilot's last answer and both end by
-    themselves.
+    themselves (through a link: half a second longer, so that a lost last sensor
+    message cannot leave the autopilot waiting for its end).
     """
     argv = [*_cli(), "sim", "--port", str(port), "--ready-file", str(ready_path),
             "--summary-json", str(summary_path), "--vehicle", spec.vehicle,
@@ -184,7 +298,18 @@ def sim_argv(spec: RunSpec, *, ready_path: Path, summary_path: Path,
     argv += ["--realtime", "--speedup", repr(spec.speedup)] if not spec.lockstep else [
         "--lockstep"]
     if duration_s is not None:
-        argv += ["--duration-s", repr(duration_s + 1.0 / spec.sim_rate_hz)]
+        extra_s = 1.0 / spec.sim_rate_hz
+        if spec.link is not None:
+            # a lossy link may drop the last sensor messages: the autopilot ends at the first
+            # one stamped >= its duration, so the sim goes on for half a second more (in
+            # lockstep it then waits for the finished autopilot, and run_sitl stops it)
+            extra_s = max(extra_s, 0.5)
+        argv += ["--duration-s", repr(duration_s + extra_s)]
+    if spec.link is not None and not spec.lockstep:
+        # the link's round trip is wall time the sim must not take for a silent autopilot
+        # (its real-time silence report / actuator watchdog): twice the hold + 1 s
+        argv += ["--lockstep-timeout-s",
+                 repr(max(1.0, 2.0 * spec.link.hold_wall_s(spec) + 1.0))]
     argv += list(spec.sim_args)
     return argv
 
@@ -212,6 +337,84 @@ def autopilot_argv(spec: RunSpec, *, sim_port: int, work: Path,
     return argv
 
 
+def link_argv(spec: RunSpec, *, forward_port: int, ready_path: Path,
+              stats_path: Path) -> list[str]:
+    """Command line of the link emulator (``ipi-mav link``) for ``spec.link``.
+
+    It listens on a free port (``udpin:127.0.0.1:0``, reported in ``ready_path``)
+    and forwards to the simulator on ``forward_port``. Real time: the sim-time
+    delays of :class:`LinkSpec` divided by the speed-up; lockstep: ``--mode
+    lockstep --step-s 1/sim_rate_hz``.
+    """
+    link = spec.link
+    if link is None:
+        raise ConfigError("link_argv needs a RunSpec with a link")
+    scale = 1.0 if spec.lockstep else 1.0 / spec.speedup  # sim s -> wall s
+    seed = spec.seed if link.seed is None else link.seed
+    argv = [*_cli(), "link", "--listen", "udpin:127.0.0.1:0",
+            "--forward", f"udpout:127.0.0.1:{forward_port}",
+            "--mode", "lockstep" if spec.lockstep else "realtime", "--seed", str(seed),
+            "--delay-ms", repr(link.delay_s * scale * 1e3),
+            "--ready-file", str(ready_path), "--stats-json", str(stats_path), "--quiet"]
+    if spec.lockstep:
+        argv += ["--step-s", repr(1.0 / spec.sim_rate_hz)]
+    if link.jitter_s > 0.0:
+        argv += ["--jitter-ms", repr(link.jitter_s * scale * 1e3)]
+    if link.loss > 0.0:
+        argv += ["--loss", repr(link.loss)]
+    if link.reorder > 0.0:
+        argv += ["--reorder", repr(link.reorder),
+                 "--reorder-delay-ms", repr(link._reorder_delay_s(spec) * scale * 1e3)]
+    return argv
+
+
+def _cpu_times() -> dict[int, tuple[int, int]]:
+    """Per CPU: (idle + iowait jiffies, all jiffies), from /proc/stat ({} if unreadable)."""
+    out: dict[int, tuple[int, int]] = {}
+    try:
+        with open("/proc/stat", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("cpu") and line[3:4].isdigit():
+                    name, *vals = line.split()
+                    nums = [int(v) for v in vals]
+                    out[int(name[3:])] = (nums[3] + nums[4], sum(nums[:8]))
+    except (OSError, ValueError, IndexError):
+        return {}
+    return out
+
+
+def idlest_cpu(*, sample_s: float = 0.05) -> int | None:
+    """The CPU, among those this process may run on, that was idlest over ``sample_s``.
+
+    None where CPU affinity is not supported. With one usable CPU, that one (no sample).
+    """
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) <= 1:
+        return allowed[0] if allowed else None
+    t0 = _cpu_times()
+    time.sleep(sample_s)
+    t1 = _cpu_times()
+
+    def idle_share(cpu: int) -> float:
+        if cpu not in t0 or cpu not in t1:
+            return 0.0
+        total = t1[cpu][1] - t0[cpu][1]
+        return (t1[cpu][0] - t0[cpu][0]) / total if total > 0 else 0.0
+
+    # ties (a sample too short to see a difference) go to the highest-numbered CPU:
+    # interrupts and housekeeping tend to land on CPU 0
+    return max(reversed(allowed), key=idle_share)
+
+
+def _pin(pid: int, cpu: int | None) -> None:
+    if cpu is None:
+        return
+    with contextlib.suppress(OSError, AttributeError):  # the child may be gone; not Linux
+        os.sched_setaffinity(pid, {cpu})
+
+
 def _read_ready(path: Path) -> dict[str, Any] | None:
     try:
         text = path.read_text(encoding="utf-8").strip()
@@ -228,6 +431,13 @@ def _read_ready(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def _port_of(ready: dict[str, Any], key: str, who: str) -> int:
+    port = ready.get(key)
+    if not isinstance(port, int) or not 0 < port < 65536:
+        raise SimulationError(f"the {who}'s ready file has no valid {key}: {ready!r}")
+    return port
+
+
 def _tail(path: Path, n: int = 8) -> str:
     try:
         lines = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
@@ -239,7 +449,8 @@ def _tail(path: Path, n: int = 8) -> str:
 class _Child:
     """One child process with its stdout/stderr files, stopped by PID."""
 
-    def __init__(self, name: str, argv: Sequence[str], work: Path) -> None:
+    def __init__(self, name: str, argv: Sequence[str], work: Path, *,
+                 cpu: int | None = None) -> None:
         self.name = name
         self.argv = list(argv)
         self.stdout_path = work / f"{name}.out"
@@ -247,6 +458,7 @@ class _Child:
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
             self.proc = subprocess.Popen(self.argv, stdout=out, stderr=err,
                                          stdin=subprocess.DEVNULL)
+        _pin(self.proc.pid, cpu)  # during its imports, long before its first exchange
 
     @property
     def pid(self) -> int:
@@ -291,12 +503,22 @@ class SitlProcesses:
         self.ready_timeout_s = ready_timeout_s
         self.sim: _Child | None = None
         self.autopilot: _Child | None = None
+        self.link: _Child | None = None
         self.sim_port = 0
+        self.link_port = 0
+        self.cpu: int | None = None
         self.sim_ready: dict[str, Any] = {}
         self.autopilot_ready: dict[str, Any] = {}
+        self.link_ready: dict[str, Any] = {}
+
+    @property
+    def link_stats_path(self) -> Path:
+        """Where the link emulator writes its statistics when it stops (``link.json``)."""
+        return self.work_dir / "link.json"
 
     def start(self) -> SitlProcesses:
-        """Start the simulator, wait for its port, start the autopilot, wait for it.
+        """Start the simulator, wait for its port, (the link emulator, wait for its port,)
+        start the autopilot, wait for it.
 
         Raises
         ------
@@ -307,19 +529,27 @@ class SitlProcesses:
         """
         work = self.work_dir
         work.mkdir(parents=True, exist_ok=True)
+        self.cpu = self.spec.pin_cpu()
         try:
             sim_ready = work / "sim.ready"
             self.sim = _Child("sim", sim_argv(
                 self.spec, ready_path=sim_ready, summary_path=work / "sim.json",
-                truth_path=work / "truth.csv", duration_s=self.duration_s), work)
+                truth_path=work / "truth.csv", duration_s=self.duration_s), work,
+                cpu=self.cpu)
             self.sim_ready = self._wait_ready(self.sim, sim_ready)
-            port = self.sim_ready.get("port")
-            if not isinstance(port, int) or not 0 < port < 65536:
-                raise SimulationError(f"the simulator's ready file has no valid port: "
-                                      f"{self.sim_ready!r}")
-            self.sim_port = port
+            self.sim_port = _port_of(self.sim_ready, "port", "simulator")
+            target = self.sim_port
+            if self.spec.link is not None:
+                link_ready = work / "link.ready"
+                self.link = _Child("link", link_argv(
+                    self.spec, forward_port=self.sim_port, ready_path=link_ready,
+                    stats_path=self.link_stats_path), work, cpu=self.cpu)
+                self.link_ready = self._wait_ready(self.link, link_ready)
+                self.link_port = target = _port_of(self.link_ready, "listen_port",
+                                                   "link emulator")
             self.autopilot = _Child("autopilot", autopilot_argv(
-                self.spec, sim_port=port, work=work, duration_s=self.duration_s), work)
+                self.spec, sim_port=target, work=work, duration_s=self.duration_s), work,
+                cpu=self.cpu)
             self.autopilot_ready = self._wait_ready(self.autopilot, work / "autopilot.ready")
         except BaseException:
             self.stop()
@@ -377,16 +607,23 @@ class SitlProcesses:
     def pids(self) -> dict[str, int]:
         """PIDs of the children that were started."""
         out = {}
-        for child in (self.sim, self.autopilot):
+        for child in (self.sim, self.link, self.autopilot):
             if child is not None:
                 out[child.name] = child.pid
         return out
 
     def stop(self, *, grace_s: float = 5.0) -> None:
-        """Stop both children by PID: the autopilot first (it flushes its logs), then the sim."""
-        for child in (self.autopilot, self.sim):
+        """Stop the children by PID: the autopilot first (it flushes its logs), then the sim,
+        then the link emulator (it writes its statistics on SIGTERM)."""
+        for child in (self.autopilot, self.sim, self.link):
             if child is not None:
                 child.stop(grace_s=grace_s)
+
+    def link_stats(self) -> dict[str, Any] | None:
+        """The link emulator's statistics (after :meth:`stop`); None without a link."""
+        if self.spec.link is None:
+            return None
+        return _load_json(self.link_stats_path) or None
 
     def __enter__(self) -> SitlProcesses:
         return self.start()
@@ -430,6 +667,28 @@ def _link_summary(sim_stats: dict[str, Any], ap_stats: dict[str, Any]) -> dict[s
                 "rejected_values", "stop_reason"):
         if key in sim_stats:
             out[f"sim_{key}"] = sim_stats[key]
+    return out
+
+
+def _emulator_summary(spec: RunSpec, stats: dict[str, Any]) -> dict[str, Any]:
+    """The link emulator's part of ``summary.json``: its settings and what it did."""
+    assert spec.link is not None
+    link = spec.link
+    out: dict[str, Any] = {
+        "mode": "lockstep" if spec.lockstep else "realtime",
+        "delay_s": link.delay_s, "jitter_s": link.jitter_s, "loss": link.loss,
+        "reorder": link.reorder,
+        "reorder_delay_s": link._reorder_delay_s(spec) if link.reorder > 0.0 else None,
+        "seed": spec.seed if link.seed is None else link.seed,
+        "times": "sim seconds per direction" + (
+            "" if spec.lockstep else f"; held as wall seconds / {spec.speedup:g}"),
+    }
+    for name in ("up", "down"):
+        d = stats.get(name)
+        if isinstance(d, dict):
+            out[name] = d
+    out["lockstep"] = stats.get("lockstep")
+    out["shell"] = stats.get("shell")
     return out
 
 
@@ -479,9 +738,15 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
         with procs:
             procs.wait_autopilot(spec.wall_budget_s())
             # The simulator ends one exchange after the autopilot's last answer; let it
-            # finish its ground-truth file itself rather than be stopped mid-write.
-            procs.wait_sim(10.0)
+            # finish its ground-truth file itself rather than be stopped mid-write. Through
+            # a link in lockstep it waits for an answer that cannot come (it runs longer than
+            # the autopilot, see sim_argv): stop it (it writes its files on SIGTERM).
+            procs.wait_sim(0.2 if spec.link is not None and spec.lockstep else 10.0)
         wall_s = time.monotonic() - t0
+        link_stats = procs.link_stats()
+        if spec.link is not None and link_stats is None:
+            raise SimulationError("the link emulator wrote no statistics: "
+                                  f"{_tail(work / 'link.err') or 'no error output'}")
         log = RunLog.from_csv(work / "run.csv")
         sim_stats = _load_json(work / "sim.json")
         ap_stats = _load_json(work / "autopilot.json")
@@ -497,8 +762,11 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
                            "ti_s": t.ti_s, "rate_hz": d.rate_hz,
                            "stern_limit_deg": math.degrees(d.stern_limit_rad)},
             "run_wall_time_s": wall_s,
+            "cpu": procs.cpu,
         }
         extra.update(_link_summary(sim_stats, ap_stats))
+        if spec.link is not None and link_stats is not None:
+            extra["link"] = _emulator_summary(spec, link_stats)
         summary = run_summary(log, schedule, extra=extra)
         if plot:
             write_run_plot(log, work / "run.png", title=title,
@@ -507,6 +775,8 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
         names = ["run.tlog", "run.csv"]
         if (work / "truth.csv").exists():
             names.append("truth.csv")
+        if link_stats is not None:
+            names.append("link.json")
         names += (["run.png"] if plot else []) + ["summary.json"]
         for name in names:  # summary.json last: its presence means the run is complete
             os.replace(work / name, out / name)

@@ -26,11 +26,13 @@ a rerun with the same ``OUT`` skips every point whose key already has a row with
 the current grid are kept (so a grid can be refined around a boundary without
 losing earlier points). A failed point is a row with ``status = "failed"`` and
 its ``error``, never dropped. Run artefacts of point KEY go to
-``OUT/points/KEY/`` (``run.csv``, ``run.tlog``, ``run.png``, ``summary.json``).
+``OUT/points/KEY/`` (``run.csv``, ``run.tlog``, ``truth.csv``, ``summary.json``;
+``run.png`` with ``plots=True``).
 
 Execution: in-process when ``workers == 1``, else a local process pool of
 ``workers`` processes (default: the usable cores; each lockstep point keeps
-about one core busy: two processes that take turns), or, with ``scheduler``, a
+about one core busy: two processes that take turns, pinned to worker i's CPU
+i % ncpu), or, with ``scheduler``, a
 Dask distributed cluster (``pip install 'ipi-mav[dask]'``; imported lazily).
 On a multi-machine cluster ``OUT`` must be on a file system the workers share
 for the per-point artefacts; the rows themselves come back to the client.
@@ -60,7 +62,7 @@ from typing import IO, Any
 import numpy as np
 import numpy.typing as npt
 
-from ipi_mav.errors import ConfigError, IpiMavError, LinkError, LinkTimeout, SimulationError
+from ipi_mav.errors import ConfigError, IpiMavError, LinkError
 from ipi_mav.fileio import atomic_write_text
 
 __all__ = [
@@ -74,6 +76,8 @@ __all__ = [
     "SweepResult",
     "compare_at_dead_time",
     "evaluate_point",
+    "link_argv",
+    "link_spec",
     "load_grid_toml",
     "parse_set",
     "run_point_sitl",
@@ -619,139 +623,99 @@ def _prediction_columns(p: SweepPoint, dead_time_s: float) -> dict[str, Any]:
     }
 
 
-def link_argv(p: SweepPoint, *, forward_port: int, ready_path: Path, stats_path: Path
-              ) -> list[str]:
-    """Command line of the link emulator (``ipi-mav link``) for point ``p``.
+def link_spec(p: SweepPoint) -> Any:
+    """The :class:`ipi_mav.runner.LinkSpec` of point ``p`` (None when it has no link).
 
     The link delay is split evenly over the two directions (``up``: autopilot ->
     sim, actuator commands; ``down``: sim -> autopilot, sensor messages), the
     jitter as ``link_jitter_s / sqrt(2)`` per direction (so the round trip's
-    standard deviation is ``link_jitter_s``), the loss applies to each direction.
-    Lockstep: ``--mode lockstep --step-s h`` (``h = 1/sim_rate_hz``), the hold is
-    ``round(link_delay_s / h)`` exchange periods. Real time: every delay is divided by
-    the speed-up (sim seconds to wall seconds).
+    standard deviation is ``link_jitter_s``), the loss applies to each direction;
+    the link's seed is the point's. The runner turns these sim-time figures into
+    the link's options: lockstep ``--mode lockstep --step-s h`` (``h =
+    1/sim_rate_hz``; the hold is ``round(link_delay_s / h)`` exchange periods),
+    real time every delay divided by the speed-up (sim seconds to wall seconds).
     """
-    scale = 1.0 if p.lockstep else 1.0 / (p.speedup or 1.0)  # sim s -> wall s
-    argv = [sys.executable, "-m", "ipi_mav", "link",
-            "--listen", "udpin:127.0.0.1:0", "--forward", f"udpout:127.0.0.1:{forward_port}",
-            "--mode", "lockstep" if p.lockstep else "realtime", "--seed", str(p.seed),
-            "--delay-ms", repr(0.5 * p.link_delay_s * scale * 1e3),
-            "--ready-file", str(ready_path), "--stats-json", str(stats_path), "--quiet"]
-    if p.lockstep:
-        argv += ["--step-s", repr(p.sim_step_s)]
-    if p.link_jitter_s > 0.0:
-        argv += ["--jitter-ms", repr(p.link_jitter_s * scale / math.sqrt(2.0) * 1e3)]
-    if p.link_loss > 0.0:
-        argv += ["--loss", repr(p.link_loss)]
-    return argv
+    from ipi_mav.runner import LinkSpec
+
+    if not p.has_link():
+        return None
+    return LinkSpec(delay_s=0.5 * p.link_delay_s, jitter_s=p.link_jitter_s / math.sqrt(2.0),
+                    loss=p.link_loss, seed=p.seed)
 
 
-class _LinkProcess:
-    """The link emulator as a child process, stopped by its PID."""
+def link_argv(p: SweepPoint, *, forward_port: int, ready_path: Path, stats_path: Path
+              ) -> list[str]:
+    """Command line of the link emulator (``ipi-mav link``) for point ``p``
+    (:func:`link_spec` through :func:`ipi_mav.runner.link_argv`)."""
+    from ipi_mav import runner
 
-    def __init__(self, argv: Sequence[str], work: Path, *, ready_path: Path,
-                 timeout_s: float = 30.0) -> None:
-        import subprocess
-
-        self.err_path = work / "link.err"
-        with open(work / "link.out", "wb") as out, open(self.err_path, "wb") as err:
-            self.proc = subprocess.Popen(list(argv), stdout=out, stderr=err,
-                                         stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + timeout_s
-        self.listen_port = 0
-        while time.monotonic() < deadline:
-            try:
-                info = json.loads(ready_path.read_text(encoding="utf-8"))
-                self.listen_port = int(info["listen_port"])
-                return
-            except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError, ValueError):
-                pass
-            if self.proc.poll() is not None:
-                self.stop()
-                raise SimulationError(f"the link emulator exited with code "
-                                      f"{self.proc.returncode}: {self._tail()}")
-            time.sleep(0.02)
-        self.stop()
-        raise LinkTimeout(f"the link emulator was not ready within {timeout_s:g} s")
-
-    def _tail(self) -> str:
-        try:
-            return " | ".join(self.err_path.read_text(errors="replace").strip().splitlines()[-5:])
-        except OSError:
-            return ""
-
-    def stop(self, grace_s: float = 5.0) -> None:
-        import signal
-        import subprocess
-
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=grace_s)
+    spec = _run_spec(p)
+    if spec.link is None:
+        raise ConfigError("link_argv: the point has no link impairment")
+    return runner.link_argv(spec, forward_port=forward_port, ready_path=ready_path,
+                            stats_path=stats_path)
 
 
-def run_point_sitl(point: SweepPoint, work_dir: Path) -> Measurement:
-    """The real executor: one ``ipi-mav run`` of the point (:func:`ipi_mav.runner.run_sitl`).
-
-    Schedule: hold ``initial_depth_m`` from t = 0, step to ``initial_depth_m +
-    step_m`` at ``step_time_s``. When the point has a link impairment the link
-    emulator (``ipi-mav link``, :func:`link_argv`) is a third process between
-    autopilot and simulator: the simulator is given a free port, the link
-    forwards to it, and the autopilot is pointed at the link (``--port`` /
-    ``--sim`` appended to the run's command lines; argparse keeps the last). The
-    link's statistics go to ``link.json`` beside the run's outputs. Metrics are
-    the run's ``summary.json`` (ground-truth depth); the latency is the
-    simulator's measured round trip (sensor out -> echoed actuator in, wall s).
-    """
+def _run_spec(p: SweepPoint, *, cpu: int | str = "auto") -> Any:
     from ipi_mav import runner
     from ipi_mav.autopilot import DepthLoopConfig
-    from ipi_mav.runlog import RunLog
     from ipi_mav.schedule import parse_depth_steps
-    from ipi_mav.transport import free_udp_port
 
-    p = point.resolved()
     assert p.step_m is not None and p.duration_s is not None and p.model_kp is not None
     assert p.model_dead_time_s is not None
     d0, d1 = p.initial_depth_m, p.initial_depth_m + p.step_m
     schedule = parse_depth_steps(f"0:{d0!r},{p.step_time_s!r}:{d1!r}")
     loop = DepthLoopConfig(kp_m_s_per_rad=p.model_kp, dead_time_s=p.model_dead_time_s,
                            zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz)
-    link: _LinkProcess | None = None
-    # ground truth (the metrics' depth) at 25 Hz, or every exchange when that is slower
-    sim_args: tuple[str, ...] = ("--truth-rate-hz", repr(min(25.0, p.sim_rate_hz)))
-    ap_args: tuple[str, ...] = ()
+    return runner.RunSpec(schedule=schedule, duration_s=p.duration_s, vehicle=p.vehicle,
+                          lockstep=p.lockstep, speedup=p.speedup or 1.0, seed=p.seed,
+                          depth_loop=loop, surge_speed_m_s=p.speed_m_s or 0.8,
+                          initial_depth_m=p.initial_depth_m, sim_rate_hz=p.sim_rate_hz,
+                          link=link_spec(p), cpu=cpu)
+
+
+#: The CPU this sweep worker process pins its points to (set by the pool's initializer).
+_WORKER_CPU: int | None = None
+
+
+def _init_worker(counter: Any, cpus: Sequence[int]) -> None:
+    """Pool initializer: worker i (in start order) pins its points to ``cpus[i % len]``."""
+    global _WORKER_CPU
+    with counter.get_lock():
+        index = int(counter.value)
+        counter.value += 1
+    _WORKER_CPU = cpus[index % len(cpus)] if cpus else None
+
+
+def run_point_sitl(point: SweepPoint, work_dir: Path, *, plot: bool = False) -> Measurement:
+    """The real executor: one ``ipi-mav run`` of the point (:func:`ipi_mav.runner.run_sitl`).
+
+    Schedule: hold ``initial_depth_m`` from t = 0, step to ``initial_depth_m +
+    step_m`` at ``step_time_s``. When the point has a link impairment the link
+    emulator (``ipi-mav link``, :func:`link_spec`) is a third process between
+    autopilot and simulator; the runner starts the simulator on a port of the
+    kernel's choice, the link forwarding to the port the simulator reports, and
+    the autopilot pointed at the port the link reports (no port is picked
+    beforehand, so parallel points cannot race for one). The link's statistics
+    are in the run's ``summary.json`` under ``link``. Metrics are the run's
+    ``summary.json`` (ground-truth depth); the latency is the simulator's
+    measured round trip (sensor out -> echoed actuator in, wall s).
+
+    A lockstep point runs on one CPU: the pool worker's own (see :func:`run_sweep`)
+    or, in-process and on Dask, the idlest one (``RunSpec.cpu = "auto"``).
+    ``plot``: also write ``run.png`` (off by default: a sweep point's figure is for
+    humans, and matplotlib costs a large share of a short point's wall time).
+    """
+    from ipi_mav import runner
+    from ipi_mav.runlog import RunLog
+
+    p = point.resolved()
+    assert p.duration_s is not None
+    spec = _run_spec(p, cpu=_WORKER_CPU if _WORKER_CPU is not None else "auto")
     work_dir.mkdir(parents=True, exist_ok=True)
-    link_stats = work_dir / "link.json"
-    try:
-        if p.has_link():
-            sim_port = free_udp_port()
-            ready = work_dir / "link.ready"
-            ready.unlink(missing_ok=True)
-            link = _LinkProcess(link_argv(p, forward_port=sim_port, ready_path=ready,
-                                          stats_path=link_stats), work_dir, ready_path=ready)
-            sim_args += ("--port", str(sim_port))
-            if not p.lockstep:
-                # the link's round trip is wall time the sim must not take for a silent
-                # autopilot (its real-time timeout / failsafe): allow twice the hold + 1 s
-                rtt_wall_s = p.link_delay_s / (p.speedup or 1.0)
-                sim_args += ("--lockstep-timeout-s", repr(max(1.0, 2.0 * rtt_wall_s + 1.0)))
-            ap_args = ("--sim", f"udpout:127.0.0.1:{link.listen_port}")
-        spec = runner.RunSpec(schedule=schedule, duration_s=p.duration_s, vehicle=p.vehicle,
-                              lockstep=p.lockstep, speedup=p.speedup or 1.0, seed=p.seed,
-                              depth_loop=loop, surge_speed_m_s=p.speed_m_s or 0.8,
-                              initial_depth_m=p.initial_depth_m, sim_rate_hz=p.sim_rate_hz,
-                              sim_args=sim_args,
-                              autopilot_args=ap_args)
-        result = runner.run_sitl(spec, work_dir, plot=True,
-                                 title=f"sweep point {p.key()}: link {p.link_delay_s:g} s, "
-                                       f"{p.mode}")
-    finally:
-        if link is not None:
-            link.stop()
+    result = runner.run_sitl(spec, work_dir, plot=plot,
+                             title=f"sweep point {p.key()}: link {p.link_delay_s:g} s, "
+                                   f"{p.mode}")
     s = result.summary
     log = RunLog.from_csv(result.csv_path)
     has_truth = np.isfinite(log.true_depth_m)
@@ -773,13 +737,11 @@ def run_point_sitl(point: SweepPoint, work_dir: Path) -> Measurement:
         # the simulator's own measure (sim time from the sensor sample a command answers to
         # the step it is applied in): the transport dead time, link hold included
         metrics["transport_delay_s"] = age * 1e-6
-    if link is not None and p.lockstep:
-        try:
-            stats = json.loads(link_stats.read_text(encoding="utf-8"))
-            k_steps = stats["lockstep"]["k_steps"]
+    link_stats = s.get("link")
+    if isinstance(link_stats, dict) and p.lockstep:
+        with contextlib.suppress(KeyError, TypeError, ValueError):
+            k_steps = link_stats["lockstep"]["k_steps"]
             metrics["link_delay_applied_s"] = int(k_steps) * p.sim_step_s
-        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
-            pass
     end = float(log.time_s[-1]) if len(log) else 0.0
     aborted = end < p.duration_s - 1.0 - 2.0 / p.rate_hz
     return Measurement(metrics=metrics, time_s=np.asarray(log.time_s, dtype=np.float64),
@@ -940,7 +902,11 @@ def _iter_local(points: Sequence[SweepPoint], out_dir: Path, executor: PointExec
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # no fork of a process with threads
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    # worker i pins its (lockstep) points to usable CPU i % n, so that two parallel points
+    # do not fight over one core while the other idles (nor migrate between them)
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(ctx.Value("i", 0), cpus)) as pool:
         pending: set[Future[dict[str, Any]]] = {
             pool.submit(evaluate_point, p, out_dir, executor) for p in points}
         while pending:
@@ -982,6 +948,7 @@ def run_sweep(
     scheduler: str | None = None,
     progress: IO[str] | None = None,
     connect_timeout_s: float = 30.0,
+    plots: bool = False,
 ) -> SweepResult:
     """Run every point of ``grid`` not already done in ``out_dir``; save after each point.
 
@@ -1003,6 +970,8 @@ def run_sweep(
         Where the progress line goes (e.g. ``sys.stderr``); None: silent.
     connect_timeout_s : float
         Bound on connecting to the Dask scheduler, s.
+    plots : bool
+        With the default executor: also write each point's ``run.png`` (off by default).
 
     Returns
     -------
@@ -1017,6 +986,10 @@ def run_sweep(
         The Dask scheduler cannot be reached within ``connect_timeout_s`` (nothing written).
     """
     points = grid.points() if isinstance(grid, SweepGrid) else [p.resolved() for p in grid]
+    if executor is None and plots:
+        import functools
+
+        executor = functools.partial(run_point_sitl, plot=True)
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: must be >= 1")
     out = Path(out_dir)

@@ -1,10 +1,18 @@
 """``ipi-mav run``: fly a depth schedule with the sim and the autopilot as two processes.
 
-Starts ``ipi-mav sim`` and ``ipi-mav autopilot`` on free loopback ports, flies
+Starts ``ipi-mav sim`` and ``ipi-mav autopilot`` (and, with any ``--link-*``
+option, ``ipi-mav link`` between them) on free loopback ports, flies
 ``--depth-steps`` for ``--duration-s`` of sim time, stops both, and writes to
 ``--out DIR``: ``run.tlog`` (pymavlink's ``mavlogdump.py`` reads it; sim-time
 stamps), ``run.csv``, ``truth.csv``, ``run.png`` and ``summary.json``. Prints
-the summary. Nothing is left in DIR if the run fails.
+the summary (with ``--link-*``: the link's datagrams in / dropped / reordered
+per direction, also in summary.json under ``link``). Nothing is left in DIR if
+the run fails.
+
+Example: 20 % loss and reordering each way, real time x10::
+
+    ipi-mav run --realtime --speedup 10 --link-loss 0.2 --link-reorder 0.2 \
+        --depth-steps 0:20,10:25 --duration-s 200 --out runs/lossy
 """
 
 from __future__ import annotations
@@ -15,7 +23,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_parser", "add_run_arguments", "format_summary", "run", "spec_from_args"]
+__all__ = ["add_parser", "add_run_arguments", "cpu_from_args", "format_summary", "link_from_args",
+           "run", "spec_from_args"]
 
 
 def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> None:
@@ -47,7 +56,66 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
                         "controller runs at --rate-hz; a lower exchange rate runs faster)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plot", action="store_true", help="skip run.png")
+    p.add_argument("--cpu", default="auto", metavar="auto|none|N",
+                   help="CPU affinity of the children (Linux): auto (default) pins a lockstep "
+                        "run to the idlest usable CPU and leaves a real-time run unpinned; "
+                        "none: the scheduler's choice; N: pin to CPU N")
+    g = p.add_argument_group(
+        "link emulator", "any of these puts `ipi-mav link` between the autopilot and the "
+        "simulator (a third process); the same impairment each way; times are sim time "
+        "(held as wall time / --speedup in real time; whole exchange periods in lockstep)")
+    g.add_argument("--link-delay-ms", type=float, default=None, metavar="MS",
+                   help="one-way delay, each direction [ms of sim time]")
+    g.add_argument("--link-jitter-ms", type=float, default=None, metavar="MS",
+                   help="standard deviation of the delay, each direction [ms of sim time]")
+    g.add_argument("--link-loss", type=float, default=None, metavar="P",
+                   help="random loss probability, each direction, 0..1")
+    g.add_argument("--link-reorder", type=float, default=None, metavar="P",
+                   help="reordering probability, each direction, 0..1 (--realtime only)")
+    g.add_argument("--link-reorder-delay-ms", type=float, default=None, metavar="MS",
+                   help="extra hold of a reordered datagram [ms of sim time] (default 1.5 "
+                        "exchange periods: it moves one or two places)")
     add_depth_loop_arguments(p)
+
+
+_LINK_OPTIONS = ("link_delay_ms", "link_jitter_ms", "link_loss", "link_reorder",
+                 "link_reorder_delay_ms")
+
+
+def link_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`ipi_mav.runner.LinkSpec` the ``--link-*`` options describe (None: no link)."""
+    from ipi_mav.runner import LinkSpec
+
+    if all(getattr(args, name, None) is None for name in _LINK_OPTIONS):
+        return None
+
+    def ms(name: str) -> float:
+        v = getattr(args, name)
+        return 0.0 if v is None else float(v) * 1e-3
+
+    return LinkSpec(delay_s=ms("link_delay_ms"), jitter_s=ms("link_jitter_ms"),
+                    loss=args.link_loss or 0.0, reorder=args.link_reorder or 0.0,
+                    reorder_delay_s=(None if args.link_reorder_delay_ms is None
+                                     else args.link_reorder_delay_ms * 1e-3))
+
+
+def cpu_from_args(text: str) -> int | str:
+    """``--cpu``: ``auto``, ``none`` or a CPU number (ConfigError otherwise)."""
+    from ipi_mav.errors import ConfigError
+
+    t = text.strip().lower()
+    if t in ("auto", "none"):
+        return t
+    if t.isdigit():
+        cpu = int(t)
+        import os
+
+        usable = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if usable and cpu not in usable:
+            raise ConfigError(f"--cpu {text}: not a CPU this process may use; use one of "
+                              f"{', '.join(map(str, usable))}, auto or none")
+        return cpu
+    raise ConfigError(f"--cpu {text!r} is invalid: use auto, none or a CPU number")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -76,7 +144,8 @@ def spec_from_args(args: argparse.Namespace, *, depth_steps: str) -> Any:
     return RunSpec(schedule=schedule, duration_s=duration, vehicle=args.vehicle,
                    lockstep=not args.realtime, speedup=args.speedup, seed=args.seed,
                    depth_loop=depth_loop_from_args(args), surge_speed_m_s=args.speed,
-                   initial_depth_m=args.initial_depth, sim_rate_hz=args.sim_rate_hz)
+                   initial_depth_m=args.initial_depth, sim_rate_hz=args.sim_rate_hz,
+                   link=link_from_args(args), cpu=cpu_from_args(args.cpu))
 
 
 def _fmt(v: Any, spec: str = ".2f", unit: str = "") -> str:
@@ -112,6 +181,17 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
                  f"{_fmt(lat.get('median'), '.0f', ' us')}, "
                  f"p90 {_fmt(lat.get('p90'), '.0f', ' us')}, "
                  f"p99 {_fmt(lat.get('p99'), '.0f', ' us')}")
+    link = summary.get("link")
+    if isinstance(link, dict):
+        parts = []
+        for name in ("up", "down"):
+            d = link.get(name) or {}
+            parts.append(f"{name} {d.get('packets_in', 0)} in, {d.get('dropped', 0)} dropped, "
+                         f"{d.get('reordered', 0)} reordered")
+        lines.append(f"  link emulator ({link.get('mode')}: delay "
+                     f"{_fmt(1e3 * (link.get('delay_s') or 0.0), '.3g', ' ms')}, loss "
+                     f"{_fmt(link.get('loss'), '.3g')}, reorder {_fmt(link.get('reorder'), '.3g')}"
+                     f"): " + "; ".join(parts))
     lines.append(f"  real-time factor {_fmt(summary.get('realtime_factor'), '.1f', 'x')} "
                  f"(sim s per wall s over the flight), run wall time "
                  f"{_fmt(summary.get('run_wall_time_s'), '.1f', ' s')}")

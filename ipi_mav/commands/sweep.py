@@ -47,6 +47,9 @@ def add_parser(subparsers: Any) -> None:
                    help="draw DIR/sweep.png from DIR/results.json (after the sweep if --out "
                         "is given too); with several DIRs, all their rows in one figure, "
                         "written to the first DIR")
+    p.add_argument("--plots", action="store_true",
+                   help="also draw each point's run.png (off by default: it costs a large "
+                        "share of a short point's time)")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     p.add_argument("--list-axes", action="store_true", help="list the axes and exit")
     p.set_defaults(func=run)
@@ -115,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         points = grid.points()  # validates every point before anything runs
         print(f"ipi-mav sweep: {len(points)} points -> {args.out}", file=sys.stderr)
         result = run_sweep(grid, args.out, workers=args.workers, scheduler=args.scheduler,
-                           progress=None if args.no_progress else sys.stderr)
+                           progress=None if args.no_progress else sys.stderr,
+                           plots=args.plots)
         keys = [p.key() for p in points]
         rows = [result.rows[k] for k in keys if k in result.rows]
         _print_table(rows)
