@@ -64,7 +64,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot import AutopilotCore
-from ipi_mav.codec import MavCodec
+from ipi_mav.codec import EncodedAhead, MavCodec
 from ipi_mav.endpoint import Endpoint
 from ipi_mav.errors import ConfigError, LinkTimeout
 from ipi_mav.failsafe import FailsafeMonitor
@@ -73,6 +73,7 @@ from ipi_mav.outputs import TlogWriter, latency_stats
 from ipi_mav.runlog import CsvLogWriter
 from ipi_mav.transport import Transport, UdpTransport
 
+_ID_ACTUATOR = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 #: Wall seconds of silence from the simulator after which the opening HEARTBEAT is repeated.
 _RELINK_AFTER_S = 1.0
 #: Timing samples kept (the most recent), for the median/p99 in the stats file.
@@ -198,6 +199,8 @@ class AutopilotRunStats:
     hellos_sent: int = 0
     datagrams_in: int = 0
     duplicate_sensors: int = 0
+    #: answers whose frame was packed ahead (the core repeated its output)
+    answers_packed_ahead: int = 0
     stop_reason: str = ""
     cycle_s: deque[float] = field(default_factory=lambda: deque(maxlen=_MAX_TIMING_SAMPLES))
     processing_s: deque[float] = field(
@@ -223,6 +226,7 @@ class AutopilotRunStats:
             "hellos_sent": self.hellos_sent,
             "datagrams_in": self.datagrams_in,
             "duplicate_sensors": self.duplicate_sensors,
+            "answers_packed_ahead": self.answers_packed_ahead,
             "stop_reason": self.stop_reason,
             "sensor_interval_us": {"median": cyc.median_s * 1e6, "p99": cyc.p99_s * 1e6,
                                    "max": cyc.max_s * 1e6, "count": cyc.count},
@@ -328,10 +332,15 @@ class AutopilotProcess:
         last_sensor_wall: float | None = None
         last_sensor_us: int | None = None
         last_answer: list[bytes] = []
+        last_reply: mavlink2.MAVLink_message | None = None
         packer = TlogPacker()
         started = False
         duration_us = None if cfg.duration_s is None else round(cfg.duration_s * 1e6)
         side = self.side_ports
+        # the answer to the next HIL_SENSOR if the core holds its output, packed ahead
+        predicted: mavlink2.MAVLink_message | None = None
+        ahead: EncodedAhead | None = None
+        take_ahead = codec.take_ahead
         recv = transport.recv
         feed = codec.feed
         handle = core.handle
@@ -382,7 +391,15 @@ class AutopilotProcess:
                         for data in last_answer:
                             send(data)
                     else:
-                        answer = [encode(reply) for reply in handle(msg)]
+                        replies = handle(msg)
+                        frames = None
+                        if is_sensor and ahead is not None:
+                            if predicted is not None and _same_answer(replies, predicted):
+                                frames = take_ahead(ahead, [predicted])
+                                if frames:
+                                    st.answers_packed_ahead += 1
+                            ahead = predicted = None
+                        answer = list(frames) if frames else [encode(r) for r in replies]
                         for data in answer:
                             send(data)
                         # log after sending (same frames, same order: received, then
@@ -394,10 +411,17 @@ class AutopilotProcess:
                                 tlog.write(t_log, data)
                         if is_sensor:
                             last_answer = answer
+                            last_reply = replies[0] if len(replies) == 1 else None
                     if is_sensor:
                         if duplicate:
                             st.duplicate_sensors += 1
                             continue
+                        if last_sensor_us is not None and t_msg > last_sensor_us:
+                            # off the critical path: the next answer, if it repeats this
+                            # one's controls, is already packed when its sensor arrives
+                            predicted = _next_answer(last_reply, 2 * t_msg - last_sensor_us)
+                            if predicted is not None:
+                                ahead = codec.encode_ahead([predicted])
                         last_sensor_us = t_msg
                         done = clock()
                         st.sensor_messages += 1
@@ -426,6 +450,29 @@ class AutopilotProcess:
                 last_flush = now
         if not st.stop_reason:
             st.stop_reason = self._stop or ""
+
+
+def _next_answer(reply: mavlink2.MAVLink_message | None,
+                 time_usec: int) -> mavlink2.MAVLink_message | None:
+    """The HIL_ACTUATOR_CONTROLS repeating ``reply`` (the core's last answer) for the
+    sensor expected at ``time_usec`` (same controls list object, mode and flags)."""
+    if reply is None or reply.get_msgId() != _ID_ACTUATOR:
+        return None
+    return mavlink2.MAVLink_hil_actuator_controls_message(
+        time_usec, reply.controls, reply.mode, reply.flags)
+
+
+def _same_answer(replies: list[Any], predicted: mavlink2.MAVLink_message) -> bool:
+    """True if the core answered exactly ``predicted``: one HIL_ACTUATOR_CONTROLS with the
+    very same controls list (:func:`ipi_mav.hil.actuator_command_to_msg` reuses it for a
+    held command: identity, so -0.0 against 0.0 or NaN can never pass) and equal time,
+    mode and flags; its frame is then byte for byte the one packed ahead."""
+    if len(replies) != 1:
+        return False
+    r = replies[0]
+    return bool(r.get_msgId() == _ID_ACTUATOR and r.controls is predicted.controls
+                and r.time_usec == predicted.time_usec and r.mode == predicted.mode
+                and r.flags == predicted.flags)
 
 
 def _finite_json(obj: Any) -> Any:

@@ -73,7 +73,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -396,10 +396,20 @@ def command_from_controls(controls: Sequence[float], *, previous: HilCommand = H
     return cmd, rejected, clipped
 
 
+#: The last (command, scaling, controls) of :func:`actuator_command_to_msg`: an autopilot
+#: holding its output between control updates passes the same command object again.
+_LAST_CONTROLS: list[Any] = [None, None, None]
+_DEFAULT_SCALING = HilScaling()
+
+
 def actuator_command_to_msg(cmd: HilCommand, *, time_usec: int, lockstep: bool = True,
-                            armed: bool = True, scaling: HilScaling = HilScaling(),
+                            armed: bool = True, scaling: HilScaling = _DEFAULT_SCALING,
                             ) -> mavlink2.MAVLink_hil_actuator_controls_message:
     """Build the HIL_ACTUATOR_CONTROLS answering the HIL_SENSOR stamped ``time_usec``.
+
+    Called again with the very same ``cmd`` (and ``scaling``) object, it reuses the
+    controls list it built last time (the same list object: do not mutate a message's
+    ``controls``); a process shell can then tell a repeated output by identity.
 
     Parameters
     ----------
@@ -412,9 +422,14 @@ def actuator_command_to_msg(cmd: HilCommand, *, time_usec: int, lockstep: bool =
     armed
         ``mode`` = CUSTOM_MODE_ENABLED | SAFETY_ARMED if True, else 0.
     """
+    last = _LAST_CONTROLS
+    if last[0] is cmd and last[1] is scaling:
+        controls: list[float] = last[2]
+    else:
+        controls = controls_from_command(cmd, scaling)
+        last[0], last[1], last[2] = cmd, scaling, controls
     return mavlink2.MAVLink_hil_actuator_controls_message(
-        int(time_usec), controls_from_command(cmd, scaling),
-        _MODE_ARMED if armed else 0, LOCKSTEP_FLAG if lockstep else 0,
+        int(time_usec), controls, _MODE_ARMED if armed else 0, LOCKSTEP_FLAG if lockstep else 0,
     )
 
 
