@@ -125,11 +125,10 @@ _ABS_PRESSURE_UPDATED = mavlink2.HIL_SENSOR_UPDATED_ABS_PRESSURE
 #: A sensor time earlier than the last one is a simulator restart if it is below this [µs]
 #: (a new run starts at t = 0) or jumps back by more than _RESTART_JUMP_US; otherwise it is
 #: a sample reordered by the link, dropped (issue 7: loss and reordering on the sim link).
-#: A step back of less than _REORDER_MAX_US is always a reordered sample, even in the first
-#: second (a restart goes back to t = 0; a reordered sample is a few exchange periods old).
+#: In the first second a step back is a restart only if the new time is nearer to t = 0 than
+#: to the last time (a restart goes back to t = 0; a reordered sample is a few periods old).
 _RESTART_BELOW_US = 1_000_000
 _RESTART_JUMP_US = 5_000_000
-_REORDER_MAX_US = 100_000
 _TWO_PI = 2.0 * math.pi
 #: Straight-and-level NPS AUV II self-propulsion: u = 0.012 n with n in rad/s, as rpm per m/s.
 _RPM_PER_M_S = 60.0 / (_TWO_PI * 0.012)
@@ -641,8 +640,7 @@ class AutopilotCore:
             self._end_blind(t_us)
         if self._last_t_us is not None and t_us < self._last_t_us:
             back_us = self._last_t_us - t_us
-            if back_us < _REORDER_MAX_US or (t_us > _RESTART_BELOW_US
-                                             and back_us < _RESTART_JUMP_US):
+            if back_us < _RESTART_JUMP_US and (t_us > _RESTART_BELOW_US or t_us >= back_us):
                 # Reordered by the link (an older sample overtaken by a newer one): it
                 # carries nothing new, and answering it would only be stale. Drop it.
                 self.stats.stale_sensors += 1
