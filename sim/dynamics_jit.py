@@ -10,9 +10,10 @@ both sign conventions, both surge modes, currents and external loads.
 
 Compilation and its cache
 -------------------------
-Importing this module imports numba (about 0.3 s, and numba's LLVM library adds
-about 110 MB of shared, file-backed pages and about 20 MB of private memory to the
-process); nothing is compiled at import. The first :class:`JitNpsAuv` of a process
+Importing this module imports numba (about 0.3 s; with the compiled step loaded, numba
+and its LLVM library add about 80-100 MB of shared, file-backed pages and about 35 MB of
+private memory to the process: a sim process's peak RSS goes from about 45 to about
+165 MB); nothing is compiled at import. The first :class:`JitNpsAuv` of a process
 compiles :func:`_rk4` (a few seconds) or, normally, loads it from numba's on-disk
 cache (``cache=True``: ``sim/__pycache__/dynamics_jit.*.nbi|nbc`` next to this file,
 or numba's user-wide cache directory where that is not writable). numba writes cache

@@ -12,9 +12,9 @@ Two backends with the same interface (:class:`VehicleModel`) and the same arithm
     cache (a few seconds the very first time, when it compiles and fills the cache).
 
 Both give bit-identical states (tested), so a lockstep run's outputs do not depend on
-the backend; the choice only changes speed, start-up time and memory (numba's LLVM
-library adds about 110 MB of shared, file-backed pages and 20 MB of private memory to
-the process).
+the backend; the choice only changes speed, start-up time and memory (numba and its LLVM
+library add about 80-100 MB of shared, file-backed pages and about 35 MB of private memory
+to the process: a sim process's peak RSS goes from about 45 MB to about 165 MB).
 
 Selection (:func:`resolve_model_backend`): an explicit ``"python"`` or ``"numba"``
 (``SimConfig.model_backend``) wins; ``"auto"`` (the default) reads the environment
