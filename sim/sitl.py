@@ -45,6 +45,7 @@ __all__ = [
     "SimProcess",
     "SimProcessConfig",
     "SimSummary",
+    "SpinWindow",
     "write_ready_file",
 ]
 
@@ -58,6 +59,8 @@ _IDLE_WAIT_S = 0.1  # longest single wait: how quickly a stop request is noticed
 #: (a restarted autopilot binds a new port; a stranger cannot cut in on a live one).
 _PEER_SILENCE_S = 1.0
 _MAX_RTT_SAMPLES = 200_000
+_SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
+_SPIN_MAX_S = 0.005  # ... and ceiling (half of a 100 Hz period)
 
 #: Columns of the optional ground-truth CSV (one row per HIL_STATE_QUATERNION sent).
 TRUTH_CSV_COLUMNS = (
@@ -92,8 +95,14 @@ class SimProcessConfig:
         Write ground truth here (one row per truth message, full precision), or None.
     realtime_spin_s
         Real time: sleep until this long before each step, then busy-poll to the
-        deadline (the baselines' "sleep + 1 ms spin": µs-level period error when a core
-        is free), s in [0, 0.005]; 0 = sleep only. Default 0.001.
+        deadline, s in [0, 0.005]; 0 = sleep only. Default None: **adaptive** (see
+        :class:`SpinWindow`): just longer than the recent wake-up lateness of the
+        sleeps, between 0.2 and 5 ms. A sleep comes back late by the VM's and the
+        scheduler's wake-up latency: about 0.1 ms with a free core, but now and then
+        1–3 ms on this machine kind, which a fixed 1 ms window missed (period error
+        p99 2.2 ms) and a fixed 5 ms window covers at the price of half a core. The
+        adaptive window costs a few % of a core when wake-ups are prompt and widens
+        only while they are not.
     """
 
     host: str = LOOPBACK
@@ -104,12 +113,13 @@ class SimProcessConfig:
     connect_timeout_s: float | None = 60.0
     ready_file: Path | None = None
     truth_csv: Path | None = None
-    realtime_spin_s: float = 0.001
+    realtime_spin_s: float | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.realtime_spin_s) and 0.0 <= self.realtime_spin_s <= 0.005):
-            raise ConfigError(f"realtime_spin_s={self.realtime_spin_s!r} is out of range: "
-                              "use 0..0.005 s")
+        rs = self.realtime_spin_s
+        if rs is not None and not (math.isfinite(rs) and 0.0 <= rs <= _SPIN_MAX_S):
+            raise ConfigError(f"realtime_spin_s={rs!r} is out of range: use 0..0.005 s "
+                              "(or None: adaptive)")
         if not 0 <= self.port <= 65535:
             raise ConfigError(f"port={self.port} is out of range: use 0..65535 (0 = a free port)")
         if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s <= 0.01):
@@ -152,6 +162,9 @@ class SimSummary:
     speculated, speculation_hits : int
         Lockstep steps taken ahead while the autopilot worked, and those its answer
         confirmed (:meth:`sim.sitl_core.SitlCore.speculate`).
+    spin_window_us : float
+        Real time: the busy-poll window before each step at the end of the run, µs
+        (:class:`SpinWindow`; NaN in lockstep).
     """
 
     steps: int
@@ -171,6 +184,7 @@ class SimSummary:
     failed: bool
     speculated: int = 0
     speculation_hits: int = 0
+    spin_window_us: float = math.nan
 
     @property
     def real_time_factor(self) -> float:
@@ -235,6 +249,43 @@ class _TruthCsv:
             self._tmp.unlink(missing_ok=True)
 
 
+class SpinWindow:
+    """How long before each real-time step the sim stops sleeping and busy-polls.
+
+    Fixed (``fixed_s``), or adaptive: ``margin × peak + pad``, clamped to
+    [0.2, 5] ms, where ``peak`` is the largest recent lateness of a sleep (how much
+    later than asked ``select`` came back without data), decaying with a half-life of
+    ``half_life_sleeps`` sleeps (5 s at 100 Hz) so that one late wake-up widens the
+    window for a while and a quiet spell narrows it again. Starts at 2 ms.
+    No clock of its own: the shell reports each sleep's lateness.
+    """
+
+    __slots__ = ("_decay", "_fixed", "_margin", "_pad_s", "_peak_s", "window_s")
+
+    def __init__(self, fixed_s: float | None = None, *, margin: float = 1.5,
+                 pad_s: float = 0.0001, half_life_sleeps: int = 500) -> None:
+        if fixed_s is not None and not (math.isfinite(fixed_s) and 0.0 <= fixed_s <= _SPIN_MAX_S):
+            raise ConfigError(f"fixed_s={fixed_s!r} is out of range: use 0..0.005 s")
+        self._fixed = fixed_s
+        self._margin = margin
+        self._pad_s = pad_s
+        self._decay = 0.5 ** (1.0 / half_life_sleeps)
+        self._peak_s = (0.002 - pad_s) / margin
+        self.window_s = 0.002 if fixed_s is None else fixed_s
+
+    def observe(self, late_s: float) -> None:
+        """One sleep came back ``late_s`` seconds after the time asked for (>= 0)."""
+        if self._fixed is not None:
+            return
+        peak = self._peak_s * self._decay
+        if late_s > peak:
+            peak = late_s
+        self._peak_s = peak
+        w = self._margin * peak + self._pad_s
+        self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (_SPIN_MAX_S if w > _SPIN_MAX_S
+                                                            else w)
+
+
 def _percentile(sorted_values: list[float], q: float) -> float:
     if not sorted_values:
         return math.nan
@@ -279,6 +330,8 @@ class SimProcess:
         #: Autopilot addresses adopted (1 + restarts of the autopilot).
         self.peers_adopted = 0
         self._rtt_s: deque[float] = deque(maxlen=_MAX_RTT_SAMPLES)
+        #: the real-time busy-poll window (adapts during :meth:`run`)
+        self.spin_window = SpinWindow(config.realtime_spin_s)
         self._sent_at: dict[int, float] = {}
         if config.ready_file is not None:
             write_ready_file(config.ready_file, host=self.endpoint.split(":")[1],
@@ -314,7 +367,8 @@ class SimProcess:
         truth_csv = _TruthCsv(cfg.truth_csv) if cfg.truth_csv is not None else None
         sent_at = self._sent_at
         rtts = self._rtt_s
-        spin_window = cfg.realtime_spin_s if cfg.sitl.mode == "realtime" else 0.0
+        realtime = cfg.sitl.mode == "realtime"
+        spin = self.spin_window
         speculate = core.speculate
         encode = codec.encode
         send = tr.send
@@ -343,9 +397,23 @@ class SimProcess:
                         f"{self.endpoint}"
                     )
                 wait = min(core.next_poll_s() - now, _IDLE_WAIT_S)
-                # real time: sleep to spin_window before the step, then busy-poll
-                got = tr.recv(wait - spin_window if wait > spin_window else 0.0)
-                now = clock()
+                if realtime:
+                    # sleep to the spin window before the step, then busy-poll
+                    window = spin.window_s
+                    if wait > window:
+                        sleep = wait - window
+                        got = tr.recv(sleep)
+                        after = clock()
+                        if got is None:
+                            late = after - now - sleep
+                            spin.observe(late if late > 0.0 else 0.0)
+                        now = after
+                    else:
+                        got = tr.recv(0.0)
+                        now = clock()
+                else:
+                    got = tr.recv(wait)
+                    now = clock()
                 out: list[mavlink2.MAVLink_message] = []
                 if got is not None:
                     data, addr = got
@@ -441,4 +509,6 @@ class SimProcess:
             stop_reason=self.core.stop_reason or "stopped",
             failed=self.core.failed,
             speculated=st.speculated, speculation_hits=st.speculation_hits,
+            spin_window_us=(self.spin_window.window_s * 1e6
+                            if self.core.config.mode == "realtime" else math.nan),
         )

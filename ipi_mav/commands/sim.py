@@ -73,10 +73,10 @@ def add_parser(subparsers: Any) -> None:
     link.add_argument("--spin-us", type=float, default=0.0,
                       help="busy-poll this long before sleeping when waiting [µs] (default 0; "
                            "~200 shortens the lockstep cycle, burns a core)")
-    link.add_argument("--realtime-spin-us", type=float, default=1000.0,
+    link.add_argument("--realtime-spin-us", type=_spin_us, default=None, metavar="US|auto",
                       help="real time: sleep until this long before each step, then busy-poll "
-                           "[µs] (default 1000: µs-level pacing when a core is free; 0 = sleep "
-                           "only, for crowded machines)")
+                           "[µs, 0..5000] (default auto: just longer than the recent wake-up "
+                           "lateness, 200..5000 µs; 0 = sleep only, for crowded machines)")
     veh = p.add_argument_group("vehicle")
     veh.add_argument("--vehicle", choices=("npsauv", "ipdt"), default="npsauv",
                      help="NPS AUV II 6-DOF model (default) or the IPDT plant")
@@ -108,6 +108,18 @@ def add_parser(subparsers: Any) -> None:
                        help="write the summary as JSON here at the end")
     run_g.add_argument("-v", "--verbose", action="store_true", help="log start-up events too")
     p.set_defaults(func=run)
+
+
+def _spin_us(text: str) -> float | None:
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of µs or 'auto'") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 5000.0):
+        raise argparse.ArgumentTypeError(f"{text} is out of range: use 0..5000 µs or 'auto'")
+    return value
 
 
 def _write_json(path: Path, payload: dict[str, Any]) -> None:
@@ -153,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
         host=args.host, port=args.port, sim=sim_cfg, sitl=sitl_cfg, spin_s=args.spin_us * 1e-6,
         connect_timeout_s=None if args.connect_timeout_s == 0 else args.connect_timeout_s,
         ready_file=args.ready_file, truth_csv=args.truth_csv,
-        realtime_spin_s=args.realtime_spin_us * 1e-6,
+        realtime_spin_s=(None if args.realtime_spin_us is None
+                         else args.realtime_spin_us * 1e-6),
     )
     logger = logging.getLogger("ipi_mav")
     if not logger.handlers:

@@ -1,0 +1,50 @@
+"""The real-time busy-poll window of ``ipi-mav sim`` (sim.sitl.SpinWindow): adaptive by default."""
+
+from __future__ import annotations
+
+import pytest
+
+from ipi_mav.errors import ConfigError
+from sim.sitl import SimProcessConfig, SpinWindow
+
+
+def test_adaptive_window_follows_the_wake_up_lateness() -> None:
+    w = SpinWindow()
+    assert w.window_s == pytest.approx(0.002)  # before any evidence
+    for _ in range(5000):  # prompt wake-ups (0.1 ms late): the window narrows ...
+        w.observe(0.0001)
+    assert 0.0002 <= w.window_s <= 0.0003
+    w.observe(0.003)  # ... one 3 ms late wake-up widens it at once, past the lateness
+    assert w.window_s > 0.003
+    wide = w.window_s
+    for _ in range(499):  # and it stays wide for a while (half-life 500 sleeps) ...
+        w.observe(0.0001)
+    assert wide / 2.0 < w.window_s < wide
+    for _ in range(5000):  # ... then narrows again
+        w.observe(0.0001)
+    assert w.window_s < 0.0003
+
+
+def test_adaptive_window_is_bounded() -> None:
+    w = SpinWindow()
+    w.observe(0.5)  # a stall (SIGSTOP, a swapped-out VM): never more than half a period
+    assert w.window_s == pytest.approx(0.005)
+    for _ in range(20_000):
+        w.observe(0.0)
+    assert w.window_s == pytest.approx(0.0002)  # never less than the floor
+
+
+def test_fixed_window_does_not_adapt() -> None:
+    w = SpinWindow(0.001)
+    for late in (0.0, 0.004, 0.0):
+        w.observe(late)
+        assert w.window_s == 0.001
+    assert SpinWindow(0.0).window_s == 0.0
+
+
+@pytest.mark.parametrize("bad", [-1e-6, 0.0051, float("nan")])
+def test_out_of_range_windows_are_refused(bad: float) -> None:
+    with pytest.raises(ConfigError, match=r"0\.\.0\.005"):
+        SpinWindow(bad)
+    with pytest.raises(ConfigError, match="realtime_spin_s"):
+        SimProcessConfig(realtime_spin_s=bad)
