@@ -90,7 +90,12 @@ from ipi_mav.failsafe import SensorGate, param_value
 from ipi_mav.ipdt import IpdtModel
 from ipi_mav.ipi import IpiConfig, IpiController, IpiStep
 from ipi_mav.modes import Mode
-from ipi_mav.pressure import ATMOSPHERE_HPA, SEAWATER_DENSITY_KG_M3, pressure_to_depth_m
+from ipi_mav.pressure import (
+    ATMOSPHERE_HPA,
+    GRAVITY_M_S2,
+    SEAWATER_DENSITY_KG_M3,
+    pressure_to_depth_m,
+)
 from ipi_mav.runlog import LogRecord
 from ipi_mav.schedule import DepthSchedule
 from ipi_mav.tuning import IpiTuning, tune_ipi
@@ -125,8 +130,10 @@ _ABS_PRESSURE_UPDATED = mavlink2.HIL_SENSOR_UPDATED_ABS_PRESSURE
 #: A sensor time earlier than the last one is a simulator restart if it is below this [µs]
 #: (a new run starts at t = 0) or jumps back by more than _RESTART_JUMP_US; otherwise it is
 #: a sample reordered by the link, dropped (issue 7: loss and reordering on the sim link).
-#: In the first second a step back is a restart only if the new time is nearer to t = 0 than
-#: to the last time (a restart goes back to t = 0; a reordered sample is a few periods old).
+#: In the first second a step back is a restart only if it goes back by a second or more: a
+#: real-time sim that catches up after a slow start sends many periods at once, and the link
+#: may reorder those by many periods of sim time. In lockstep nothing is reordered (the sim
+#: waits for each answer): there every step back in the first second is a restart.
 _RESTART_BELOW_US = 1_000_000
 _RESTART_JUMP_US = 5_000_000
 _TWO_PI = 2.0 * math.pi
@@ -429,6 +436,11 @@ class AutopilotCore:
         self._truth = _Truth()
         #: Depth-sample plausibility check (issue 7; :mod:`ipi_mav.failsafe`).
         self.gate = SensorGate()
+        # the conversion's constants, validated once (pressure_to_depth_m raises if bad)
+        pressure_to_depth_m(self.config.atmosphere_hpa, atmosphere_hpa=self.config.atmosphere_hpa,
+                            density_kg_m3=self.config.density_kg_m3)
+        self._atm_hpa = self.config.atmosphere_hpa
+        self._rho_g = self.config.density_kg_m3 * GRAVITY_M_S2
         self._blind = False
         self._held: tuple[hil.HilCommand, list[float]] | None = None
         self._cmd: hil.HilCommand = hil.HilCommand()
@@ -640,7 +652,8 @@ class AutopilotCore:
             self._end_blind(t_us)
         if self._last_t_us is not None and t_us < self._last_t_us:
             back_us = self._last_t_us - t_us
-            if back_us < _RESTART_JUMP_US and (t_us > _RESTART_BELOW_US or t_us >= back_us):
+            if back_us < _RESTART_JUMP_US and (t_us > _RESTART_BELOW_US or (
+                    not self.config.lockstep and back_us < _RESTART_BELOW_US)):
                 # Reordered by the link (an older sample overtaken by a newer one): it
                 # carries nothing new, and answering it would only be stale. Drop it.
                 self.stats.stale_sensors += 1
@@ -652,8 +665,9 @@ class AutopilotCore:
         self._gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
         if int(msg.fields_updated) & _ABS_PRESSURE_UPDATED:
             p = float(msg.abs_pressure)
-            depth = (pressure_to_depth_m(p, atmosphere_hpa=self.config.atmosphere_hpa,
-                                         density_kg_m3=self.config.density_kg_m3)
+            # pressure_to_depth_m inlined (same operations, same bits; its constants were
+            # checked in __init__): this runs for every sensor message
+            depth = (100.0 * (p - self._atm_hpa) / self._rho_g
                      if math.isfinite(p) and p >= 0.0 else math.nan)
             params = self.state.params
             max_rate = params.get("FS_DRATE_MAX", 5.0)

@@ -348,7 +348,7 @@ class FailsafeMonitor:
         self._sensor_wall_s: float | None = None
         self._gcs_wall_s: float | None = None
         self._next_eval_s = -math.inf
-        self._last_sim_s = -math.inf
+        self._seen_telemetry: object = None
 
     @property
     def active(self) -> tuple[str, ...]:
@@ -372,14 +372,23 @@ class FailsafeMonitor:
                 self._gcs_wall_s = wall_s
                 if "gcs" in self.state.failsafes:
                     self._clear("gcs", "GCS Failsafe Cleared")
-        if wall_s < self._next_eval_s and sim_time_s == self._last_sim_s:
-            return
-        self._next_eval_s = wall_s + _EVAL_INTERVAL_S
-        self._last_sim_s = sim_time_s
-        self._check_sim_link(wall_s)
-        self._check_gcs(wall_s)
-        self._check_depth()
-        self._check_sensor()
+        # Each check runs only when its inputs can have changed (this is called after
+        # every simulator datagram): the two wall-clock timeouts at most every
+        # _EVAL_INTERVAL_S of wall time, the depth limit when the control side published
+        # new telemetry (once per control update), the sensor failsafe while samples are
+        # being rejected or it is active.
+        if wall_s >= self._next_eval_s:
+            self._next_eval_s = wall_s + _EVAL_INTERVAL_S
+            self._check_sim_link(wall_s)
+            self._check_gcs(wall_s)
+        st = self.state
+        tel = st.telemetry
+        if tel is not self._seen_telemetry:
+            self._seen_telemetry = tel
+            self._check_depth()
+        gate = self._gate
+        if gate is not None and (gate.consecutive or "depth_sensor" in st.failsafes):
+            self._check_sensor()
 
     def close(self) -> None:
         """Nothing to release (SidePort protocol)."""
