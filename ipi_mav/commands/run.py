@@ -195,7 +195,9 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     lines.append(f"  real-time factor {_fmt(summary.get('realtime_factor'), '.1f', 'x')} "
                  f"(sim s per wall s over the flight), run wall time "
                  f"{_fmt(summary.get('run_wall_time_s'), '.1f', ' s')}")
-    lines.append(f"  wrote {out_dir}/run.tlog, run.csv, truth.csv, run.png, summary.json")
+    names = [n for n in ("run.tlog", "run.csv", "truth.csv", "link.json", "run.png",
+                         "summary.json") if (out_dir / n).exists()]
+    lines.append(f"  wrote {out_dir}/{', '.join(names)}")
     return "\n".join(lines)
 
 
