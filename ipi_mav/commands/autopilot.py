@@ -52,6 +52,37 @@ def depth_loop_from_args(args: argparse.Namespace) -> Any:
         stern_limit_rad=math.radians(args.stern_limit_deg))
 
 
+def add_cpu_argument(p: argparse.ArgumentParser) -> None:
+    """``--cpu N``: run the process on CPU N only (``sched_setaffinity``)."""
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run on CPU N only (Linux affinity; e.g. the sim and the autopilot "
+                        "of one lockstep pair on one CPU, another pair on another)")
+
+
+def apply_cpu(args: argparse.Namespace) -> None:
+    """Pin this process to ``args.cpu`` if given.
+
+    Raises
+    ------
+    ConfigError
+        If the CPU is not one this process may use (or affinity is not supported).
+    """
+    import os
+
+    from ipi_mav.errors import ConfigError
+
+    cpu = getattr(args, "cpu", None)
+    if cpu is None:
+        return
+    if not hasattr(os, "sched_setaffinity"):
+        raise ConfigError("--cpu is not supported on this platform (no sched_setaffinity)")
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu not in allowed:
+        raise ConfigError(f"--cpu {cpu} is not available: this process may use CPUs "
+                          f"{','.join(map(str, allowed))}")
+    os.sched_setaffinity(0, {cpu})
+
+
 def add_parser(subparsers: Any) -> None:
     """Register ``ipi-mav autopilot``."""
     p = subparsers.add_parser(
@@ -65,6 +96,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--heading-deg", type=float, default=None,
                    help="heading to hold [deg] (default: the heading at engage)")
     add_depth_loop_arguments(p)
+    add_cpu_argument(p)
     p.add_argument("--realtime", action="store_true",
                    help="the simulator runs in real time: clear the LOCKSTEP flag")
     p.add_argument("--mode", default="ALT_HOLD",
@@ -146,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         if path is not None and not path.parent.is_dir():
             raise ConfigError(f"--{opt.replace('_', '-')} {path}: directory {path.parent} "
                               "does not exist; create it first")
+    apply_cpu(args)
     core = build_core(args)
     cfg = AutopilotProcConfig(
         sim=parse_endpoint(args.sim), duration_s=args.duration_s,

@@ -25,6 +25,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from ipi_mav.commands.autopilot import add_cpu_argument, apply_cpu
+
 __all__ = ["add_parser", "run"]
 
 
@@ -67,9 +69,11 @@ def add_parser(subparsers: Any) -> None:
                            "(default 60)")
     link.add_argument("--actuator-delay-steps", type=int, default=0,
                       help="lockstep: delay actuator commands by this many exchange steps")
-    link.add_argument("--no-speculate", dest="speculate", action="store_false", default=True,
-                      help="lockstep: do not step the physics ahead while the autopilot "
-                           "works (same results either way; speculation uses an idle core)")
+    link.add_argument("--speculate", choices=("auto", "on", "off"), default="auto",
+                      help="lockstep: step the physics ahead while the autopilot works, kept "
+                           "when its answer repeats the last command (same results either "
+                           "way; it pays only with a second CPU free). auto (default): on "
+                           "when this process may use 2 or more CPUs")
     link.add_argument("--spin-us", type=float, default=0.0,
                       help="busy-poll this long before sleeping when waiting [µs] (default 0; "
                            "~200 shortens the lockstep cycle, burns a core)")
@@ -107,7 +111,20 @@ def add_parser(subparsers: Any) -> None:
     run_g.add_argument("--summary-json", type=Path, default=None,
                        help="write the summary as JSON here at the end")
     run_g.add_argument("-v", "--verbose", action="store_true", help="log start-up events too")
+    add_cpu_argument(run_g)
     p.set_defaults(func=run)
+
+
+def _speculate(choice: str) -> bool:
+    """``--speculate``: auto = on when this process may run on 2 or more CPUs."""
+    if choice != "auto":
+        return choice == "on"
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0)) >= 2
+    except AttributeError:  # no affinity API: count the machine's CPUs
+        return (os.cpu_count() or 1) >= 2
 
 
 def _spin_us(text: str) -> float | None:
@@ -143,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         if path is not None and not Path(path).parent.is_dir():
             raise ConfigError(f"--{name.replace('_', '-')} {path}: directory "
                               f"{Path(path).parent} does not exist")
+    apply_cpu(args)
     if not math.isfinite(args.heading_deg):
         raise ConfigError(f"--heading-deg {args.heading_deg} is invalid: must be finite")
     if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
@@ -159,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         lockstep_timeout_s=args.lockstep_timeout_s, on_timeout=args.on_timeout,
         silence_action=args.on_silence,
         give_up_s=args.give_up_s, actuator_delay_steps=args.actuator_delay_steps,
-        duration_s=args.duration_s, speculate=args.speculate,
+        duration_s=args.duration_s, speculate=_speculate(args.speculate),
     )
     cfg = SimProcessConfig(
         host=args.host, port=args.port, sim=sim_cfg, sitl=sitl_cfg, spin_s=args.spin_us * 1e-6,
