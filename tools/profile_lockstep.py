@@ -10,7 +10,7 @@ model, sensors, socket/select, logging, glue).
 Usage::
 
     python tools/profile_lockstep.py [--sim-s 60] [--top 25] [--keep DIR]
-    python tools/profile_lockstep.py --plain [--sim-s 60] [--sim-arg=--no-speculate]
+    python tools/profile_lockstep.py --plain [--sim-s 60] [--sim-arg=--speculate=off]
 
 ``--plain`` runs the same pair without the profiler and prints the real-time
 factor, the cycle, the CPU of both processes per cycle (``getrusage`` of the
