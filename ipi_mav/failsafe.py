@@ -217,8 +217,9 @@ class SensorGate:
         a stuck sensor would pass every check again once the vehicle is at
         rest (after the open-loop climb, say) and clear the failsafe with a
         reading 30 m too deep. Needs the cross-check on (``xtol_m > 0``) and a
-        vertical velocity; a gap longer than ``max_gap_s`` drops the dead
-        reckoning (then only the other checks apply).
+        vertical velocity: across a gap between samples the velocity is held;
+        without one the dead reckoning is dropped (then only the other checks
+        apply).
         """
         self.latched = True
         dr = self.dead_reckoned_depth_m
@@ -256,21 +257,27 @@ class SensorGate:
         last_t = self.last_time_s
         gap = now_s - last_t if last_t == last_t else math.inf  # (NaN: first sample)
         self.last_time_s = now_s
-        vd_ok = vd_m_s == vd_m_s and abs(vd_m_s) < 1e3 and 0.0 <= gap <= self.max_gap_s
+        vd_known = vd_m_s == vd_m_s and abs(vd_m_s) < 1e3
+        vd_ok = vd_known and 0.0 <= gap <= self.max_gap_s
         pred = self._pred_m
         dr = self._dr_m
-        ldr = self._latched_dr_m
         if vd_ok:
             if pred is not None:
                 pred += vd_m_s * gap
             if dr is not None:
                 dr += vd_m_s * gap
-            if ldr is not None:
+        else:
+            pred = dr = None
+        ldr = self._latched_dr_m
+        if ldr is not None:
+            if vd_known and 0.0 <= gap < math.inf:
+                # across a gap too (the vertical velocity held): a failed sensor must not
+                # be trusted again just because the link dropped a few samples
                 ldr += vd_m_s * gap
                 self._latched_travel_m += abs(vd_m_s) * gap
-        else:
-            pred = dr = ldr = None
-        self._latched_dr_m = ldr
+            else:
+                ldr = None
+            self._latched_dr_m = ldr
         reason = ""
         if not math.isfinite(depth_m):
             reason = "non-finite"
@@ -279,17 +286,18 @@ class SensorGate:
             if last is not None and abs(depth_m - last) > (
                     max_rate_m_s * max(now_s - self._time_s, 0.0) + self.noise_allowance_m):
                 reason = "rate"
-            elif vd_ok:
-                if pred is None:
-                    pred = depth_m
-                else:
-                    resid = depth_m - pred
-                    if abs(resid) > xtol_m > 0.0:
-                        reason = "cross-check"
-                    pred += resid * min(1.0, gap / self.xcheck_tau_s)
-                    if (not reason and ldr is not None and xtol_m > 0.0 and abs(depth_m - ldr)
-                            > 2.0 * xtol_m + 0.05 * self._latched_travel_m):
-                        reason = "dead reckoning"
+            else:
+                if vd_ok:
+                    if pred is None:
+                        pred = depth_m
+                    else:
+                        resid = depth_m - pred
+                        if abs(resid) > xtol_m > 0.0:
+                            reason = "cross-check"
+                        pred += resid * min(1.0, gap / self.xcheck_tau_s)
+                if (not reason and ldr is not None and xtol_m > 0.0 and abs(depth_m - ldr)
+                        > 2.0 * xtol_m + 0.05 * self._latched_travel_m):
+                    reason = "dead reckoning"
         self._pred_m = pred
         if reason:
             self._dr_m = dr

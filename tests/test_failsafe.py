@@ -252,7 +252,7 @@ def test_implausible_samples_rejected_counted_then_ardusub_manual_and_recover() 
     for _ in range(5):
         rig.step(pressure_hpa=math.nan)
     rig.service()  # the GcsCore applies the failsafe's mode request at its next tick
-    assert "depth_sensor" in rig.state.failsafes and rig.state.mode == Mode.MANUAL
+    assert "depth_sensor" in rig.state.failsafes and rig.state.mode in (Mode.MANUAL,)
     health = int(rig.gcs._sys_status(rig.t_us / 1e6).onboard_control_sensors_health)
     assert not health & M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE  # SYS_STATUS: unhealthy
     assert int(rig.gcs.heartbeat().system_status) == M.MAV_STATE_CRITICAL
@@ -279,6 +279,85 @@ def test_sensor_gate_accepts_true_motion_and_noise() -> None:
     assert (gate.rejected, gate.consecutive) == (1, 0)
 
 
+def test_sensor_gate_cross_check_catches_a_stuck_sensor_and_tolerates_a_dvl_bias() -> None:
+    """FS_PRESS_XTOL: depth vs the INS vertical velocity over a 20 s high-pass window."""
+    dt, vd = 0.01, 0.2  # 100 Hz, descending at 0.2 m/s
+    gate = SensorGate()
+    t, z = 0.0, 10.0
+    for _ in range(1000):  # 10 s healthy (the INS reads 1 cm/s too much: a DVL bias)
+        assert gate.accept(now_s=t, depth_m=z, max_rate_m_s=5.0, vd_m_s=vd + 0.01, xtol_m=1.0)
+        t, z = t + dt, z + vd * dt
+    stuck = z
+    caught_s = None
+    for k in range(3000):  # the sensor sticks while the vehicle dives on
+        if not gate.accept(now_s=t, depth_m=stuck, max_rate_m_s=5.0, vd_m_s=vd, xtol_m=1.0):
+            caught_s = k * dt
+            break
+        t += dt
+    # |residual| = vd tau (1 - exp(-t/tau)) reaches 1 m after -20 ln(1 - 1/4) = 5.75 s
+    assert caught_s is not None and 5.0 < caught_s < 6.5, caught_s
+    assert gate.last_reason == "cross-check"
+    # long bias run: 1000 s level flight with a 1 cm/s INS bias never trips (0.2 m residual)
+    level = SensorGate()
+    for k in range(100_000):
+        assert level.accept(now_s=k * dt, depth_m=30.0, max_rate_m_s=5.0, vd_m_s=0.01,
+                            xtol_m=1.0)
+    # off (xtol 0) or no INS (NaN): a stuck sensor passes, as before
+    for xtol, v in ((0.0, vd), (1.0, math.nan)):
+        g = SensorGate()
+        assert all(g.accept(now_s=k * dt, depth_m=stuck, max_rate_m_s=5.0, vd_m_s=v,
+                            xtol_m=xtol) for k in range(2000))
+
+
+def test_sensor_gate_latched_needs_agreement_with_dead_reckoning() -> None:
+    """Once tripped, a stuck reading at rest must not look good again; a true one does."""
+    dt = 0.01
+    gate = SensorGate()
+    for k in range(200):
+        gate.accept(now_s=k * dt, depth_m=30.0, max_rate_m_s=5.0, vd_m_s=0.0, xtol_m=1.0)
+    t = 2.0
+    for _ in range(10):  # NaN: the failsafe trips
+        assert not gate.accept(now_s=t, depth_m=math.nan, max_rate_m_s=5.0, vd_m_s=-0.2,
+                               xtol_m=1.0)
+        t += dt
+    gate.latch()
+    z = 30.0 - 0.2 * 0.1
+    for _ in range(10_000):  # 100 s of climbing at 0.2 m/s without a depth
+        gate.accept(now_s=t, depth_m=math.nan, max_rate_m_s=5.0, vd_m_s=-0.2, xtol_m=1.0)
+        t, z = t + dt, z - 0.2 * dt
+    assert gate.dead_reckoned_depth_m == pytest.approx(z, abs=0.05)
+    # at rest now (after a 10 s gap, say); a reading stuck at 30 m would pass the rate and
+    # cross-check tests once the high-pass window has forgotten the climb ...
+    t += 10.0
+    for _ in range(3000):
+        assert not gate.accept(now_s=t, depth_m=30.0, max_rate_m_s=5.0, vd_m_s=0.0,
+                               xtol_m=1.0)
+        t += dt
+    assert gate.last_reason == "dead reckoning"
+    # the true depth again: the cross-check's window first has to forget the stuck readings
+    # (they were self-consistent); within a minute and a bit it is accepted, and stays so
+    verdicts = []
+    for _ in range(7000):
+        verdicts.append(gate.accept(now_s=t, depth_m=z, max_rate_m_s=5.0, vd_m_s=0.0,
+                                    xtol_m=1.0))
+        t += dt
+    first = verdicts.index(True)
+    assert 30.0 < first * dt < 65.0 and all(verdicts[first:])
+    gate.unlatch()
+    assert not gate.latched
+    # a sensor back from a dropout (NaN) is accepted at once: the window dead-reckoned on
+    fresh = SensorGate()
+    for k in range(200):
+        fresh.accept(now_s=k * dt, depth_m=30.0, max_rate_m_s=5.0, vd_m_s=0.0, xtol_m=1.0)
+    t, z = 2.0, 30.0
+    for _ in range(3000):
+        assert not fresh.accept(now_s=t, depth_m=math.nan, max_rate_m_s=5.0, vd_m_s=-0.2,
+                                xtol_m=1.0)
+        t, z = t + dt, z - 0.2 * dt
+    fresh.latch()
+    assert fresh.accept(now_s=t, depth_m=z, max_rate_m_s=5.0, vd_m_s=-0.2, xtol_m=1.0)
+
+
 # ============================================================== the simulator's actuator watchdog
 def _realtime_pair(action: str) -> Any:
     from sim.core import SimConfig, SimCore
@@ -301,7 +380,7 @@ def test_sim_applies_neutral_when_commands_stop_and_resumes(action: str,
 
     def to_sim(msg: Any, now_s: float) -> list[Any]:
         (m,) = sim_codec.feed(ap_codec.encode(msg))
-        return core.handle(m, now_s=now_s)
+        return list(core.handle(m, now_s=now_s))
 
     out = to_sim(M.MAVLink_heartbeat_message(M.MAV_TYPE_SUBMARINE, 0, 0, 0, 4, 3), 0.0)
     cmd = hil.HilCommand(stern_rad=0.2, prop_rpm=500.0)
