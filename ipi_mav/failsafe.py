@@ -250,14 +250,16 @@ class SensorGate:
                vd_m_s: float = math.nan, xtol_m: float = 0.0) -> bool:
         """True if the sample at sim time ``now_s`` [s] with ``depth_m`` [m, down] is plausible.
 
-        ``vd_m_s`` is the INS vertical velocity [m/s, down positive] (NaN:
-        unknown, no cross-check); ``xtol_m`` the cross-check tolerance [m]
-        (0: off). See the class docstring for the three checks.
+        ``vd_m_s`` is the INS vertical velocity [m/s, down positive] (NaN, or
+        faster than ``max_rate_m_s``: unknown, no cross-check); ``xtol_m`` the
+        cross-check tolerance [m] (0: off). See the class docstring for the
+        three checks.
         """
         last_t = self.last_time_s
         gap = now_s - last_t if last_t == last_t else math.inf  # (NaN: first sample)
         self.last_time_s = now_s
-        vd_known = vd_m_s == vd_m_s and abs(vd_m_s) < 1e3
+        # a vertical velocity beyond the plausible depth rate is no reference either
+        vd_known = vd_m_s == vd_m_s and abs(vd_m_s) <= max_rate_m_s
         vd_ok = vd_known and 0.0 <= gap <= self.max_gap_s
         pred = self._pred_m
         dr = self._dr_m
