@@ -45,6 +45,7 @@ __all__ = [
     "SimProcess",
     "SimProcessConfig",
     "SimSummary",
+    "SpeculationChooser",
     "SpinWindow",
     "write_ready_file",
 ]
@@ -103,6 +104,11 @@ class SimProcessConfig:
         p99 2.2 ms) and a fixed 5 ms window covers at the price of half a core. The
         adaptive window costs a few % of a core when wake-ups are prompt and widens
         only while they are not.
+    adaptive_speculation
+        Lockstep with ``sitl.speculate``: measure whether speculating pays right now
+        and speculate only while it does (:class:`SpeculationChooser`); it pays when a
+        second CPU is free and costs when other jobs occupy both. False: always
+        speculate. Outputs are the same either way. Default True.
     """
 
     host: str = LOOPBACK
@@ -114,6 +120,7 @@ class SimProcessConfig:
     ready_file: Path | None = None
     truth_csv: Path | None = None
     realtime_spin_s: float | None = None
+    adaptive_speculation: bool = True
 
     def __post_init__(self) -> None:
         rs = self.realtime_spin_s
@@ -162,6 +169,9 @@ class SimSummary:
     speculated, speculation_hits : int
         Lockstep steps taken ahead while the autopilot worked, and those its answer
         confirmed (:meth:`sim.sitl_core.SitlCore.speculate`).
+    speculation_epochs, speculation_epochs_on : int
+        Lockstep: epochs measured by the :class:`SpeculationChooser`, and those spent
+        speculating.
     spin_window_us : float
         Real time: the busy-poll window before each step at the end of the run, µs
         (:class:`SpinWindow`; NaN in lockstep).
@@ -185,6 +195,8 @@ class SimSummary:
     speculated: int = 0
     speculation_hits: int = 0
     spin_window_us: float = math.nan
+    speculation_epochs: int = 0
+    speculation_epochs_on: int = 0
 
     @property
     def real_time_factor(self) -> float:
@@ -247,6 +259,65 @@ class _TruthCsv:
             os.replace(self._tmp, self._path)
         else:
             self._tmp.unlink(missing_ok=True)
+
+
+class SpeculationChooser:
+    """Whether the sim speculates (:meth:`sim.sitl_core.SitlCore.speculate`), by measurement.
+
+    Speculating overlaps the sim's next step with the autopilot's work: faster when a
+    second CPU is free, slower when other jobs keep both busy (the busy sim then
+    denies the autopilot a CPU). So the shell measures: wall time per lockstep step
+    over epochs of ``epoch_steps`` steps, each mode's figure smoothed over its
+    epochs; it first tries both, then keeps the faster one and tries the other again
+    for one epoch in every ``probe_every``. The results of the run do not depend on
+    the choice (speculation changes no output), only its speed does.
+    No clock of its own: the shell passes its wall time.
+    """
+
+    __slots__ = ("_cost", "_epoch_steps", "_epochs", "_n0", "_probe_every", "_t0",
+                 "epochs_on", "on")
+
+    def __init__(self, *, epoch_steps: int = 200, probe_every: int = 8) -> None:
+        if epoch_steps < 1 or probe_every < 2:
+            raise ConfigError(f"epoch_steps={epoch_steps}, probe_every={probe_every} are "
+                              "invalid: need epoch_steps >= 1 and probe_every >= 2")
+        self._epoch_steps = epoch_steps
+        self._probe_every = probe_every
+        self._cost: dict[bool, float] = {}
+        self._epochs = 0
+        self._t0 = math.nan
+        self._n0 = 0
+        #: speculate during the current epoch
+        self.on = True
+        #: epochs spent speculating (of all epochs measured)
+        self.epochs_on = 0
+
+    @property
+    def epochs(self) -> int:
+        """Epochs measured so far."""
+        return self._epochs
+
+    def update(self, *, steps: int, now_s: float) -> bool:
+        """Report the step count and wall time after a sensor went out; speculate now?"""
+        n = steps - self._n0
+        if not n >= self._epoch_steps:
+            if self._t0 != self._t0:  # NaN: the first call starts the first epoch
+                self._t0, self._n0 = now_s, steps
+            return self.on
+        per_step = (now_s - self._t0) / n
+        mode = self.on
+        old = self._cost.get(mode)
+        self._cost[mode] = per_step if old is None else 0.5 * (old + per_step)
+        self._epochs += 1
+        self.epochs_on += mode
+        self._t0, self._n0 = now_s, steps
+        on, off = self._cost.get(True), self._cost.get(False)
+        if on is None or off is None:
+            self.on = on is None  # try the mode not measured yet
+        else:
+            best = on <= off
+            self.on = (not best) if self._epochs % self._probe_every == 0 else best
+        return self.on
 
 
 class SpinWindow:
@@ -330,6 +401,8 @@ class SimProcess:
         #: Autopilot addresses adopted (1 + restarts of the autopilot).
         self.peers_adopted = 0
         self._rtt_s: deque[float] = deque(maxlen=_MAX_RTT_SAMPLES)
+        #: lockstep: whether speculating pays (measured during :meth:`run`)
+        self.speculation = SpeculationChooser()
         #: the real-time busy-poll window (adapts during :meth:`run`)
         self.spin_window = SpinWindow(config.realtime_spin_s)
         self._sent_at: dict[int, float] = {}
@@ -370,6 +443,7 @@ class SimProcess:
         realtime = cfg.sitl.mode == "realtime"
         spin = self.spin_window
         speculate = core.speculate
+        chooser = self.speculation if cfg.adaptive_speculation else None
         encode = codec.encode
         send = tr.send
         # the speculative step's messages, packed ahead (see SitlCore.speculate)
@@ -472,7 +546,8 @@ class SimProcess:
                         # then, while the autopilot works on its answer, the next step
                         # ahead (bit-identical either way; after the truth row, which
                         # reads the plant)
-                        pre = speculate()
+                        pre = (speculate() if chooser is None or chooser.update(
+                            steps=core.stats.steps, now_s=now) else None)
                         if pre:
                             ahead = codec.encode_ahead(pre)
                         if t_sensor is not None and last_answer is not None:
@@ -509,6 +584,8 @@ class SimProcess:
             stop_reason=self.core.stop_reason or "stopped",
             failed=self.core.failed,
             speculated=st.speculated, speculation_hits=st.speculation_hits,
+            speculation_epochs=self.speculation.epochs,
+            speculation_epochs_on=self.speculation.epochs_on,
             spin_window_us=(self.spin_window.window_s * 1e6
                             if self.core.config.mode == "realtime" else math.nan),
         )

@@ -272,7 +272,8 @@ def test_sim_shell_with_speculation_and_predicted_answers_sends_the_same_bytes(
         csv = tmp_path / f"truth-{spec}.csv"
         link = _HoldingLink()
         proc = SimProcess(SimProcessConfig(port=0, sim=SimConfig(seed=5), truth_csv=csv,
-                                           sitl=SitlConfig(duration_s=3.0, speculate=spec)),
+                                           sitl=SitlConfig(duration_s=3.0, speculate=spec),
+                                           adaptive_speculation=False),
                           transport=link)
         summary = proc.run()
         results[spec] = (link.received, csv.read_bytes(), summary, proc.codec.stats)
@@ -286,3 +287,37 @@ def test_sim_shell_with_speculation_and_predicted_answers_sends_the_same_bytes(
     # the held answers were recognised by their bytes, not decoded
     assert stats.predicted >= 0.85 * fast_sum.steps
     assert stats.messages_in == plain_sum.steps + 1  # + the opening heartbeat
+
+
+@pytest.mark.parametrize(("cost_on", "cost_off", "mostly_on"), [
+    (100e-6, 200e-6, True),  # a free CPU: speculation pays
+    (300e-6, 200e-6, False),  # both CPUs busy with other jobs: it costs
+])
+def test_chooser_settles_on_the_faster_mode_and_keeps_probing(
+        cost_on: float, cost_off: float, mostly_on: bool) -> None:
+    from sim.sitl import SpeculationChooser
+
+    chooser = SpeculationChooser(epoch_steps=50, probe_every=8)
+    now, modes = 0.0, []
+    for step in range(50 * 80):
+        on = chooser.update(steps=step, now_s=now)
+        modes.append(on)
+        now += cost_on if on else cost_off
+    assert chooser.epochs == 79
+    share_on = chooser.epochs_on / chooser.epochs
+    if mostly_on:
+        assert share_on > 0.8
+    else:
+        assert share_on < 0.2
+    # never stuck: the other mode is tried again now and then (1 epoch in 8)
+    assert 0 < share_on < 1
+    # the measurement follows a change of load
+    for step in range(50 * 80, 50 * 160):
+        on = chooser.update(steps=step, now_s=now)
+        now += cost_off if on else cost_on  # the costs swap
+    recent = chooser.epochs_on
+    for step in range(50 * 160, 50 * 200):
+        on = chooser.update(steps=step, now_s=now)
+        now += cost_off if on else cost_on
+    share_after = (chooser.epochs_on - recent) / 40
+    assert (share_after < 0.2) if mostly_on else (share_after > 0.8)

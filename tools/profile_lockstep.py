@@ -163,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
               f"start-up) {1e6 * (ru.ru_utime + ru.ru_stime) / cycles:.0f} us  AP processing "
               f"p50 {stats['processing_us']['median']:.0f} us  sim RTT p50 "
               f"{sim_sum['rtt_median_us']:.0f} us  speculated {sim_sum.get('speculated')} "
-              f"hits {sim_sum.get('speculation_hits')}")
+              f"hits {sim_sum.get('speculation_hits')} epochs on "
+              f"{sim_sum.get('speculation_epochs_on')}/{sim_sum.get('speculation_epochs')}")
         return 0
     print(f"flew {args.sim_s:g} s sim in {wall:.1f} s wall (with start-up), profiled RTF "
           f"{stats.get('realtime_factor')}")

@@ -72,8 +72,9 @@ def add_parser(subparsers: Any) -> None:
     link.add_argument("--speculate", choices=("auto", "on", "off"), default="auto",
                       help="lockstep: step the physics ahead while the autopilot works, kept "
                            "when its answer repeats the last command (same results either "
-                           "way; it pays only with a second CPU free). auto (default): on "
-                           "when this process may use 2 or more CPUs")
+                           "way; it pays only with a second CPU free). auto (default): with "
+                           "2+ usable CPUs, measured as it runs and used while it pays; on: "
+                           "always; off: never")
     link.add_argument("--spin-us", type=float, default=0.0,
                       help="busy-poll this long before sleeping when waiting [µs] (default 0; "
                            "~200 shortens the lockstep cycle, burns a core)")
@@ -185,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
         ready_file=args.ready_file, truth_csv=args.truth_csv,
         realtime_spin_s=(None if args.realtime_spin_us is None
                          else args.realtime_spin_us * 1e-6),
+        adaptive_speculation=args.speculate == "auto",
     )
     logger = logging.getLogger("ipi_mav")
     if not logger.handlers:
