@@ -249,7 +249,7 @@ class _TruthCsv:
                   *tr.velocity_body_m_s, *tr.rates_body_rad_s,
                   a.rudder_rad, a.stern_rad, a.bow_port_rad, a.bow_stbd_rad, a.prop_rpm,
                   stern_cmd_rad)
-        self._fh.write(",".join(repr(float(v)) for v in values) + "\n")
+        self._fh.write(",".join(map(repr, map(float, values))) + "\n")  # full precision
 
     def close(self, *, keep: bool = True) -> None:
         if self._fh.closed:
