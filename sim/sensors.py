@@ -315,18 +315,18 @@ class Sensors:
         self._rng.bit_generator.state = state
         self._block, self._i = block, i
 
-    def _noise(self) -> tuple[list[float], int]:
-        """The noise block and the offset of this sample's 13 values in it."""
-        if self._noiseless:
-            return self._block, 0
-        i = self._i
+    def _noise(self) -> list[float]:
+        """This sample's 13 standard normals (zeros when noiseless)."""
         block = self._block
+        if self._noiseless:
+            return block
+        i = self._i
         if i >= len(block):
             block = self._rng.standard_normal(self._DRAWS * self.BLOCK_SAMPLES).tolist()
             self._block = block
             i = 0
-        self._i = i + self._DRAWS
-        return block, i
+        j = self._i = i + self._DRAWS
+        return block[i:j]
 
     def sample(
         self,
@@ -364,28 +364,28 @@ class Sensors:
         Arguments: sim time (µs, an int), depth (m), attitude φ, θ, ψ (rad), body rates
         p, q, r (rad/s), specific force in body axes (m/s²).
         """
-        n, k = self._noise()  # drawn first: a rejected sample still uses its noise
+        # drawn first: a rejected sample still uses its noise
+        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11, n12 = self._noise()
         if not math.isfinite(depth_m):
             raise ConfigError(f"depth_m={depth_m!r} is invalid: must be finite")
         pressure = (self._atm + self._rho_g * (depth_m if depth_m > 0.0 else 0.0) / 100.0
-                    + self._pbias + self._pstd * n[k])
+                    + self._pbias + self._pstd * n0)
         res = self._res
         if res > 0.0:
             pressure = math.floor(pressure / res + 0.5) * res
         if pressure < 0.0:
             pressure = 0.0
         gs, gb = self._gs, self._gb
-        gyro = (p + gb[0] + gs * n[k + 1], q + gb[1] + gs * n[k + 2], r + gb[2] + gs * n[k + 3])
+        gyro = (p + gb[0] + gs * n1, q + gb[1] + gs * n2, r + gb[2] + gs * n3)
         as_, ab = self._as, self._ab
-        accel = (f0 + ab[0] + as_ * n[k + 4], f1 + ab[1] + as_ * n[k + 5],
-                 f2 + ab[2] + as_ * n[k + 6])
+        accel = (f0 + ab[0] + as_ * n4, f1 + ab[1] + as_ * n5, f2 + ab[2] + as_ * n6)
         mag: Vec3 | None = None
         field = self._mag_ned
         if field is not None:
             mb = ned_to_body(field, phi, theta, psi)
             ms = self._ms
-            mag = (mb[0] + ms * n[k + 7], mb[1] + ms * n[k + 8], mb[2] + ms * n[k + 9])
+            mag = (mb[0] + ms * n7, mb[1] + ms * n8, mb[2] + ms * n9)
         at = self._at
-        a0, a1, a2 = phi + at * n[k + 10], theta + at * n[k + 11], psi + at * n[k + 12]
+        a0, a1, a2 = phi + at * n10, theta + at * n11, psi + at * n12
         return SensorSample(time_usec, pressure, self._temp, gyro, accel, mag, (a0, a1, a2),
                             euler_to_quaternion(a0, a1, a2))
