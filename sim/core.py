@@ -525,8 +525,9 @@ class SimCore:
         SimulationError
             If the state becomes non-finite or leaves the model's envelope (pitch ±90°).
         """
-        # the interval of the previous call is already validated
-        n = self._dt_ok_n if dt_s == self._dt_ok_s else self._steps_for(dt_s)
+        # the interval of the previous call (a plain float) is already validated
+        n = (self._dt_ok_n if type(dt_s) is float and dt_s == self._dt_ok_s
+             else self._steps_for(dt_s))
         x = self._x
         v_start = (x[6], x[7], x[8])
         act = self._actuators

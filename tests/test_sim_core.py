@@ -279,3 +279,16 @@ def test_snapshot_and_restore_replay_bit_identically_across_a_noise_block() -> N
     assert [step(core, k) for k in range(60, 75)] == ahead
     plain = SimCore(SimConfig(seed=12))
     assert [step(plain, k) for k in range(75)][60:] == ahead
+
+
+def test_advance_validates_every_new_interval_after_a_valid_one() -> None:
+    """advance() remembers the last valid interval; anything else is still checked."""
+    core = SimCore(SimConfig(vehicle="ipdt"))
+    core.advance(0.01)
+    for bad in (np.array([0.01]), "0.01", 0.015, math.nan):
+        with pytest.raises(ConfigError, match="dt_s"):
+            core.advance(bad)  # type: ignore[arg-type]
+    core.advance(np.float64(0.01))
+    core.advance(0.03)
+    core.advance(0.01)
+    assert core.physics_steps == 6 and core.time_usec == 60_000
