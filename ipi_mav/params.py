@@ -238,8 +238,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("FS_SURF_MARGIN", _REAL32, 1.5, 1.0, 3.0, "",
        "open-loop surfacing: climb until the estimated climb (integral of u sin(pitch)) is "
        "this times the last good depth"),
-    _p("FS_SURF_TMAX", _REAL32, 600.0, 10.0, 3600.0, "s",
-       "open-loop surfacing: longest climb (sim time); then planes neutral, propeller off"),
+    _p("FS_SURF_TMAX", _REAL32, 1200.0, 10.0, 3600.0, "s",
+       "open-loop surfacing: longest climb (sim time; 100 m at 15 deg and 0.8 m/s take "
+       "about 730 s of budget); then planes neutral, propeller off"),
 )
 
 

@@ -83,7 +83,7 @@ def test_set_checks_range_type_and_finiteness_and_never_raises() -> None:
     ("FS_PRESS_XTOL", 1.0, 0.0, (-0.1, 51.0)),
     ("FS_SURF_PITCH", 15.0, 20.0, (4.9, 30.5, math.nan)),
     ("FS_SURF_MARGIN", 1.5, 2.0, (0.9, 3.1)),
-    ("FS_SURF_TMAX", 600.0, 900.0, (9.0, 3601.0)),
+    ("FS_SURF_TMAX", 1200.0, 900.0, (9.0, 3601.0)),
 ])
 def test_depth_sensor_failsafe_params_defaults_and_ranges(name: str, default: float, good: float,
                                                           bad: tuple[float, ...]) -> None:
