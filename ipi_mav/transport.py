@@ -142,6 +142,11 @@ class UdpTransport:
     spin_s : float
         Busy-poll this long inside :meth:`recv` before sleeping in ``poll(2)``
         (0..0.01 s; 0 = never spin).
+    read_first : bool
+        A waiting :meth:`recv` first tries one non-blocking ``recvfrom`` and sleeps
+        in ``select`` only if nothing is queued: one system call instead of two when
+        the datagram is usually there already (the lockstep sim, whose peer answers
+        while it is still busy), one wasted call when it usually is not. Default False.
 
     Raises
     ------
@@ -150,7 +155,8 @@ class UdpTransport:
     """
 
     def __init__(self, *, host: str = LOOPBACK, port: int = 0, peer: Address | None = None,
-                 learn_peer: bool | None = None, spin_s: float = 0.0) -> None:
+                 learn_peer: bool | None = None, spin_s: float = 0.0,
+                 read_first: bool = False) -> None:
         if not 0 <= port <= 65535:
             raise ConfigError(f"port={port} is out of range; use 0..65535 (0 = a free port)")
         if not 0.0 <= spin_s <= 0.01:
@@ -180,6 +186,7 @@ class UdpTransport:
         self._peer: Address | None = peer
         self._learn = (peer is None) if learn_peer is None else learn_peer
         self._spin_s = spin_s
+        self.read_first = read_first
         addr = sock.getsockname()
         self.local_address: Address = (str(addr[0]), int(addr[1]))
         self.stats = TransportStats()
@@ -273,6 +280,14 @@ class UdpTransport:
             except OSError as exc:
                 raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
             return self._got(data, addr)
+        if self.read_first:
+            try:
+                data, addr = recvfrom(_MAX_DATAGRAM)
+                return self._got(data, addr)
+            except (BlockingIOError, ConnectionRefusedError):
+                pass
+            except OSError as exc:
+                raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
         clock = time.perf_counter
         if self._spin_s > 0.0:
             spin_end = clock() + min(self._spin_s, timeout_s)

@@ -387,7 +387,10 @@ class SimProcess:
         self.config = config
         self._clock = clock
         if transport is None:
-            udp = UdpTransport(host=config.host, port=config.port, spin_s=config.spin_s)
+            # lockstep: the autopilot's answer is usually queued by the time the sim is
+            # done with its side work (speculation), so read before sleeping
+            udp = UdpTransport(host=config.host, port=config.port, spin_s=config.spin_s,
+                               read_first=config.sitl.mode == "lockstep")
             self.local_address: Address = udp.local_address
             self._transport: Transport = udp
         else:

@@ -138,3 +138,16 @@ def test_select_wait_and_its_poll_fallback_report_readiness() -> None:
         b.send(b"x", a.local_address)
         assert a._wait_select(1.0) and a._wait_poll(1.0)  # the fallback for fd >= 1024
         assert a.recv(0.0) == (b"x", b.local_address)
+
+
+def test_read_first_returns_a_queued_datagram_and_still_waits_when_none_is() -> None:
+    with UdpTransport(port=0, read_first=True) as a, UdpTransport(port=0) as b:
+        assert a.recv(0.01) is None  # nothing queued: it sleeps, then gives up
+        b.send(b"ping", a.local_address)
+        got = None
+        for _ in range(100):  # loopback delivery is quick but not instantaneous
+            got = a.recv(0.05)
+            if got is not None:
+                break
+        assert got is not None and got[0] == b"ping" and got[1] == b.local_address
+        assert a.stats.datagrams_in == 1
