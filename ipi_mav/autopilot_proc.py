@@ -148,6 +148,11 @@ class AutopilotProcConfig:
         Longest wait in one receive call [wall s] (bounds the response to signals).
     flush_interval_s
         Flush the CSV and tlog at least this often [wall s] (<= 1).
+    spin_s
+        Busy-poll the simulator socket this long before sleeping, s (0..0.01; default
+        0). Shortens each lockstep wake-up by ~10 µs when a CPU is free for it, and
+        keeps that CPU busy all the time the simulator computes: never on a shared or
+        a 2-worker machine.
     csv_path, tlog_path, stats_path, ready_path
         Output files (None: not written). ``ready_path`` gets a JSON line with the
         PID and local port once the opening heartbeat has been sent.
@@ -160,6 +165,7 @@ class AutopilotProcConfig:
     sim_timeout_s: float | None = 30.0
     idle_poll_s: float = 0.05
     flush_interval_s: float = 1.0
+    spin_s: float = 0.0
     csv_path: Path | None = None
     tlog_path: Path | None = None
     stats_path: Path | None = None
@@ -178,6 +184,8 @@ class AutopilotProcConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ConfigError(f"{name}={v!r} is invalid: must be a finite time > 0 s")
+        if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s <= 0.01):
+            raise ConfigError(f"spin_s={self.spin_s!r} is out of range: use 0..0.01 s")
         if self.flush_interval_s > 1.0:
             raise ConfigError(
                 f"flush_interval_s={self.flush_interval_s!r} is invalid: valid range (0, 1] s")
@@ -256,7 +264,7 @@ class AutopilotProcess:
         self.core = core
         self.config = config
         self.transport: Transport = (transport if transport is not None
-                                     else UdpTransport.open(config.sim))
+                                     else UdpTransport.open(config.sim, spin_s=config.spin_s))
         cfg = core.config
         self.codec = MavCodec(system_id=cfg.system_id, component_id=cfg.component_id)
         self._hello_codec = MavCodec(system_id=cfg.system_id, component_id=cfg.component_id)

@@ -97,6 +97,10 @@ def add_parser(subparsers: Any) -> None:
                    help="heading to hold [deg] (default: the heading at engage)")
     add_depth_loop_arguments(p)
     add_cpu_argument(p)
+    p.add_argument("--spin-us", type=float, default=0.0,
+                   help="busy-poll the simulator socket this long before sleeping [µs, "
+                        "0..10000] (default 0; shortens lockstep wake-ups only when a CPU "
+                        "is free for it, and keeps it busy)")
     p.add_argument("--realtime", action="store_true",
                    help="the simulator runs in real time: clear the LOCKSTEP flag")
     p.add_argument("--mode", default="ALT_HOLD",
@@ -183,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = AutopilotProcConfig(
         sim=parse_endpoint(args.sim), duration_s=args.duration_s,
         start_timeout_s=args.start_timeout_s, sim_timeout_s=args.sim_timeout_s,
+        spin_s=args.spin_us * 1e-6,
         csv_path=args.csv, tlog_path=args.tlog, stats_path=args.stats_json,
         ready_path=args.ready_file)
     proc = AutopilotProcess(core, cfg, side_ports=_gcs_ports(args, core))
