@@ -174,6 +174,24 @@ def test_persistent_pressure_fault_surfaces_open_loop(fault_name: str) -> None:
     assert rig.state.mode == Mode.SURFACE and "depth_sensor" in rig.state.failsafes
 
 
+def test_a_pitch_the_planes_cannot_hold_saturates_them_but_never_loops() -> None:
+    """FS_SURF_PITCH = 30 deg needs more than the 20 deg of stern plane at 0.8 m/s."""
+    rig = SimRig(FS_SURF_PITCH=30.0)
+    rig.fly(20.0)
+    rig.fault = _nan
+    rig.fly(230.0)
+    t_trip = rig.text_time("Depth sensor error!")
+    t_over = rig.text_time("Open-loop surfacing over")
+    pitch = np.degrees(rig.signal("pitch_rad", t_trip, t_over))
+    stern = rig.signal("stern_rad", t_trip, t_over)
+    assert np.mean(np.abs(stern) >= 0.999 * PLANE_LIMIT_RAD) > 0.5  # pinned at the limit
+    assert pitch.max() < 22.0 and pitch.min() > -5.0  # levels off near 20 deg, no loop
+    depth_end = rig.signal("true_depth_m", t_over - 0.5, t_over)[-1]
+    assert -0.3 * START_DEPTH_M < depth_end < 0.5, depth_end
+    print(f"\n30 deg asked: pitch {pitch.max():.1f} deg held, climb {t_over - t_trip:.0f} s, "
+          f"true depth at its end {depth_end:.2f} m")
+
+
 def test_sensor_recovery_mid_climb_continues_surface_closed_loop() -> None:
     rig = SimRig()
     rig.fly(20.0)
