@@ -284,3 +284,20 @@ def test_shell_ignores_datagrams_from_other_addresses(tmp_path: Path) -> None:
     noisy, noisy_text = _in_process(tmp_path / "b", ScriptedLink(stray_every=7))
     assert noisy.foreign_datagrams == 14
     assert noisy_text == plain_text  # a stray sender cannot steer the vehicle
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["sim", "--port", "0", "--cpu", "4096"], "--cpu 4096 is not available"),
+    (["autopilot", "--cpu", "4096"], "--cpu 4096 is not available"),
+    (["sim", "--port", "0", "--realtime-spin-us", "soon"], "'soon' is not a number"),
+    (["sim", "--port", "0", "--realtime-spin-us", "6000"], "out of range"),
+    (["sim", "--port", "0", "--speculate", "maybe"], "--speculate"),
+])
+def test_performance_options_refuse_bad_values_in_one_line(
+        argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        code = main(argv)
+        raise SystemExit(code)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert needle in err
