@@ -209,6 +209,8 @@ class AutopilotRunStats:
     duplicate_sensors: int = 0
     #: answers whose frame was packed ahead (the core repeated its output)
     answers_packed_ahead: int = 0
+    #: CPU time of the process (user + system) from the first sensor message to the end [s]
+    cpu_s: float = math.nan
     stop_reason: str = ""
     cycle_s: deque[float] = field(default_factory=lambda: deque(maxlen=_MAX_TIMING_SAMPLES))
     processing_s: deque[float] = field(
@@ -235,6 +237,7 @@ class AutopilotRunStats:
             "datagrams_in": self.datagrams_in,
             "duplicate_sensors": self.duplicate_sensors,
             "answers_packed_ahead": self.answers_packed_ahead,
+            "cpu_s": self.cpu_s,
             "stop_reason": self.stop_reason,
             "sensor_interval_us": {"median": cyc.median_s * 1e6, "p99": cyc.p99_s * 1e6,
                                    "max": cyc.max_s * 1e6, "count": cyc.count},
@@ -274,6 +277,7 @@ class AutopilotProcess:
         self.side_ports: list[SidePort] = [self.failsafe, *side_ports]
         self.stats = AutopilotRunStats()
         self._stop: str | None = None
+        self._cpu0 = math.nan
 
     def request_stop(self, reason: str = "stopped") -> None:
         """Ask the loop to end after the current datagram (safe from a signal handler)."""
@@ -300,6 +304,8 @@ class AutopilotProcess:
         try:
             self._loop(csv, tlog)
         finally:
+            if self._cpu0 == self._cpu0:  # not NaN: the flight started
+                self.stats.cpu_s = time.process_time() - self._cpu0
             self.stats.control_updates = self.core.stats.control_updates
             if csv is not None:
                 csv.close()
@@ -391,6 +397,7 @@ class AutopilotProcess:
                         started = True
                         st.first_sim_time_s = t_msg / 1e6
                         st.first_sensor_wall_s = now
+                        self._cpu0 = time.process_time()
                         if tlog is not None:
                             tlog.write(t_msg, encode(core.heartbeat()))
                     if duplicate:

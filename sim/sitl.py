@@ -169,6 +169,9 @@ class SimSummary:
     speculated, speculation_hits : int
         Lockstep steps taken ahead while the autopilot worked, and those its answer
         confirmed (:meth:`sim.sitl_core.SitlCore.speculate`).
+    cpu_s : float
+        CPU time of this process (user + system) from the autopilot's first message to
+        the end, s: the exchange's cost without start-up.
     speculation_epochs, speculation_epochs_on : int
         Lockstep: epochs measured by the :class:`SpeculationChooser`, and those spent
         speculating.
@@ -197,6 +200,7 @@ class SimSummary:
     spin_window_us: float = math.nan
     speculation_epochs: int = 0
     speculation_epochs_on: int = 0
+    cpu_s: float = math.nan
 
     @property
     def real_time_factor(self) -> float:
@@ -409,6 +413,7 @@ class SimProcess:
         #: the real-time busy-poll window (adapts during :meth:`run`)
         self.spin_window = SpinWindow(config.realtime_spin_s)
         self._sent_at: dict[int, float] = {}
+        self._cpu0 = self._cpu_s = math.nan
         if config.ready_file is not None:
             write_ready_file(config.ready_file, host=self.endpoint.split(":")[1],
                              port=self.local_address[1])
@@ -504,6 +509,7 @@ class SimProcess:
                             # on a new port: adopted at its first valid frame
                             if self.peer is None:
                                 t_first = now
+                                self._cpu0 = time.process_time()
                             self.peer, peer_rx = addr, now
                             self.peers_adopted += 1
                             _log.info("autopilot at %s:%d", addr[0], addr[1])
@@ -567,6 +573,7 @@ class SimProcess:
                 truth_csv.close(keep=ok)
         self._log_events()
         wall = 0.0 if t_first is None else clock() - t_first
+        self._cpu_s = math.nan if t_first is None else time.process_time() - self._cpu0
         return self._summary(wall)
 
     def _summary(self, wall_s: float) -> SimSummary:
@@ -587,6 +594,7 @@ class SimProcess:
             stop_reason=self.core.stop_reason or "stopped",
             failed=self.core.failed,
             speculated=st.speculated, speculation_hits=st.speculation_hits,
+            cpu_s=self._cpu_s,
             speculation_epochs=self.speculation.epochs,
             speculation_epochs_on=self.speculation.epochs_on,
             spin_window_us=(self.spin_window.window_s * 1e6

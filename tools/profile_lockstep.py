@@ -158,9 +158,11 @@ def main(argv: list[str] | None = None) -> int:
         sim_sum = json.loads((work / "sim.json").read_text())
         cycles = max(1, int(stats["sensor_messages"]))
         rtf = float(stats["realtime_factor"])
+        loop_cpu = (float(sim_sum.get("cpu_s") or "nan") + float(stats.get("cpu_s") or "nan"))
         print(f"RTF {rtf:.1f}  cycle {1e6 / (100.0 * rtf):.0f} us  median interval "
               f"{stats['sensor_interval_us']['median']:.0f} us  CPU/cycle (both, with "
-              f"start-up) {1e6 * (ru.ru_utime + ru.ru_stime) / cycles:.0f} us  AP processing "
+              f"start-up) {1e6 * (ru.ru_utime + ru.ru_stime) / cycles:.0f} us, in flight "
+              f"{1e6 * loop_cpu / cycles:.0f} us  AP processing "
               f"p50 {stats['processing_us']['median']:.0f} us  sim RTT p50 "
               f"{sim_sum['rtt_median_us']:.0f} us  speculated {sim_sum.get('speculated')} "
               f"hits {sim_sum.get('speculation_hits')} epochs on "
