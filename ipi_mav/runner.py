@@ -35,15 +35,18 @@ autopilot pointed at the port the link reported. The link's statistics
 (datagrams in / out / dropped / reordered per direction) go into
 ``summary.json`` under ``link``.
 
-**CPU pinning** (``RunSpec.cpu``, Linux only): a lockstep exchange is strictly
-serial, so the two (or three) processes never need two cores at once, and
-waking a peer on the other core costs more than it saves (measured in
-``docs/bench.md``: +22 % sim s per wall s pinned). ``"auto"`` pins a lockstep
-run's children to one CPU, the idlest of those this process may use; a
-real-time run is not pinned (its simulator and link busy-wait to hold the wall
-clock and want a core each). An integer pins to that CPU; ``"none"`` leaves the
-affinity to the scheduler. Pinning changes no output (lockstep is
-bit-reproducible whatever the timing).
+**CPU pinning** (``RunSpec.cpu``, Linux only): ``"none"`` (default) leaves the
+children to the scheduler; an integer pins them to that CPU; ``"auto"`` pins a
+lockstep run's children to the idlest CPU this process may use (a real-time run
+is not pinned by ``"auto"``: its simulator and link busy-wait to hold the wall
+clock and want a core each). Pinning changes no output (lockstep is
+bit-reproducible whatever the timing). When it pays: for **parallel** runs (a
+sweep pins worker *i*'s runs to CPU *i* mod *n*: 2 workers gave 1.80x the
+throughput of one, against 1.47x unpinned, measured interleaved on this 2-core
+machine); **not** for a single run on an otherwise idle machine, where the
+shells' work that is off the serial critical path (log writes after each answer)
+overlaps with the peer's on the second core (NPS AUV II lockstep, 100 s: 47-59x
+real time unpinned against 32-34x pinned, interleaved, same load).
 
 Latency: the simulator measures the per-cycle round trip from the sensor
 ``time_usec`` the autopilot echoes in ``HIL_ACTUATOR_CONTROLS`` and reports it
@@ -184,8 +187,9 @@ class RunSpec:
     link
         The link emulator between autopilot and simulator (None: direct).
     cpu
-        ``"auto"`` (default: a lockstep run on one CPU, a real-time run unpinned),
-        ``"none"``, or the CPU number to pin the children to (Linux; elsewhere ignored).
+        ``"none"`` (default: the scheduler's choice), ``"auto"`` (a lockstep run on the
+        idlest CPU, a real-time run unpinned), or the CPU number to pin the children to
+        (Linux; elsewhere ignored). See the module docstring for when it pays.
     """
 
     schedule: DepthSchedule | None
@@ -202,7 +206,7 @@ class RunSpec:
     autopilot_args: tuple[str, ...] = ()
     wall_timeout_s: float | None = None
     link: LinkSpec | None = None
-    cpu: int | str = "auto"
+    cpu: int | str = "none"
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (

@@ -656,7 +656,7 @@ def link_argv(p: SweepPoint, *, forward_port: int, ready_path: Path, stats_path:
                             stats_path=stats_path)
 
 
-def _run_spec(p: SweepPoint, *, cpu: int | str = "auto") -> Any:
+def _run_spec(p: SweepPoint, *, cpu: int | str = "none") -> Any:
     from ipi_mav import runner
     from ipi_mav.autopilot import DepthLoopConfig
     from ipi_mav.schedule import parse_depth_steps
@@ -701,8 +701,9 @@ def run_point_sitl(point: SweepPoint, work_dir: Path, *, plot: bool = False) -> 
     ``summary.json`` (ground-truth depth); the latency is the simulator's
     measured round trip (sensor out -> echoed actuator in, wall s).
 
-    A lockstep point runs on one CPU: the pool worker's own (see :func:`run_sweep`)
-    or, in-process and on Dask, the idlest one (``RunSpec.cpu = "auto"``).
+    In a local pool of several workers a lockstep point runs on its worker's CPU
+    (see :func:`run_sweep`); in-process (``workers=1``), on Dask and in real time it
+    is not pinned.
     ``plot``: also write ``run.png`` (off by default: a sweep point's figure is for
     humans, and matplotlib costs a large share of a short point's wall time).
     """
@@ -711,7 +712,9 @@ def run_point_sitl(point: SweepPoint, work_dir: Path, *, plot: bool = False) -> 
 
     p = point.resolved()
     assert p.duration_s is not None
-    spec = _run_spec(p, cpu=_WORKER_CPU if _WORKER_CPU is not None else "auto")
+    # real-time points are never pinned: their simulator and link busy-wait to the wall clock
+    pin = _WORKER_CPU if _WORKER_CPU is not None and p.lockstep else None
+    spec = _run_spec(p, cpu="none" if pin is None else pin)
     work_dir.mkdir(parents=True, exist_ok=True)
     result = runner.run_sitl(spec, work_dir, plot=plot,
                              title=f"sweep point {p.key()}: link {p.link_delay_s:g} s, "

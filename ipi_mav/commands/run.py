@@ -56,10 +56,10 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
                         "controller runs at --rate-hz; a lower exchange rate runs faster)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plot", action="store_true", help="skip run.png")
-    p.add_argument("--cpu", default="auto", metavar="auto|none|N",
-                   help="CPU affinity of the children (Linux): auto (default) pins a lockstep "
-                        "run to the idlest usable CPU and leaves a real-time run unpinned; "
-                        "none: the scheduler's choice; N: pin to CPU N")
+    p.add_argument("--cpu", default="none", metavar="none|auto|N",
+                   help="CPU affinity of the children (Linux): none (default) leaves them to "
+                        "the scheduler; N pins them to CPU N; auto pins a lockstep run to the "
+                        "idlest usable CPU (pays when other runs go on in parallel)")
     g = p.add_argument_group(
         "link emulator", "any of these puts `ipi-mav link` between the autopilot and the "
         "simulator (a third process); the same impairment each way; times are sim time "
