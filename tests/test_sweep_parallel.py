@@ -1,0 +1,57 @@
+"""Parallel sweep points with the link emulator in the loop: real processes, no port race.
+
+Each point is ``ipi-mav sim`` + ``ipi-mav link`` + ``ipi-mav autopilot``; every
+port is the kernel's choice (port 0, reported in ready files), so points running
+side by side cannot collide. Worker i pins its lockstep points to CPU i % n.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from ipi_mav.sweep import SweepPoint, run_sweep
+
+
+def _points(delays: tuple[float, ...]) -> list[SweepPoint]:
+    return [SweepPoint(vehicle="ipdt", link_delay_s=d, duration_s=30.0, step_time_s=5.0,
+                       sim_rate_hz=10.0, seed=i) for i, d in enumerate(delays)]
+
+
+@pytest.mark.integration
+def test_parallel_link_points_run_on_their_own_ports_and_cpus(tmp_path: Path) -> None:
+    delays = (0.2, 0.4, 0.6, 0.8)
+    result = run_sweep(_points(delays), tmp_path, workers=2)
+    assert not result.failed(), [r["error"] for r in result.failed()]
+    rows = sorted(result.rows.values(), key=lambda r: r["link_delay_s"])
+    usable = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    cpus = set()
+    for row, delay in zip(rows, delays, strict=True):
+        run_dir = Path(row["run_dir"])
+        summary = json.loads((run_dir / "summary.json").read_text())
+        link = summary["link"]
+        # the link held the actuator commands round(delay / 0.1 s) exchange periods
+        assert link["lockstep"]["k_steps"] == round(delay / 0.1)
+        assert row["link_delay_applied_s"] == pytest.approx(delay)
+        assert link["shell"]["foreign_drops"] == 0 and link["shell"]["no_peer_drops"] == 0
+        assert summary["sim_timeouts"] == 0
+        assert not (run_dir / "run.png").exists()  # no figure unless asked
+        assert row["stable"] is True
+        if usable:
+            assert summary["cpu"] in usable
+            cpus.add(summary["cpu"])
+    if len(usable) >= 2:
+        assert len(cpus) == 2  # the two workers did not share a CPU
+
+
+@pytest.mark.integration
+def test_plots_draw_each_points_figure_and_one_worker_does_not_pin(tmp_path: Path) -> None:
+    result = run_sweep(_points((0.2,)), tmp_path, workers=1, plots=True)
+    assert not result.failed(), [r["error"] for r in result.failed()]
+    (row,) = result.rows.values()
+    run_dir = Path(row["run_dir"])
+    assert (run_dir / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((run_dir / "summary.json").read_text())["cpu"] is None
