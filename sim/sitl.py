@@ -61,7 +61,8 @@ _IDLE_WAIT_S = 0.1  # longest single wait: how quickly a stop request is noticed
 _PEER_SILENCE_S = 1.0
 _MAX_RTT_SAMPLES = 200_000
 _SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
-_SPIN_MAX_S = 0.005  # ... and ceiling (half of a 100 Hz period)
+_SPIN_MAX_S = 0.005  # ceiling of a fixed window (half of a 100 Hz period)
+_SPIN_AUTO_MAX_S = 0.003  # ceiling of the adaptive window; later wake-ups are ignored
 
 #: Columns of the optional ground-truth CSV (one row per HIL_STATE_QUATERNION sent).
 TRUTH_CSV_COLUMNS = (
@@ -328,10 +329,14 @@ class SpinWindow:
     """How long before each real-time step the sim stops sleeping and busy-polls.
 
     Fixed (``fixed_s``), or adaptive: ``margin × peak + pad``, clamped to
-    [0.2, 5] ms, where ``peak`` is the largest recent lateness of a sleep (how much
+    [0.2, 3] ms, where ``peak`` is the largest recent lateness of a sleep (how much
     later than asked ``select`` came back without data), decaying with a half-life of
     ``half_life_sleeps`` sleeps (5 s at 100 Hz) so that one late wake-up widens the
     window for a while and a quiet spell narrows it again. Starts at 2 ms.
+    A sleep later than the 3 ms ceiling is not counted: that is other jobs holding
+    the CPU, which no spin window covers, and widening it then only made things
+    worse in a trial at load 2–3 (a longer spin is preempted more; period error p50
+    1.7 ms against 0.2 ms with a fixed 1 ms).
     No clock of its own: the shell reports each sleep's lateness.
     """
 
@@ -353,12 +358,12 @@ class SpinWindow:
         if self._fixed is not None:
             return
         peak = self._peak_s * self._decay
-        if late_s > peak:
+        if peak < late_s <= _SPIN_AUTO_MAX_S:
             peak = late_s
         self._peak_s = peak
         w = self._margin * peak + self._pad_s
-        self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (_SPIN_MAX_S if w > _SPIN_MAX_S
-                                                            else w)
+        self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (
+            _SPIN_AUTO_MAX_S if w > _SPIN_AUTO_MAX_S else w)
 
 
 def _percentile(sorted_values: list[float], q: float) -> float:

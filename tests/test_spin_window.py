@@ -14,8 +14,8 @@ def test_adaptive_window_follows_the_wake_up_lateness() -> None:
     for _ in range(5000):  # prompt wake-ups (0.1 ms late): the window narrows ...
         w.observe(0.0001)
     assert 0.0002 <= w.window_s <= 0.0003
-    w.observe(0.003)  # ... one 3 ms late wake-up widens it at once, past the lateness
-    assert w.window_s > 0.003
+    w.observe(0.0015)  # ... one 1.5 ms late wake-up widens it at once, past the lateness
+    assert w.window_s > 0.0015
     wide = w.window_s
     for _ in range(499):  # and it stays wide for a while (half-life 500 sleeps) ...
         w.observe(0.0001)
@@ -27,8 +27,10 @@ def test_adaptive_window_follows_the_wake_up_lateness() -> None:
 
 def test_adaptive_window_is_bounded() -> None:
     w = SpinWindow()
-    w.observe(0.5)  # a stall (SIGSTOP, a swapped-out VM): never more than half a period
-    assert w.window_s == pytest.approx(0.005)
+    w.observe(0.0029)
+    assert w.window_s == pytest.approx(0.003)  # never more than 3 ms ...
+    w.observe(0.5)  # ... and a stall (other jobs, SIGSTOP) is not covered by any spin
+    assert w.window_s == pytest.approx(0.003)
     for _ in range(20_000):
         w.observe(0.0)
     assert w.window_s == pytest.approx(0.0002)  # never less than the floor
@@ -48,3 +50,13 @@ def test_out_of_range_windows_are_refused(bad: float) -> None:
         SpinWindow(bad)
     with pytest.raises(ConfigError, match="realtime_spin_s"):
         SimProcessConfig(realtime_spin_s=bad)
+
+
+def test_adaptive_window_does_not_chase_wake_ups_no_spin_could_cover() -> None:
+    w = SpinWindow()
+    for _ in range(3000):  # prompt wake-ups, then a crowded machine: 5-10 ms late sleeps
+        w.observe(0.0001)
+    narrow = w.window_s
+    for i in range(200):
+        w.observe(0.005 + 0.00002 * i)
+    assert w.window_s <= narrow  # spinning longer would only be preempted more
