@@ -134,14 +134,15 @@ def _wait_ready(path: Path, proc: subprocess.Popen[bytes], timeout_s: float) -> 
 
 
 def measure_relay(delay_s: float, *, count: int, interval_s: float, spin_us: float,
-                  workdir: Path) -> dict[str, Any]:
+                  workdir: Path, spin_after_us: float = 0.0) -> dict[str, Any]:
     """Run one relay at ``delay_s`` and measure its end-to-end delay error."""
     rx = UdpTransport(port=0)
     ready = workdir / f"ready-{delay_s:g}.json"
     stats = workdir / f"stats-{delay_s:g}.json"
     cmd = [sys.executable, "-m", "ipi_mav", "link", "--listen", "udpin:127.0.0.1:0",
            "--forward", f"udpout:127.0.0.1:{rx.port}", "--delay-ms", f"{delay_s * 1e3:g}",
-           "--spin-us", f"{spin_us:g}", "--ready-file", str(ready), "--stats-json", str(stats),
+           "--spin-us", f"{spin_us:g}", "--spin-after-us", f"{spin_after_us:g}",
+           "--ready-file", str(ready), "--stats-json", str(stats),
            "--quiet"]
     proc = subprocess.Popen(cmd)
     try:
@@ -177,17 +178,20 @@ def measure_direct(*, count: int, interval_s: float) -> dict[str, Any]:
 
 
 def run_benchmark(*, delays_ms: list[float], count: int, interval_s: float,
-                  spin_us: float) -> dict[str, Any]:
+                  spin_us: float, spin_after_us: float = 0.0) -> dict[str, Any]:
     """Measure the direct floor, the zero-delay relay and each delay; return a JSON-ready dict."""
     cpu0 = _cpu_times()
     with tempfile.TemporaryDirectory(prefix="ipi-link-acc-") as tmp:
         work = Path(tmp)
         direct = measure_direct(count=count, interval_s=interval_s)
         relay0 = measure_relay(0.0, count=count, interval_s=interval_s, spin_us=spin_us,
+                               spin_after_us=spin_after_us,
                                workdir=work)
         rows = [measure_relay(d * 1e-3, count=count, interval_s=interval_s, spin_us=spin_us,
+                              spin_after_us=spin_after_us,
                               workdir=work) for d in delays_ms]
     return {"count": count, "interval_s": interval_s, "spin_us": spin_us,
+            "spin_after_us": spin_after_us,
             "cpu_count": os.cpu_count(), "load_avg": list(os.getloadavg()),
             "cpu_share": _cpu_share(cpu0, _cpu_times()),
             "direct": direct, "relay_0": relay0, "delays": rows}
@@ -208,6 +212,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="send interval [ms] (default 4)")
     parser.add_argument("--spin-us", type=float, default=1000.0,
                         help="the relay's --spin-us (default 1000; 0 = select only)")
+    parser.add_argument("--spin-after-us", type=float, default=0.0,
+                        help="the relay's --spin-after-us: busy-poll this long after each "
+                             "received datagram (>= the send interval keeps it awake, so its "
+                             "wake-up on arrival stays out of the delay; default 0)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the table")
     args = parser.parse_args(argv)
     try:
@@ -221,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     result = run_benchmark(delays_ms=delays, count=args.count,
-                           interval_s=args.interval_ms * 1e-3, spin_us=args.spin_us)
+                           interval_s=args.interval_ms * 1e-3, spin_us=args.spin_us,
+                           spin_after_us=args.spin_after_us)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
