@@ -189,7 +189,7 @@ def test_lockstep_delay_is_whole_exchange_periods() -> None:
 
 
 def _rows_by_delay(res: SweepResult) -> dict[float, dict[str, object]]:
-    return {float(r["link_delay_s"]): r for r in res.rows.values()}  # type: ignore[arg-type]
+    return {float(r["link_delay_s"]): r for r in res.rows.values()}
 
 
 def test_sweep_finds_the_predicted_boundary_and_agrees_with_theory(tmp_path: Path) -> None:
