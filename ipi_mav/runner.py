@@ -81,6 +81,9 @@ __all__ = ["LinkSpec", "RunResult", "RunSpec", "SitlProcesses", "idlest_cpu", "l
            "run_sitl"]
 
 _VEHICLES = ("npsauv", "ipdt")
+#: How often the runner looks at a child's ready file / exit [s]: a short sweep point
+#: waits for three of them, so 20 ms polls cost ~2 % of its wall time; 5 ms costs nothing.
+_POLL_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -568,7 +571,7 @@ class SitlProcesses:
                 return info
             if child.poll() is not None:
                 raise SimulationError(f"start-up failed: {child.failure()}")
-            time.sleep(0.02)
+            time.sleep(_POLL_S)
         raise LinkTimeout(f"{child.name} (pid {child.pid}) was not ready within "
                           f"{self.ready_timeout_s:g} s; its stderr: {_tail(child.stderr_path)}")
 
@@ -592,7 +595,7 @@ class SitlProcesses:
                 return code
             if self.sim.poll() is not None and self.sim.proc.returncode != 0:
                 raise SimulationError(f"the run failed: {self.sim.failure()}")
-            time.sleep(0.02)
+            time.sleep(_POLL_S)
         raise LinkTimeout(f"the run did not finish within {timeout_s:g} s of wall time "
                           f"(sim time asked: {self.duration_s} s); raise the timeout or "
                           "shorten --duration-s")
