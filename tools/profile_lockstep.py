@@ -33,6 +33,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from ipi_mav.runner import RunSpec, autopilot_argv, sim_argv
 from ipi_mav.schedule import parse_depth_steps
@@ -41,7 +42,8 @@ from ipi_mav.schedule import parse_depth_steps
 AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("start-up (imports, compile)", ("importlib", "compile", "marshal", "builtins.exec",
                                      "cleandoc", "__build_class__", "_imp.", "typing.py",
-                                     "dataclasses.py", "enum.py", "re/_", "sre_")),
+                                     "dataclasses.py", "enum.py", "re/_", "sre_",
+                                     "numba/", "llvmlite/", "inspect.py", "argparse.py")),
     ("socket + select", ("select", "recvfrom", "sendto", "transport.py")),
     ("pymavlink decode", ("decode", "parse_buffer", "parse_char", "__parse_char_legacy",
                           "_parse_char", "unpack")),
@@ -52,6 +54,7 @@ AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("actuators", ("actuators.py",)),
     ("logging (tlog, csv, truth)", ("runlog", "outputs.py", "write", "flush", "repr")),
     ("autopilot control", ("autopilot.py", "ipi.py", "pressure.py")),
+    ("failsafe + GCS port", ("failsafe.py", "gcs_port.py", "gcs.py", "vehicle_state.py")),
     ("sim glue (SimCore, SitlCore, hil)", ("core.py", "sitl_core.py", "hil.py")),
     ("shell loop", ("sitl.py", "autopilot_proc.py", "codec.py")),
 )
@@ -66,14 +69,28 @@ def classify(key: tuple[str, int, str]) -> str:
     return "other"
 
 
+def area_times(raw: dict[tuple[str, int, str], Any]) -> dict[str, float]:
+    """Own time per area; a builtin's time (``len``, ``isinstance``, ...) goes to the
+    areas of the functions that called it, in proportion, not to "other"."""
+    areas: dict[str, float] = {}
+    for key, v in raw.items():
+        area = classify(key)
+        callers = v[4]
+        if area == "other" and key[0] == "~" and callers:
+            for caller, cv in callers.items():
+                a = classify(caller)
+                areas[a] = areas.get(a, 0.0) + cv[2]
+            continue
+        areas[area] = areas.get(area, 0.0) + v[2]
+    return areas
+
+
 def report(path: Path, title: str, top: int) -> dict[str, float]:
     """Print the top functions by own time and the area shares; return the shares."""
     st = pstats.Stats(str(path))
     raw = st.stats  # type: ignore[attr-defined]
-    total = sum(v[2] for v in raw.values())
-    areas: dict[str, float] = {}
-    for key, v in raw.items():
-        areas[classify(key)] = areas.get(classify(key), 0.0) + v[2]
+    areas = area_times(raw)
+    total = sum(areas.values())
     startup = areas.get("start-up (imports, compile)", 0.0)
     loop = total - startup
     print(f"\n=== {title}: {total:.2f} s CPU in all, {loop:.2f} s after start-up ===")
