@@ -213,6 +213,8 @@ class AutopilotRunStats:
     cpu_s: float = math.nan
     stop_reason: str = ""
     cycle_s: deque[float] = field(default_factory=lambda: deque(maxlen=_MAX_TIMING_SAMPLES))
+    #: per sensor message: its datagram received -> the answer sent [wall s] (the
+    #: autopilot's share of the lockstep critical path; logging comes after it)
     processing_s: deque[float] = field(
         default_factory=lambda: deque(maxlen=_MAX_TIMING_SAMPLES))
 
@@ -417,6 +419,7 @@ class AutopilotProcess:
                         answer = list(frames) if frames else [encode(r) for r in replies]
                         for data in answer:
                             send(data)
+                        t_out = clock()  # datagram in -> answer out: the critical path
                         # log after sending (same frames, same order: received, then
                         # answers): the re-pack is off the lockstep critical path
                         if tlog is not None:
@@ -438,9 +441,8 @@ class AutopilotProcess:
                             if predicted is not None:
                                 ahead = codec.encode_ahead([predicted])
                         last_sensor_us = t_msg
-                        done = clock()
                         st.sensor_messages += 1
-                        st.processing_s.append(done - now)
+                        st.processing_s.append(t_out - now)
                         if last_sensor_wall is not None:
                             st.cycle_s.append(now - last_sensor_wall)
                         last_sensor_wall = now
