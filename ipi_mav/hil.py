@@ -73,7 +73,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -398,7 +398,8 @@ def command_from_controls(controls: Sequence[float], *, previous: HilCommand = H
 
 #: The last (command, scaling, controls) of :func:`actuator_command_to_msg`: an autopilot
 #: holding its output between control updates passes the same command object again.
-_LAST_CONTROLS: list[Any] = [None, None, None]
+#: One tuple, rebound whole: a thread never sees one call's command with another's controls.
+_last_controls: tuple[HilCommand, HilScaling, list[float]] | None = None
 _DEFAULT_SCALING = HilScaling()
 
 
@@ -422,12 +423,13 @@ def actuator_command_to_msg(cmd: HilCommand, *, time_usec: int, lockstep: bool =
     armed
         ``mode`` = CUSTOM_MODE_ENABLED | SAFETY_ARMED if True, else 0.
     """
-    last = _LAST_CONTROLS
-    if last[0] is cmd and last[1] is scaling:
-        controls: list[float] = last[2]
+    global _last_controls
+    last = _last_controls
+    if last is not None and last[0] is cmd and last[1] is scaling:
+        controls = last[2]
     else:
         controls = controls_from_command(cmd, scaling)
-        last[0], last[1], last[2] = cmd, scaling, controls
+        _last_controls = (cmd, scaling, controls)
     return mavlink2.MAVLink_hil_actuator_controls_message(
         int(time_usec), controls, _MODE_ARMED if armed else 0, LOCKSTEP_FLAG if lockstep else 0,
     )
