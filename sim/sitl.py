@@ -63,6 +63,7 @@ _MAX_RTT_SAMPLES = 200_000
 _SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
 _SPIN_MAX_S = 0.005  # ceiling of a fixed window (half of a 100 Hz period)
 _SPIN_AUTO_MAX_S = 0.003  # ceiling of the adaptive window; later wake-ups are ignored
+_PREEMPTED_S = 0.0003  # a step this late after a timely wake-up: preempted while spinning
 
 #: Columns of the optional ground-truth CSV (one row per HIL_STATE_QUATERNION sent).
 TRUTH_CSV_COLUMNS = (
@@ -179,6 +180,9 @@ class SimSummary:
     spin_window_us : float
         Real time: the busy-poll window before each step at the end of the run, µs
         (:class:`SpinWindow`; NaN in lockstep).
+    spin_preemptions : int
+        Real time: steps that came late although the sim woke in time (it lost the CPU
+        while busy-polling: other jobs wanted it).
     """
 
     steps: int
@@ -199,6 +203,7 @@ class SimSummary:
     speculated: int = 0
     speculation_hits: int = 0
     spin_window_us: float = math.nan
+    spin_preemptions: int = 0
     speculation_epochs: int = 0
     speculation_epochs_on: int = 0
     cpu_s: float = math.nan
@@ -336,11 +341,14 @@ class SpinWindow:
     A sleep later than the 3 ms ceiling is not counted: that is other jobs holding
     the CPU, which no spin window covers, and widening it then only made things
     worse in a trial at load 2–3 (a longer spin is preempted more; period error p50
-    1.7 ms against 0.2 ms with a fixed 1 ms).
+    1.7 ms against 0.2 ms with a fixed 1 ms). For the same reason a step that comes
+    late although the sim woke in time (:meth:`preempted`: it lost the CPU while
+    spinning) halves the window and holds it from widening for a while.
     No clock of its own: the shell reports each sleep's lateness.
     """
 
-    __slots__ = ("_decay", "_fixed", "_margin", "_pad_s", "_peak_s", "window_s")
+    __slots__ = ("_decay", "_fixed", "_hold", "_hold_sleeps", "_margin", "_pad_s", "_peak_s",
+                 "preemptions", "window_s")
 
     def __init__(self, fixed_s: float | None = None, *, margin: float = 1.5,
                  pad_s: float = 0.0001, half_life_sleeps: int = 500) -> None:
@@ -351,6 +359,10 @@ class SpinWindow:
         self._pad_s = pad_s
         self._decay = 0.5 ** (1.0 / half_life_sleeps)
         self._peak_s = (0.002 - pad_s) / margin
+        self._hold = 0
+        self._hold_sleeps = half_life_sleeps // 2
+        #: steps late although the sim woke in time (preempted while spinning)
+        self.preemptions = 0
         self.window_s = 0.002 if fixed_s is None else fixed_s
 
     def observe(self, late_s: float) -> None:
@@ -358,9 +370,25 @@ class SpinWindow:
         if self._fixed is not None:
             return
         peak = self._peak_s * self._decay
-        if peak < late_s <= _SPIN_AUTO_MAX_S:
+        if self._hold:
+            self._hold -= 1
+        elif peak < late_s <= _SPIN_AUTO_MAX_S:
             peak = late_s
         self._peak_s = peak
+        self._set(peak)
+
+    def preempted(self) -> None:
+        """A step came late although the sim woke in time: it lost the CPU while
+        spinning (other jobs want it). Spinning less helps more than spinning longer,
+        so the window halves and does not widen for ``half_life_sleeps / 2`` sleeps."""
+        self.preemptions += 1
+        if self._fixed is not None:
+            return
+        self._peak_s *= 0.5
+        self._hold = self._hold_sleeps
+        self._set(self._peak_s)
+
+    def _set(self, peak: float) -> None:
         w = self._margin * peak + self._pad_s
         self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (
             _SPIN_AUTO_MAX_S if w > _SPIN_AUTO_MAX_S else w)
@@ -461,6 +489,7 @@ class SimProcess:
         send = tr.send
         # the speculative step's messages, packed ahead (see SitlCore.speculate)
         ahead: EncodedAhead | None = None
+        spun_in_time = False  # real time: the last sleep ended before its step was due
         # the autopilot's last answer, and its predicted next one (same controls): a
         # datagram equal to it byte for byte needs no decoding (MavCodec.expect)
         last_answer: mavlink2.MAVLink_message | None = None
@@ -483,7 +512,8 @@ class SimProcess:
                         f"{cfg.connect_timeout_s:g} s; start it with the sim endpoint "
                         f"{self.endpoint}"
                     )
-                wait = min(core.next_poll_s() - now, _IDLE_WAIT_S)
+                due = core.next_poll_s()
+                wait = min(due - now, _IDLE_WAIT_S)
                 if realtime:
                     # sleep to the spin window before the step, then busy-poll
                     window = spin.window_s
@@ -494,6 +524,8 @@ class SimProcess:
                         if got is None:
                             late = after - now - sleep
                             spin.observe(late if late > 0.0 else 0.0)
+                            # woken in time: from here on it spins to the step
+                            spun_in_time = after < due
                         now = after
                     else:
                         got = tr.recv(0.0)
@@ -529,7 +561,13 @@ class SimProcess:
                             out += core.handle(msg, now_s=now)
                     else:
                         self.foreign_datagrams += 1
+                steps_before = core.stats.steps
                 out += core.poll(now_s=now)
+                if realtime and core.stats.steps != steps_before:
+                    if spun_in_time and now - due > _PREEMPTED_S:
+                        # woken in time, yet the step is late: preempted while spinning
+                        spin.preempted()
+                    spun_in_time = False
                 if out:
                     peer = self.peer
                     if peer is not None:
@@ -604,4 +642,5 @@ class SimProcess:
             speculation_epochs_on=self.speculation.epochs_on,
             spin_window_us=(self.spin_window.window_s * 1e6
                             if self.core.config.mode == "realtime" else math.nan),
+            spin_preemptions=self.spin_window.preemptions,
         )

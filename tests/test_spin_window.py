@@ -60,3 +60,23 @@ def test_adaptive_window_does_not_chase_wake_ups_no_spin_could_cover() -> None:
     for i in range(200):
         w.observe(0.005 + 0.00002 * i)
     assert w.window_s <= narrow  # spinning longer would only be preempted more
+
+
+def test_a_spin_that_loses_the_cpu_narrows_the_window_for_a_while() -> None:
+    w = SpinWindow()
+    for _ in range(100):
+        w.observe(0.0015)  # late wake-ups: a wide window
+    wide = w.window_s
+    w.preempted()  # woke in time, yet the step was late: other jobs want the CPU
+    assert w.preemptions == 1
+    assert w.window_s < 0.6 * wide
+    narrowed = w.window_s
+    for _ in range(100):  # late wake-ups do not widen it again at once ...
+        w.observe(0.0015)
+    assert w.window_s <= narrowed
+    for _ in range(400):  # ... only after the hold (half a half-life)
+        w.observe(0.0015)
+    assert w.window_s > narrowed
+    fixed = SpinWindow(0.001)
+    fixed.preempted()
+    assert fixed.window_s == 0.001 and fixed.preemptions == 1
