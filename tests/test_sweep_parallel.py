@@ -55,3 +55,21 @@ def test_plots_draw_each_points_figure_and_one_worker_does_not_pin(tmp_path: Pat
     run_dir = Path(row["run_dir"])
     assert (run_dir / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((run_dir / "summary.json").read_text())["cpu"] is None
+
+
+@pytest.mark.integration
+def test_a_failed_start_leaves_no_prestarted_child(tmp_path: Path) -> None:
+    """The autopilot and link are pre-started with the simulator; when the simulator fails
+    at start-up they are ended (by PID) and the error names the simulator."""
+    from ipi_mav.errors import SimulationError
+    from ipi_mav.runner import LinkSpec, RunSpec, SitlProcesses
+    from ipi_mav.schedule import parse_depth_steps
+
+    spec = RunSpec(schedule=parse_depth_steps("0:20"), duration_s=5.0, vehicle="ipdt",
+                   link=LinkSpec(loss=0.1), sim_args=("--truth-rate-hz", "-1"))
+    procs = SitlProcesses(spec, tmp_path, duration_s=5.0)
+    with pytest.raises(SimulationError, match="sim"):
+        procs.start()
+    assert procs.sim is not None and procs.autopilot is not None and procs.link is not None
+    for child in (procs.sim, procs.autopilot, procs.link):
+        assert child.poll() is not None  # all ended
