@@ -484,7 +484,8 @@ class SimProcess:
         realtime = cfg.sitl.mode == "realtime"
         spin = self.spin_window
         speculate = core.speculate
-        chooser = self.speculation if cfg.adaptive_speculation else None
+        chooser = (self.speculation if cfg.adaptive_speculation and cfg.sitl.speculate
+                   and not realtime else None)
         encode = codec.encode
         send = tr.send
         # the speculative step's messages, packed ahead (see SitlCore.speculate)
