@@ -79,9 +79,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ipi_mav.errors import ConfigError, LinkTimeout, SimulationError
+
+if TYPE_CHECKING:
+    from sim.model_backend import ModelBackend
 
 __all__ = [
     "REQUIRED_KEYS",
@@ -412,9 +415,9 @@ def _lockstep_trial(work: Path, sim_s: float, seed: int, rss: _RssTracker, *,
 # ----------------------------------------------------------------------------- in-process
 
 
-def _inprocess_trial(sim_s: float, *, codec: bool,
-                     seed: int) -> tuple[float, list[float], float]:
-    """Fly ``sim_s`` in one process.
+def _inprocess_trial(sim_s: float, *, codec: bool, seed: int,
+                     model_backend: ModelBackend = "auto") -> tuple[float, list[float], float]:
+    """Fly ``sim_s`` in one process with the vehicle model ``model_backend``.
 
     Returns (RTF in sim s per wall s, autopilot latencies [s] (codec path only),
     sim s per CPU second of this process: what a free core would give).
@@ -426,7 +429,7 @@ def _inprocess_trial(sim_s: float, *, codec: bool,
     from sim.core import SimConfig, SimCore
     from sim.sitl_core import SitlConfig, SitlCore
 
-    plant = SimCore(SimConfig(seed=seed))
+    plant = SimCore(SimConfig(seed=seed, model_backend=model_backend))
     sitl = SitlCore(plant, SitlConfig(duration_s=sim_s, rate_hz=_RATE_HZ))
     ap = AutopilotCore(AutopilotConfig(), schedule=parse_depth_steps("0:20,5:30"))
     sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
@@ -487,19 +490,27 @@ def _micro(trials: int, quick: bool) -> dict[str, Any]:
 
     from ipi_mav import hil
     from ipi_mav.codec import MavCodec
+    from sim.actuators import ActuatorCommand
     from sim.core import SimCore
     from sim.dynamics import rhs
     from sim.dynamics_fast import FastNpsAuv
     from sim.environment import Environment
     from sim.integrate import rk4_step
+    from sim.model_backend import make_model, numba_available
 
+    # A state in a manoeuvre (5 s into a dive with 8.6 deg of stern plane), not the level
+    # trim: there the cross-flow strips are all skipped and a step is ~30 % cheaper.
     plant = SimCore()
     params = plant.params
     assert params is not None
+    plant.set_command(ActuatorCommand(stern_rad=0.15, prop_rpm=plant.command.prop_rpm))
+    for _ in range(500):
+        plant.advance(0.01)
     x = [float(v) for v in plant.state_vector()]
     cmd = plant.command
     u = [cmd.rudder_rad, cmd.stern_rad, cmd.bow_port_rad, cmd.bow_stbd_rad, cmd.prop_rpm]
     fast = FastNpsAuv(params)
+    jit = make_model(params, "numba") if numba_available() else None
     env = Environment()
     xa = np.asarray(x, dtype=np.float64)
     ua = np.asarray(u, dtype=np.float64)
@@ -518,6 +529,8 @@ def _micro(trials: int, quick: bool) -> dict[str, Any]:
     cases: dict[str, tuple[Callable[[], object], int]] = {
         "model_fast": (lambda: fast.rk4_step(0.0, x, u, 0.01), n_fast),
         "model_reference": (lambda: rk4_step(rhs, 0.0, xa, ua, 0.01, params, env), n_ref),
+        **({"model_numba": (lambda: jit.rk4_step(0.0, x, u, 0.01), n_fast)}
+           if jit is not None else {}),
         "encode_hil_sensor": (lambda: sim_codec.encode(sensor_msg), n_codec),
         "decode_hil_sensor": (lambda: rx_ap.feed(sensor_bytes), n_codec),
         "encode_hil_actuator_controls": (lambda: ap_codec.encode(act_msg), n_codec),
@@ -781,14 +794,30 @@ def run_bench(config: BenchConfig | None = None, *,
         cpu_codec: list[float] = []
         cpu_direct: list[float] = []
         lat_all: list[float] = []
+        from sim.model_backend import numba_available, resolve_model_backend
+
+        backend = resolve_model_backend("auto")
+        other: ModelBackend | None = (
+            "python" if backend == "numba" else ("numba" if numba_available() else None))
+        rtf_other: list[float] = []
+        rtf_other_direct: list[float] = []
         for i in range(cfg.trials):
-            r, lat, c = _inprocess_trial(in_sim_s, codec=True, seed=i)
+            r, lat, c = _inprocess_trial(in_sim_s, codec=True, seed=i, model_backend=backend)
             rtf_codec.append(r)
             cpu_codec.append(c)
             lat_all += lat
-            r, _, c = _inprocess_trial(in_sim_s, codec=False, seed=i)
+            r, _, c = _inprocess_trial(in_sim_s, codec=False, seed=i, model_backend=backend)
             rtf_direct.append(r)
             cpu_direct.append(c)
+            if other is not None:
+                rtf_other.append(_inprocess_trial(in_sim_s, codec=True, seed=i,
+                                                  model_backend=other)[0])
+                rtf_other_direct.append(_inprocess_trial(in_sim_s, codec=False, seed=i,
+                                                         model_backend=other)[0])
+        res["inprocess_model_backend"] = backend
+        if other is not None:
+            res[f"inprocess_{other}_rtf"] = _spread(rtf_other)
+            res[f"inprocess_{other}_direct_rtf"] = _spread(rtf_other_direct)
         res["inprocess_cpu_rtf"] = _spread(cpu_codec)
         res["inprocess_cpu_rtf"]["path"] = ("as inprocess_rtf, per CPU second of the process "
                                             "(time.process_time): the figure a free core gives")
@@ -804,6 +833,8 @@ def run_bench(config: BenchConfig | None = None, *,
         micro = _micro(cfg.trials, cfg.quick)
         res["model_step_us"] = micro.pop("model_fast")
         res["model_step_reference_us"] = micro.pop("model_reference")
+        if "model_numba" in micro:
+            res["model_step_numba_us"] = micro.pop("model_numba")
         res["codec_us"] = micro
 
         note("real-time pacing at 100 Hz")
@@ -898,7 +929,15 @@ def format_table(res: dict[str, Any]) -> str:
     row("in-process, codec bytes: sim s per CPU s", res["inprocess_cpu_rtf"], "10.0f")
     row("in-process, message objects: sim s per CPU s", res["inprocess_direct_cpu_rtf"],
         "10.0f")
-    row("model RK4 step, fast [us]", res["model_step_us"])
+    for key, label in (("inprocess_python_rtf", "in-process, Python model, bytes"),
+                       ("inprocess_python_direct_rtf", "in-process, Python model, objects"),
+                       ("inprocess_numba_rtf", "in-process, numba model, bytes"),
+                       ("inprocess_numba_direct_rtf", "in-process, numba model, objects")):
+        if key in res:
+            row(f"{label}: sim s per wall s", res[key], "10.0f")
+    row("model RK4 step, fast scalar Python [us]", res["model_step_us"])
+    if "model_step_numba_us" in res:
+        row("model RK4 step, numba [us]", res["model_step_numba_us"])
     row("model RK4 step, numpy reference [us]", res["model_step_reference_us"])
     for name, d in res["codec_us"].items():
         row(f"codec {name.replace('_', ' ')} [us]", d)
@@ -972,7 +1011,17 @@ def format_markdown(res: dict[str, Any]) -> str:
          sp(res["inprocess_cpu_rtf"], ".0f")),
         ("in-process, message objects: sim s per CPU s",
          sp(res["inprocess_direct_cpu_rtf"], ".0f")),
-        ("model RK4 step (10 ms), fast scalar [µs]", sp(res["model_step_us"])),
+    ]
+    for key, label in (("inprocess_python_rtf", "Python model, MAVLink bytes"),
+                       ("inprocess_python_direct_rtf", "Python model, message objects"),
+                       ("inprocess_numba_rtf", "numba model, MAVLink bytes"),
+                       ("inprocess_numba_direct_rtf", "numba model, message objects")):
+        if key in res:
+            rows.append((f"in-process, {label}: sim s per wall s", sp(res[key], ".0f")))
+    rows += [
+        ("model RK4 step (10 ms, in a dive), fast scalar Python [µs]", sp(res["model_step_us"])),
+        *([("model RK4 step (10 ms, in a dive), numba [µs]", sp(res["model_step_numba_us"]))]
+          if "model_step_numba_us" in res else []),
         ("model RK4 step (10 ms), numpy reference [µs]", sp(res["model_step_reference_us"], ".0f")),
     ]
     rows += [(f"codec {k.replace('_', ' ')} [µs]", sp(v)) for k, v in res["codec_us"].items()]
