@@ -113,9 +113,13 @@ def test_kill9_sim_autopilot_failsafe_fires_and_clears_on_restart(tmp_path: Path
         procs.append(sim1)
         assert _wait_for(lambda: (tmp_path / "r1").exists(), 30.0)
         ap = _start(["autopilot", "--sim", f"udpout:127.0.0.1:{port}", "--depth-steps", "0:20",
-                     "--stats-json", str(tmp_path / "ap.json")])
+                     "--csv", str(tmp_path / "a.csv"), "--stats-json", str(tmp_path / "ap.json")])
         procs.append(ap)
-        time.sleep(2.0)
+        # flying (the CSV is flushed every second), not merely started: under load the
+        # autopilot's imports can outlast any fixed sleep, and a sim killed before the first
+        # exchange is no crash mid-run
+        assert _wait_for(lambda: (tmp_path / "a.csv").exists()
+                         and (tmp_path / "a.csv").stat().st_size > 3000, 30.0)
         sim1.kill()
         sim1.wait(timeout=10)
         time.sleep(1.5)  # > FS_SIM_TIMEOUT (1 s of wall time)
