@@ -180,6 +180,9 @@ class SimSummary:
     spin_window_us : float
         Real time: the busy-poll window before each step at the end of the run, µs
         (:class:`SpinWindow`; NaN in lockstep).
+    predicted_answers : int
+        Autopilot answers recognised by their bytes as predicted, not decoded
+        (:meth:`ipi_mav.codec.MavCodec.expect`).
     spin_preemptions : int
         Real time: steps that came late although the sim woke in time (it lost the CPU
         while busy-polling: other jobs wanted it).
@@ -204,6 +207,7 @@ class SimSummary:
     speculation_hits: int = 0
     spin_window_us: float = math.nan
     spin_preemptions: int = 0
+    predicted_answers: int = 0
     speculation_epochs: int = 0
     speculation_epochs_on: int = 0
     cpu_s: float = math.nan
@@ -276,16 +280,19 @@ class SpeculationChooser:
 
     Speculating overlaps the sim's next step with the autopilot's work: faster when a
     second CPU is free, slower when other jobs keep both busy (the busy sim then
-    denies the autopilot a CPU). So the shell measures: wall time per lockstep step
-    over epochs of ``epoch_steps`` steps, each mode's figure smoothed over its
-    epochs; it first tries both, then keeps the faster one and tries the other again
-    for one epoch in every ``probe_every``. The results of the run do not depend on
-    the choice (speculation changes no output), only its speed does.
-    No clock of its own: the shell passes its wall time.
+    denies the autopilot a CPU). So the shell measures wall time per lockstep step
+    over epochs of ``epoch_steps`` steps: it first tries both modes, then keeps the
+    faster one (its figure smoothed over its epochs) and now and then **probes** the
+    other for a short epoch (a quarter as long, measured afresh): after
+    ``probe_every`` epochs, and, each time a probe confirms the choice, twice as many
+    up to 4 × ``probe_every``, so that a wrong mode costs little when the load is
+    steady; a probe that wins switches at once and resets the interval. The results
+    of the run do not depend on the choice (speculation changes no output), only its
+    speed does. No clock of its own: the shell passes its wall time.
     """
 
-    __slots__ = ("_cost", "_epoch_steps", "_epochs", "_n0", "_probe_every", "_t0",
-                 "epochs_on", "on")
+    __slots__ = ("_cost", "_epoch_steps", "_epochs", "_interval", "_len", "_n0",
+                 "_probe_every", "_probing", "_since_probe", "_t0", "epochs_on", "on")
 
     def __init__(self, *, epoch_steps: int = 200, probe_every: int = 8) -> None:
         if epoch_steps < 1 or probe_every < 2:
@@ -293,6 +300,10 @@ class SpeculationChooser:
                               "invalid: need epoch_steps >= 1 and probe_every >= 2")
         self._epoch_steps = epoch_steps
         self._probe_every = probe_every
+        self._interval = probe_every
+        self._since_probe = 0
+        self._probing = False
+        self._len = epoch_steps
         self._cost: dict[bool, float] = {}
         self._epochs = 0
         self._t0 = math.nan
@@ -310,23 +321,35 @@ class SpeculationChooser:
     def update(self, *, steps: int, now_s: float) -> bool:
         """Report the step count and wall time after a sensor went out; speculate now?"""
         n = steps - self._n0
-        if not n >= self._epoch_steps:
+        if not n >= self._len:
             if self._t0 != self._t0:  # NaN: the first call starts the first epoch
                 self._t0, self._n0 = now_s, steps
             return self.on
         per_step = (now_s - self._t0) / n
         mode = self.on
         old = self._cost.get(mode)
-        self._cost[mode] = per_step if old is None else 0.5 * (old + per_step)
+        self._cost[mode] = per_step if old is None or self._probing else 0.5 * (old + per_step)
         self._epochs += 1
         self.epochs_on += mode
         self._t0, self._n0 = now_s, steps
         on, off = self._cost.get(True), self._cost.get(False)
         if on is None or off is None:
             self.on = on is None  # try the mode not measured yet
+            return self.on
+        best = on <= off
+        if self._probing:  # a probe of the other mode just ended
+            self._probing = False
+            self._interval = (self._probe_every if best == mode
+                              else min(2 * self._interval, 4 * self._probe_every))
+        self._since_probe += 1
+        if self._since_probe >= self._interval:
+            self._since_probe = 0
+            self._probing = True
+            self.on = not best
+            self._len = max(1, self._epoch_steps // 4)
         else:
-            best = on <= off
-            self.on = (not best) if self._epochs % self._probe_every == 0 else best
+            self.on = best
+            self._len = self._epoch_steps
         return self.on
 
 
@@ -644,4 +667,5 @@ class SimProcess:
             spin_window_us=(self.spin_window.window_s * 1e6
                             if self.core.config.mode == "realtime" else math.nan),
             spin_preemptions=self.spin_window.preemptions,
+            predicted_answers=self.codec.stats.predicted,
         )

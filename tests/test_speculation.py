@@ -298,26 +298,26 @@ def test_chooser_settles_on_the_faster_mode_and_keeps_probing(
     from sim.sitl import SpeculationChooser
 
     chooser = SpeculationChooser(epoch_steps=50, probe_every=8)
-    now, modes = 0.0, []
-    for step in range(50 * 80):
-        on = chooser.update(steps=step, now_s=now)
-        modes.append(on)
-        now += cost_on if on else cost_off
-    assert chooser.epochs == 79
-    share_on = chooser.epochs_on / chooser.epochs
-    if mostly_on:
-        assert share_on > 0.8
-    else:
-        assert share_on < 0.2
-    # never stuck: the other mode is tried again now and then (1 epoch in 8)
-    assert 0 < share_on < 1
-    # the measurement follows a change of load
-    for step in range(50 * 80, 50 * 160):
-        on = chooser.update(steps=step, now_s=now)
-        now += cost_off if on else cost_on  # the costs swap
-    recent = chooser.epochs_on
-    for step in range(50 * 160, 50 * 200):
-        on = chooser.update(steps=step, now_s=now)
-        now += cost_off if on else cost_on
-    share_after = (chooser.epochs_on - recent) / 40
-    assert (share_after < 0.2) if mostly_on else (share_after > 0.8)
+    now = 0.0
+
+    def fly(steps: range, *, swapped: bool = False) -> float:
+        """Steps flown; returns the share of them spent speculating."""
+        nonlocal now
+        spent_on = 0
+        for step in steps:
+            on = chooser.update(steps=step, now_s=now)
+            spent_on += on
+            faster_on = (cost_on < cost_off) != swapped
+            now += min(cost_on, cost_off) if on == faster_on else max(cost_on, cost_off)
+        return spent_on / len(steps)
+
+    share = fly(range(50 * 200))
+    assert (share > 0.9) if mostly_on else (share < 0.1)
+    assert 0 < chooser.epochs_on < chooser.epochs  # never stuck: the other mode is probed
+    # a wrong mode costs little: probes are short and get rarer while they lose
+    late = fly(range(50 * 200, 50 * 300))
+    assert (late > 0.97) if mostly_on else (late < 0.03)
+    # and the measurement follows a change of load within a few probe intervals
+    fly(range(50 * 300, 50 * 340), swapped=True)
+    after = fly(range(50 * 340, 50 * 400), swapped=True)
+    assert (after < 0.1) if mostly_on else (after > 0.9)

@@ -183,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
               f"p50 {stats['processing_us']['median']:.0f} us  sim RTT p50 "
               f"{sim_sum['rtt_median_us']:.0f} us  speculated {sim_sum.get('speculated')} "
               f"hits {sim_sum.get('speculation_hits')} epochs on "
-              f"{sim_sum.get('speculation_epochs_on')}/{sim_sum.get('speculation_epochs')}")
+              f"{sim_sum.get('speculation_epochs_on')}/{sim_sum.get('speculation_epochs')} "
+              f"predicted {sim_sum.get('predicted_answers')} packed ahead "
+              f"{stats.get('answers_packed_ahead')}")
         return 0
     print(f"flew {args.sim_s:g} s sim in {wall:.1f} s wall (with start-up), profiled RTF "
           f"{stats.get('realtime_factor')}")
