@@ -63,6 +63,7 @@ _MAX_RTT_SAMPLES = 200_000
 _SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
 _SPIN_MAX_S = 0.005  # ceiling of a fixed window (half of a 100 Hz period)
 _SPIN_AUTO_MAX_S = 0.003  # ceiling of the adaptive window; later wake-ups are ignored
+_SWITCH_MARGIN = 0.95  # a probed speculation mode must be 5 % faster to be chosen
 _PREEMPTED_S = 0.0003  # a step this late after a timely wake-up: preempted while spinning
 
 #: Columns of the optional ground-truth CSV (one row per HIL_STATE_QUATERNION sent).
@@ -283,7 +284,8 @@ class SpeculationChooser:
     denies the autopilot a CPU). So the shell measures wall time per lockstep step
     over epochs of ``epoch_steps`` steps: it first tries both modes, then keeps the
     faster one (its figure smoothed over its epochs) and now and then **probes** the
-    other for a short epoch (a quarter as long, measured afresh): after
+    other for a short epoch (a quarter as long, measured afresh; it must beat the
+    choice by 5 % to replace it, so that noise does not flip it): after
     ``probe_every`` epochs, and, each time a probe confirms the choice, twice as many
     up to 4 × ``probe_every``, so that a wrong mode costs little when the load is
     steady; a probe that wins switches at once and resets the interval. The results
@@ -291,7 +293,7 @@ class SpeculationChooser:
     speed does. No clock of its own: the shell passes its wall time.
     """
 
-    __slots__ = ("_cost", "_epoch_steps", "_epochs", "_interval", "_len", "_n0",
+    __slots__ = ("_choice", "_cost", "_epoch_steps", "_epochs", "_interval", "_len", "_n0",
                  "_probe_every", "_probing", "_since_probe", "_t0", "epochs_on", "on")
 
     def __init__(self, *, epoch_steps: int = 200, probe_every: int = 8) -> None:
@@ -304,6 +306,7 @@ class SpeculationChooser:
         self._since_probe = 0
         self._probing = False
         self._len = epoch_steps
+        self._choice: bool | None = None
         self._cost: dict[bool, float] = {}
         self._epochs = 0
         self._t0 = math.nan
@@ -336,11 +339,16 @@ class SpeculationChooser:
         if on is None or off is None:
             self.on = on is None  # try the mode not measured yet
             return self.on
-        best = on <= off
-        if self._probing:  # a probe of the other mode just ended
+        if self._choice is None:  # both explored: start with the faster
+            self._choice = on <= off
+        elif self._probing:  # a probe of the other mode just ended: switch if it won
             self._probing = False
-            self._interval = (self._probe_every if best == mode
-                              else min(2 * self._interval, 4 * self._probe_every))
+            if self._cost[mode] < _SWITCH_MARGIN * self._cost[self._choice]:
+                self._choice = mode
+                self._interval = self._probe_every
+            else:
+                self._interval = min(2 * self._interval, 4 * self._probe_every)
+        best = self._choice
         self._since_probe += 1
         if self._since_probe >= self._interval:
             self._since_probe = 0

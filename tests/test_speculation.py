@@ -321,3 +321,19 @@ def test_chooser_settles_on_the_faster_mode_and_keeps_probing(
     fly(range(50 * 300, 50 * 340), swapped=True)
     after = fly(range(50 * 340, 50 * 400), swapped=True)
     assert (after < 0.1) if mostly_on else (after > 0.9)
+
+
+def test_chooser_is_not_flipped_by_noise() -> None:
+    import numpy as np
+
+    from sim.sitl import SpeculationChooser
+
+    rng = np.random.default_rng(1)
+    chooser = SpeculationChooser(epoch_steps=50, probe_every=8)
+    now, spent_on = 0.0, 0
+    for step in range(50 * 400):
+        on = chooser.update(steps=step, now_s=now)
+        spent_on += on
+        # speculation 12 % faster, each step's time noisy by +-30 %
+        now += (100e-6 if on else 112e-6) * (1.0 + 0.3 * (2.0 * rng.random() - 1.0))
+    assert spent_on / (50 * 400) > 0.9
