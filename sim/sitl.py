@@ -282,7 +282,8 @@ class SpeculationChooser:
     Speculating overlaps the sim's next step with the autopilot's work: faster when a
     second CPU is free, slower when other jobs keep both busy (the busy sim then
     denies the autopilot a CPU). So the shell measures wall time per lockstep step
-    over epochs of ``epoch_steps`` steps: it first tries both modes, then keeps the
+    over epochs of ``epoch_steps`` steps (the first one, start-up, is not counted):
+    it first tries both modes, then keeps the
     faster one (its figure smoothed over its epochs) and now and then **probes** the
     other for a short epoch (a quarter as long, measured afresh; it must beat the
     choice by 5 % to replace it, so that noise does not flip it): after
@@ -294,7 +295,8 @@ class SpeculationChooser:
     """
 
     __slots__ = ("_choice", "_cost", "_epoch_steps", "_epochs", "_interval", "_len", "_n0",
-                 "_probe_every", "_probing", "_since_probe", "_t0", "epochs_on", "on")
+                 "_probe_every", "_probing", "_since_probe", "_t0", "_warm_up", "epochs_on",
+                 "on")
 
     def __init__(self, *, epoch_steps: int = 200, probe_every: int = 8) -> None:
         if epoch_steps < 1 or probe_every < 2:
@@ -307,6 +309,7 @@ class SpeculationChooser:
         self._probing = False
         self._len = epoch_steps
         self._choice: bool | None = None
+        self._warm_up = True
         self._cost: dict[bool, float] = {}
         self._epochs = 0
         self._t0 = math.nan
@@ -329,6 +332,10 @@ class SpeculationChooser:
                 self._t0, self._n0 = now_s, steps
             return self.on
         per_step = (now_s - self._t0) / n
+        if self._warm_up:  # the first epoch: start-up (the model's JIT compile), not a figure
+            self._warm_up = False
+            self._t0, self._n0 = now_s, steps
+            return self.on
         mode = self.on
         old = self._cost.get(mode)
         self._cost[mode] = per_step if old is None or self._probing else 0.5 * (old + per_step)

@@ -337,3 +337,17 @@ def test_chooser_is_not_flipped_by_noise() -> None:
         # speculation 12 % faster, each step's time noisy by +-30 %
         now += (100e-6 if on else 112e-6) * (1.0 + 0.3 * (2.0 * rng.random() - 1.0))
     assert spent_on / (50 * 400) > 0.9
+
+
+def test_chooser_ignores_the_start_up_epoch() -> None:
+    from sim.sitl import SpeculationChooser
+
+    chooser = SpeculationChooser(epoch_steps=50, probe_every=8)
+    now, spent_on = 0.0, 0
+    for step in range(50 * 100):
+        on = chooser.update(steps=step, now_s=now)
+        spent_on += on
+        # the first steps stall (numba compiles the model at the first step) ...
+        now += 0.01 if step < 20 else (100e-6 if on else 150e-6)
+    # ... which says nothing about speculation: it is kept from the start
+    assert spent_on / (50 * 100) > 0.9
