@@ -740,7 +740,7 @@ def _link_summary(sim_stats: dict[str, Any], ap_stats: dict[str, Any]) -> dict[s
         "flight_wall_time_s": ap_stats.get("wall_time_s"),
     }
     for key in ("steps", "timeouts", "resends", "stale_actuators", "overruns",
-                "rejected_values", "stop_reason"):
+                "rejected_values", "stop_reason", "model_backend"):
         if key in sim_stats:
             out[f"sim_{key}"] = sim_stats[key]
     return out

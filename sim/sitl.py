@@ -175,6 +175,8 @@ class SimSummary:
     cpu_s : float
         CPU time of this process (user + system) from the autopilot's first message to
         the end, s: the exchange's cost without start-up.
+    model_backend : str
+        The vehicle model's backend (``"python"`` or ``"numba"``; ``""`` for the IPDT plant).
     speculation_epochs, speculation_epochs_on : int
         Lockstep: epochs measured by the :class:`SpeculationChooser`, and those spent
         speculating.
@@ -212,6 +214,7 @@ class SimSummary:
     speculation_epochs: int = 0
     speculation_epochs_on: int = 0
     cpu_s: float = math.nan
+    model_backend: str = ""
 
     @property
     def real_time_factor(self) -> float:
@@ -683,4 +686,5 @@ class SimProcess:
                             if self.core.config.mode == "realtime" else math.nan),
             spin_preemptions=self.spin_window.preemptions,
             predicted_answers=self.codec.stats.predicted,
+            model_backend=self.plant.model_backend or "",
         )

@@ -19,6 +19,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -101,6 +102,13 @@ def add_parser(subparsers: Any) -> None:
                      help="physics step [s] (default 0.01)")
     veh.add_argument("--noiseless", action="store_true", help="exact sensors (no noise)")
     veh.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    veh.add_argument("--model-backend", choices=("python", "numba", "auto"), default=None,
+                     help="NPS AUV II step: python (the default unless IPI_MAV_MODEL is set; "
+                          "in lockstep the sim steps the physics while the autopilot works, "
+                          "so a compiled step gains little, and numba costs ~0.5 s start-up "
+                          "and ~110 MB), numba (pip install 'ipi-mav[fast]'), auto "
+                          "(IPI_MAV_MODEL, else numba when installed); all give "
+                          "bit-identical runs")
     run_g = p.add_argument_group("run")
     run_g.add_argument("--duration-s", type=float, default=None,
                        help="stop after this much sim time [s] (default: until stopped)")
@@ -152,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the sim process; 0 on a clean end, raises LinkTimeout (exit 3) on a failed run."""
     from ipi_mav.errors import ConfigError, LinkTimeout
     from sim.core import SimConfig
+    from sim.model_backend import MODEL_BACKEND_ENV
     from sim.sensors import SensorConfig
     from sim.sitl import SimProcess, SimProcessConfig
     from sim.sitl_core import SitlConfig
@@ -171,6 +180,8 @@ def run(args: argparse.Namespace) -> int:
         initial_depth_m=args.initial_depth, heading_rad=math.radians(args.heading_deg),
         surge=args.surge, u_m_s=args.speed, ipdt_kp=args.kp, ipdt_dead_time_s=args.dead_time_s,
         sensors=SensorConfig.noiseless() if args.noiseless else SensorConfig(), seed=args.seed,
+        model_backend=(args.model_backend if args.model_backend is not None
+                       else "auto" if MODEL_BACKEND_ENV in os.environ else "python"),
     )
     sitl_cfg = SitlConfig(
         mode="realtime" if args.realtime else "lockstep", rate_hz=args.rate_hz,
