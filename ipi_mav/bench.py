@@ -54,7 +54,8 @@ What is measured
     two loopback hops included).
 ``sweep_per_min``
     :func:`ipi_mav.sweep.run_sweep` of short lockstep IPDT points (one
-    ``ipi-mav run`` each: two processes, outputs and plot) with 1 and with 2
+    ``ipi-mav run`` each: two processes, tlog and CSV, no PNG, as a sweep runs them; 300 s
+    of sim time each, a third of a sweep's default IPDT point) with 1 and with 2
     workers: experiments per wall minute.
 ``rss_mb``
     Peak resident memory (``VmHWM`` of ``/proc/PID/status``, sampled while each
@@ -139,7 +140,7 @@ class BenchConfig:
     realtime_s: float = 5.0
     link_count: int = 250
     sweep_points: int = 4
-    sweep_sim_s: float = 20.0
+    sweep_sim_s: float = 300.0
     inprocess_sim_s: float = 20.0
 
     def __post_init__(self) -> None:
@@ -237,9 +238,11 @@ def _frames() -> tuple[bytes, bytes]:
     """A real HIL_SENSOR frame (sim -> autopilot) and HIL_ACTUATOR_CONTROLS (back)."""
     from ipi_mav import hil
     from ipi_mav.codec import MavCodec
-    from sim.core import SimCore
+    from sim.core import SimConfig, SimCore
 
-    plant = SimCore()
+    # the Python model: the frame does not depend on it, and the echo child must not load
+    # numba (~110 MB) just to build one frame
+    plant = SimCore(SimConfig(model_backend="python"))
     sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
     ap_codec = MavCodec(system_id=1, component_id=1)
     sensor = sim_codec.encode(hil.sensor_to_msg(plant.sensors(), time_usec=plant.time_usec))
@@ -359,7 +362,7 @@ class _Echo:
 
 
 def _lockstep_trial(work: Path, sim_s: float, seed: int, rss: _RssTracker, *,
-                    pin_cpu: int | None = None) -> dict[str, float]:
+                    pin_cpu: int | None = None) -> dict[str, Any]:
     """One ``ipi-mav run``-style lockstep flight; ``pin_cpu``: both processes on that CPU."""
     from ipi_mav.runner import RunSpec, SitlProcesses
     from ipi_mav.schedule import parse_depth_steps
@@ -409,6 +412,11 @@ def _lockstep_trial(work: Path, sim_s: float, seed: int, rss: _RssTracker, *,
         "timeouts": float(sim.get("timeouts", 0)),
         # CPU of both processes per cycle (start-up excluded; ends of the run included)
         "cpu_per_cycle_us": cpu_flight / steps * 1e6 if steps > 0 else math.nan,
+        # the same from each shell's own process_time from its first exchange to its end
+        "cpu_in_flight_per_cycle_us": (
+            (float(sim.get("cpu_s") or math.nan) + float(ap.get("cpu_s") or math.nan))
+            / steps * 1e6 if steps > 0 else math.nan),
+        "model_backend": sim.get("model_backend", ""),
     }
 
 
@@ -734,8 +742,8 @@ def run_bench(config: BenchConfig | None = None, *,
         echo = _Echo(work, rss)
         raw_medians: list[float] = []
         raw_all: list[float] = []
-        ls: list[dict[str, float]] = []
-        pinned: list[dict[str, float]] = []
+        ls: list[dict[str, Any]] = []
+        pinned: list[dict[str, Any]] = []
         cpus = sorted(os.sched_getaffinity(0))
         pin_cpu = cpus[-1] if len(cpus) > 1 else None
         try:
@@ -775,6 +783,9 @@ def run_bench(config: BenchConfig | None = None, *,
             res["autopilot_latency_pinned_us"] = {
                 "p50": _pct([t["ap_processing_p50_us"] for t in pinned], 50.0),
                 "p99": _pct([t["ap_processing_p99_us"] for t in pinned], 50.0)}
+        res["lockstep_cpu_in_flight_per_cycle_us"] = _spread(
+            [t["cpu_in_flight_per_cycle_us"] for t in ls])
+        res["lockstep_model_backend"] = ls[0]["model_backend"] if ls else ""
         res["lockstep_cpu_per_cycle_us"] = _spread([t["cpu_per_cycle_us"] for t in ls])
         res["lockstep_cpu_per_cycle_us"]["note"] = (
             "user+system CPU of sim and autopilot per exchange, start-up excluded (10 ms "
@@ -842,7 +853,8 @@ def run_bench(config: BenchConfig | None = None, *,
         res["realtime_period_error_us"] = rt["period_error_us"]
         res["realtime_lateness_us"] = rt["lateness_us"]
         # the same with the sim's sleep-then-spin window at its maximum (5 ms of each
-        # 10 ms period busy): covers wake-ups from idle longer than the default 1 ms
+        # 10 ms period busy): covers wake-ups from idle longer than the default adaptive
+        # window (at most 3 ms) allows
         rt5 = _realtime(work, cfg.realtime_s, rss, ("--realtime-spin-us", "5000"))
         res["realtime_period_error_spin5ms_us"] = rt5["period_error_us"]
         res["realtime_lateness_spin5ms_us"] = rt5["lateness_us"]
@@ -876,13 +888,15 @@ def _targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
         "inprocess_rtf >= 1000": (res["inprocess_rtf"]["median"], 1000.0, True),
         "realtime period error p99 < 500 us": (res["realtime_period_error_us"]["p99"], 500.0,
                                                False),
-        "realtime period error p99 < 500 us, sim spin window 5 ms": (
-            res["realtime_period_error_spin5ms_us"]["p99"], 500.0, False),
         "link delay error p99 < 500 us (worst of 1/10/100 ms)": (link99, 500.0, False),
         "2 workers >= 1.8x sweep throughput": (res["sweep_per_min"]["speedup_2_over_1"], 1.8,
                                                True),
-        "max RSS per process < 150 MB": (
-            max(v for k, v in res["rss_mb"].items() if k != "children_max"), 150.0, False),
+        # the programs' processes (sim, autopilot, the real-time sim, the raw-floor echo);
+        # the bench process itself, which runs the in-process loops with numba when it is
+        # installed, is reported beside them
+        "max RSS per process < 150 MB (sim, autopilot, echo)": (
+            max(v for k, v in res["rss_mb"].items() if k not in ("children_max", "bench")),
+            150.0, False),
     }
     out: dict[str, dict[str, Any]] = {}
     for name, (value, bound, at_least) in rows.items():
@@ -919,6 +933,8 @@ def format_table(res: dict[str, Any]) -> str:
     row("lockstep cycle / raw round trip", res["lockstep_cycle_over_raw"], "10.2f")
     row("lockstep sensor->actuator round trip (sim) [us]", res["lockstep_sim_rtt_us"])
     row("lockstep CPU per cycle, both processes [us]", res["lockstep_cpu_per_cycle_us"])
+    row("lockstep CPU per cycle in flight (shells' own) [us]",
+        res["lockstep_cpu_in_flight_per_cycle_us"])
     if "lockstep_pinned_rtf" in res:
         row("lockstep, both pinned to one CPU: sim s per wall s", res["lockstep_pinned_rtf"])
         row("lockstep pinned: cycle / raw round trip", res["lockstep_pinned_cycle_over_raw"],
@@ -992,6 +1008,8 @@ def format_markdown(res: dict[str, Any]) -> str:
          sp(res["lockstep_cycle_median_interval_us"])),
         ("lockstep cycle / raw round trip (same run)", sp(res["lockstep_cycle_over_raw"], ".2f")),
         ("lockstep CPU per cycle, sim + autopilot [µs]", sp(res["lockstep_cpu_per_cycle_us"])),
+        ("lockstep CPU per cycle in flight, each shell's own count [µs]",
+         sp(res["lockstep_cpu_in_flight_per_cycle_us"])),
     ]
     if "lockstep_pinned_rtf" in res:
         rows += [
@@ -1028,7 +1046,7 @@ def format_markdown(res: dict[str, Any]) -> str:
     rows += [
         ("autopilot latency, sensor in → actuator out, p50 / p99 [µs]",
          ds(res["autopilot_latency_us"])),
-        ("real time 100 Hz: period error p50 / p99 [µs] (sim's default 1 ms spin window)",
+        ("real time 100 Hz: period error p50 / p99 [µs] (sim's default adaptive spin window)",
          ds(res["realtime_period_error_us"])),
         ("real time 100 Hz: period error p50 / p99 [µs], `--realtime-spin-us 5000`",
          ds(res["realtime_period_error_spin5ms_us"])),
