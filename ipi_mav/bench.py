@@ -55,7 +55,7 @@ What is measured
 ``sweep_per_min``
     :func:`ipi_mav.sweep.run_sweep` of short lockstep IPDT points (one
     ``ipi-mav run`` each: two processes, tlog and CSV, no PNG, as a sweep runs them; 300 s
-    of sim time each, a third of a sweep's default IPDT point) with 1 and with 2
+    of sim time each, under a quarter of a sweep's default IPDT point) with 1 and with 2
     workers: experiments per wall minute.
 ``rss_mb``
     Peak resident memory (``VmHWM`` of ``/proc/PID/status``, sampled while each
@@ -140,7 +140,7 @@ class BenchConfig:
     realtime_s: float = 5.0
     link_count: int = 250
     sweep_points: int = 4
-    sweep_sim_s: float = 300.0
+    sweep_sim_s: float = 200.0
     inprocess_sim_s: float = 20.0
 
     def __post_init__(self) -> None:
