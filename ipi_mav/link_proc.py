@@ -30,6 +30,14 @@ time, then send. ``select`` alone wakes 50–150 µs late with a long tail
 ``spin_s`` per held datagram) for delivery errors of a few µs. ``spin_s=0``
 gives the plain select-timed relay.
 
+In real time the hold starts at the datagram's **kernel arrival time**
+(``SO_TIMESTAMPNS``, :meth:`~ipi_mav.transport.UdpTransport.recv_all_stamped`;
+``kernel_timestamps=True``, the default), not at the moment this process woke
+up and read it, so the wake-up latency on arrival (50–150 µs from ``select``,
+milliseconds if preempted) no longer adds to the delay. Where the kernel
+cannot stamp (not Linux), the read time is used, as before. Lockstep has no
+wall-clock hold and keeps the plain reads.
+
 The shell stops on SIGTERM or SIGINT (or after ``duration_s``), then writes the
 statistics JSON atomically and returns them.
 """
@@ -92,6 +100,10 @@ class LinkProcessConfig:
     lockstep_initial : {"hold", "first", "neutral"}
         Answer for the first k steps in lockstep (see
         :class:`~ipi_mav.link.LockstepLinkCore`).
+    kernel_timestamps : bool
+        Real time only: start each hold at the kernel's receive timestamp of
+        the datagram (Linux ``SO_TIMESTAMPNS``; falls back to the read time
+        where unsupported). False: at the time the shell read it. Default True.
     """
 
     listen: Endpoint
@@ -103,6 +115,7 @@ class LinkProcessConfig:
     ready_file: Path | None = None
     lockstep_initial: LockstepInitial = "hold"
     spin_after_s: float = 0.0
+    kernel_timestamps: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.spin_after_s) and 0.0 <= self.spin_after_s <= 0.01):
@@ -200,9 +213,10 @@ def run_link(config: LinkProcessConfig, *,
     # test harness thread) the run ends by duration_s only
     previous = ({s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
                 if threading.current_thread() is threading.main_thread() else {})
-    lsock = UdpTransport.open(config.listen)
+    stamped = config.kernel_timestamps and config.link.mode == "realtime"
+    lsock = UdpTransport.open(config.listen, kernel_timestamps=stamped)
     try:
-        fsock = UdpTransport.open(config.forward)
+        fsock = UdpTransport.open(config.forward, kernel_timestamps=stamped)
     except BaseException:
         lsock.close()
         raise
@@ -229,21 +243,35 @@ def run_link(config: LinkProcessConfig, *,
 
         last_rx = -math.inf
 
-        def drain() -> None:
+        def take_up(data: bytes, addr: tuple[str, int], now_rx: float) -> None:
+            nonlocal last_rx
+            if addr != client[0]:
+                if client[0] is not None and (now_rx - client_rx[0] < _CLIENT_SILENCE_S
+                                              or not _holds_valid_frame(data)):
+                    foreign[0] += 1  # a stranger: neither relayed nor learned
+                    return
+                client[0] = addr
+            client_rx[0] = last_rx = now_rx
+            push(up, data, now_rx)
+
+        def drain_plain() -> None:
             nonlocal last_rx
             for data, addr in lsock.recv_all():
-                now_rx = clock()
-                if addr != client[0]:
-                    if client[0] is not None and (now_rx - client_rx[0] < _CLIENT_SILENCE_S
-                                                  or not _holds_valid_frame(data)):
-                        foreign[0] += 1  # a stranger: neither relayed nor learned
-                        continue
-                    client[0] = addr
-                client_rx[0] = last_rx = now_rx
-                push(up, data, last_rx)
+                take_up(data, addr, clock())
             for data, _ in fsock.recv_all():
                 last_rx = clock()
                 push(down, data, last_rx)
+
+        def drain_stamped() -> None:
+            # the hold starts at the kernel's arrival time, not at this wake-up
+            nonlocal last_rx
+            for data, addr, t_rx in lsock.recv_all_stamped():
+                take_up(data, addr, t_rx)
+            for data, _, t_rx in fsock.recv_all_stamped():
+                last_rx = t_rx
+                push(down, data, t_rx)
+
+        drain = drain_stamped if stamped else drain_plain
 
         while not stop["reason"]:
             now = clock()

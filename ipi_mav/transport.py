@@ -22,6 +22,24 @@ A strictly serial lockstep exchange gains a few µs per cycle from a short spin
 core while spinning; the default ``spin_s=0`` never burns a core (see
 ``docs/sim-link.md`` for the measured figures). The wall clock used for
 ``timeout_s`` is private to the transport and never reaches a simulation.
+
+Kernel receive timestamps
+-------------------------
+``UdpTransport(kernel_timestamps=True)`` asks Linux for ``SO_TIMESTAMPNS``:
+the kernel stamps each datagram when it is queued on the socket, and
+:meth:`UdpTransport.recv_stamped` / :meth:`UdpTransport.recv_all_stamped`
+return that arrival time, so a process that sleeps in ``select`` and wakes
+50–150 µs late (more if preempted) still knows when the datagram really came.
+The stamp is ``CLOCK_REALTIME``; it is converted to :func:`time.perf_counter`
+(``CLOCK_MONOTONIC`` on Linux) with an offset sampled right after each read,
+``offset = (r0 + r1) / 2 - m`` from ``r0 = time_ns(), m = perf_counter_ns(),
+r1 = time_ns()``. Its error is at most ``(r1 - r0) / 2`` (well under 1 µs)
+plus whatever NTP changes ``CLOCK_REALTIME`` by between the arrival and the
+sample: a slew of at most 500 ppm (0.5 µs per ms the datagram waited) or, rarely,
+a step; the result is clamped so that it is never later than the user-space
+read. Where the option does not exist (not Linux, or an architecture whose
+value is not known here) or the kernel refuses it, :attr:`kernel_timestamps`
+is False and the stamped calls return the user-space time of the read.
 """
 
 from __future__ import annotations
@@ -29,8 +47,11 @@ from __future__ import annotations
 import errno
 import logging
 import math
+import platform
 import select
 import socket
+import struct
+import sys
 import time
 from collections import deque
 from threading import Condition
@@ -43,6 +64,7 @@ from ipi_mav.errors import ConfigError, LinkError
 __all__ = [
     "Address",
     "MemoryTransport",
+    "Stamped",
     "Transport",
     "TransportStats",
     "UdpTransport",
@@ -58,6 +80,33 @@ Address = tuple[str, int]
 _MAX_DATAGRAM = 65535
 _FD_SETSIZE = 1024  # select(2)'s limit on Linux
 _NO_FDS: list[int] = []
+
+#: Linux's ``SO_TIMESTAMPNS`` (= ``SCM_TIMESTAMPNS``; ``SO_TIMESTAMPNS_OLD`` in
+#: asm-generic/socket.h). Python's :mod:`socket` does not export it (3.11), so it
+#: is given here only for architectures known to use the asm-generic value 35.
+_ASM_GENERIC_MACHINES = frozenset({
+    "x86_64", "amd64", "i386", "i486", "i586", "i686", "aarch64", "arm64", "armv6l",
+    "armv7l", "armv8l", "riscv64", "s390x", "ppc64le", "ppc64", "loongarch64",
+})
+
+
+def _so_timestampns() -> int | None:
+    value = getattr(socket, "SO_TIMESTAMPNS", None)
+    if isinstance(value, int):
+        return value
+    if sys.platform.startswith("linux"):
+        if platform.machine().lower() in _ASM_GENERIC_MACHINES:
+            return 35
+    return None
+
+
+_SO_TIMESTAMPNS = _so_timestampns()
+#: ``struct timespec`` of SO_TIMESTAMPNS_OLD: time_t and long, both C ``long`` on Linux.
+_TIMESPEC = struct.Struct("@ll")
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+
+#: A received datagram, its source, and its arrival time [s] on ``time.perf_counter``.
+Stamped = tuple[bytes, Address, float]
 
 
 class Transport(Protocol):
@@ -147,6 +196,12 @@ class UdpTransport:
         in ``select`` only if nothing is queued: one system call instead of two when
         the datagram is usually there already (the lockstep sim, whose peer answers
         while it is still busy), one wasted call when it usually is not. Default False.
+    kernel_timestamps : bool
+        Ask the kernel to stamp each datagram's arrival (Linux ``SO_TIMESTAMPNS``)
+        for :meth:`recv_stamped` and :meth:`recv_all_stamped`; silently falls
+        back to user-space read times where unsupported (see
+        :attr:`kernel_timestamps`). :meth:`recv` and :meth:`recv_all` are unchanged
+        (they discard the stamp). Default False.
 
     Raises
     ------
@@ -156,7 +211,7 @@ class UdpTransport:
 
     def __init__(self, *, host: str = LOOPBACK, port: int = 0, peer: Address | None = None,
                  learn_peer: bool | None = None, spin_s: float = 0.0,
-                 read_first: bool = False) -> None:
+                 read_first: bool = False, kernel_timestamps: bool = False) -> None:
         if not 0 <= port <= 65535:
             raise ConfigError(f"port={port} is out of range; use 0..65535 (0 = a free port)")
         if not 0.0 <= spin_s <= 0.01:
@@ -191,9 +246,26 @@ class UdpTransport:
         self.local_address: Address = (str(addr[0]), int(addr[1]))
         self.stats = TransportStats()
         self._closed = False
+        self._kernel_ts = kernel_timestamps and self._enable_kernel_timestamps()
+
+    def _enable_kernel_timestamps(self) -> bool:
+        opt = _SO_TIMESTAMPNS
+        if opt is None or _ANC_SIZE == 0 or not hasattr(self._sock, "recvmsg"):
+            return False
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, opt, 1)
+            return bool(self._sock.getsockopt(socket.SOL_SOCKET, opt))
+        except OSError:
+            return False
+
+    @property
+    def kernel_timestamps(self) -> bool:
+        """True if the kernel stamps arrivals (``kernel_timestamps=True`` and supported)."""
+        return self._kernel_ts
 
     @classmethod
-    def open(cls, endpoint: Endpoint, *, spin_s: float = 0.0) -> UdpTransport:
+    def open(cls, endpoint: Endpoint, *, spin_s: float = 0.0,
+             kernel_timestamps: bool = False) -> UdpTransport:
         """Open the transport an :class:`~ipi_mav.endpoint.Endpoint` describes.
 
         ``udpin``: bind ``host:port``, learn the peer. ``udpout``: bind a free
@@ -201,13 +273,15 @@ class UdpTransport:
         interfaces) and send to ``host:port``.
         """
         if endpoint.kind == "udpin":
-            return cls(host=endpoint.host, port=endpoint.port, spin_s=spin_s)
+            return cls(host=endpoint.host, port=endpoint.port, spin_s=spin_s,
+                       kernel_timestamps=kernel_timestamps)
         local = LOOPBACK if endpoint.is_loopback else "0.0.0.0"
         try:
             dest = socket.gethostbyname(endpoint.host)
         except OSError as exc:
             raise LinkError(f"cannot resolve host {endpoint.host!r} of {endpoint}: {exc}") from exc
-        return cls(host=local, port=0, peer=(dest, endpoint.port), spin_s=spin_s)
+        return cls(host=local, port=0, peer=(dest, endpoint.port), spin_s=spin_s,
+                   kernel_timestamps=kernel_timestamps)
 
     # -- properties -----------------------------------------------------
     @property
@@ -316,6 +390,84 @@ class UdpTransport:
             if timeout_s <= 0.0:
                 return None
 
+    def _read_stamped(self) -> Stamped:
+        """One non-blocking read with its arrival time (raises BlockingIOError if none)."""
+        if not self._kernel_ts:
+            data, addr = self._recvfrom(_MAX_DATAGRAM)
+            t_user = time.perf_counter()
+            data, addr = self._got(data, addr)
+            return data, addr, t_user
+        data, anc, _flags, addr = self._sock.recvmsg(_MAX_DATAGRAM, _ANC_SIZE)
+        r0 = time.time_ns()
+        m = time.perf_counter_ns()
+        r1 = time.time_ns()
+        t_user = m * 1e-9
+        t_arr = t_user
+        for level, kind, payload in anc:
+            if (level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS
+                    and len(payload) >= _TIMESPEC.size):
+                sec, nsec = _TIMESPEC.unpack_from(payload)
+                # realtime ns -> perf_counter ns with the offset sampled around m
+                t_ns = sec * 1_000_000_000 + nsec - ((r0 + r1) // 2 - m)
+                t_arr = min(t_ns * 1e-9, t_user)
+                break
+        data, addr = self._got(data, addr)
+        return data, addr, t_arr
+
+    def recv_stamped(self, timeout_s: float) -> Stamped | None:
+        """Like :meth:`recv` (always reading once before waiting), plus the arrival time.
+
+        Returns
+        -------
+        (bytes, (str, int), float) or None
+            The datagram, its source and its arrival time [s] on
+            :func:`time.perf_counter`'s clock: the kernel's receive timestamp
+            if :attr:`kernel_timestamps` (never later than the read), else the
+            time of the read; ``None`` if nothing arrived within ``timeout_s``.
+        """
+        read = self._read_stamped
+        try:
+            return read()
+        except (BlockingIOError, ConnectionRefusedError):
+            pass
+        except OSError as exc:
+            raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
+        if timeout_s <= 0.0:
+            return None
+        clock = time.perf_counter
+        deadline = clock() + timeout_s
+        if self._spin_s > 0.0:
+            spin_end = clock() + min(self._spin_s, timeout_s)
+            while clock() < spin_end:
+                try:
+                    return read()
+                except (BlockingIOError, ConnectionRefusedError):
+                    pass
+        wait = self._wait
+        while True:
+            timeout_s = deadline - clock()
+            if timeout_s <= 0.0:
+                return None
+            if wait(timeout_s):
+                try:
+                    return read()
+                except (BlockingIOError, ConnectionRefusedError):
+                    pass  # spurious wake-up (or an ICMP error): wait again
+                except OSError as exc:
+                    raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
+
+    def recv_all_stamped(self) -> list[Stamped]:
+        """Every datagram already waiting, each with its arrival time (see :meth:`recv_stamped`)."""
+        out: list[Stamped] = []
+        read = self._read_stamped
+        while True:
+            try:
+                out.append(read())
+            except (BlockingIOError, ConnectionRefusedError):
+                return out
+            except OSError as exc:
+                raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
+
     def _wait_select(self, timeout_s: float) -> bool:
         # select(2) takes a timeval: microsecond resolution (poll(2) has whole ms)
         return bool(select.select(self._fdlist, _NO_FDS, _NO_FDS, timeout_s)[0])
@@ -360,9 +512,10 @@ class UdpTransport:
         return f"UdpTransport(local={self.local_address}, peer={self._peer})"
 
 
-def open_endpoint(endpoint: Endpoint, *, spin_s: float = 0.0) -> UdpTransport:
+def open_endpoint(endpoint: Endpoint, *, spin_s: float = 0.0,
+                  kernel_timestamps: bool = False) -> UdpTransport:
     """Shorthand for :meth:`UdpTransport.open`."""
-    return UdpTransport.open(endpoint, spin_s=spin_s)
+    return UdpTransport.open(endpoint, spin_s=spin_s, kernel_timestamps=kernel_timestamps)
 
 
 def free_udp_port(host: str = LOOPBACK) -> int:

@@ -345,3 +345,57 @@ def test_accuracy_benchmark_runs() -> None:
     assert row["n"] + row["lost"] == 30 and row["lost"] == 0
     assert row["p50_us"] > -100.0  # never meaningfully early: it is a delay, not a prediction
     assert row["hold_p50_us"] is not None
+
+
+def _wait_stopped(pid: int) -> None:
+    """Bounded wait until /proc says the process is stopped (state T)."""
+    for _ in range(500):
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        if fields[0] in ("T", "t"):
+            return
+        time.sleep(0.002)
+    pytest.fail(f"process {pid} did not stop within 1 s of SIGSTOP")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SIGSTOP and /proc: Linux")
+@pytest.mark.parametrize("kernel", [True, False], ids=["kernel-arrival", "read-time"])
+def test_hold_starts_at_kernel_arrival_not_at_the_read(tmp_path: Path, server: UdpTransport,
+                                                       kernel: bool) -> None:
+    # The relay is frozen (SIGSTOP) while a datagram reaches its socket, then thawed
+    # 0.2 s later. Held from the kernel's arrival time, the 20 ms delay is long over when
+    # it reads the datagram: it goes out at once and the core records it ~0.18 s late.
+    # Held from the read, it goes out a full delay after the thaw.
+    stats_path = tmp_path / "stats.json"
+    args = ["--listen", "udpin:127.0.0.1:0", "--forward", f"udpout:127.0.0.1:{server.port}",
+            "--delay-ms", "20", "--stats-json", str(stats_path)]
+    proc, info = _start(args if kernel else [*args, "--no-kernel-timestamps"], tmp_path)
+    probe = UdpTransport(kernel_timestamps=True)
+    kernel_here = probe.kernel_timestamps
+    probe.close()
+    if kernel and not kernel_here:
+        _stop(proc)
+        pytest.skip("the kernel does not stamp UDP arrivals here (SO_TIMESTAMPNS)")
+    listen = ("127.0.0.1", int(info["listen_port"]))
+    with UdpTransport(port=0, peer=listen) as client:
+        try:
+            client.send(b"warm-up")
+            assert server.recv(5.0) is not None
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                _wait_stopped(proc.pid)
+                t_send = time.perf_counter()
+                client.send(b"frozen")
+                time.sleep(0.2)
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            got = server.recv(5.0)
+            t_got = time.perf_counter()
+            assert got is not None and got[0] == b"frozen"
+        finally:
+            code, _, err = _stop(proc)
+    assert code == 0, err
+    late = json.loads(stats_path.read_text())["up"]["late"]
+    if kernel:
+        assert late["max_s"] >= 0.15  # due 20 ms after the arrival, sent >= 0.2 s after it
+    else:
+        assert t_got - t_send >= 0.2 + 0.02  # the hold began only after the thaw

@@ -151,3 +151,69 @@ def test_read_first_returns_a_queued_datagram_and_still_waits_when_none_is() -> 
                 break
         assert got is not None and got[0] == b"ping" and got[1] == b.local_address
         assert a.stats.datagrams_in == 1
+
+
+def test_kernel_timestamp_is_the_arrival_not_the_read() -> None:
+    import time
+
+    with UdpTransport(kernel_timestamps=True) as rx, UdpTransport() as tx:
+        if not rx.kernel_timestamps:
+            pytest.skip("the kernel does not stamp UDP arrivals here (SO_TIMESTAMPNS)")
+        t_before = time.perf_counter()
+        tx.send(b"stamp me", rx.local_address)  # loopback: queued at rx inside this call
+        t_sent = time.perf_counter()
+        time.sleep(0.05)  # the datagram waits in the buffer at least this long
+        got = rx.recv_stamped(2.0)
+        t_read = time.perf_counter()
+        assert got is not None
+        data, addr, t_arr = got
+        assert data == b"stamp me" and addr == tx.local_address
+        assert t_arr <= t_read  # never later than the read
+        assert t_read - t_arr < 1.0  # on the same clock (perf_counter), not CLOCK_REALTIME
+        # it is when the kernel queued it, not when we read it 50 ms later: a read-time
+        # stamp would be after t_sent + 0.05; allow 10 ms for the realtime conversion
+        assert t_before - 0.01 <= t_arr <= t_sent + 0.01
+        assert t_arr < t_read - 0.04
+
+
+def test_recv_all_stamped_keeps_order_and_monotonic_stamps() -> None:
+    import time
+
+    with UdpTransport(kernel_timestamps=True) as rx, UdpTransport() as tx:
+        for i in range(4):
+            tx.send(bytes([i]), rx.local_address)
+        got = rx.recv_all_stamped()
+        t_read = time.perf_counter()
+        assert [d for d, _, _ in got] == [b"\x00", b"\x01", b"\x02", b"\x03"]
+        stamps = [t for _, _, t in got]
+        assert stamps == sorted(stamps) and stamps[-1] <= t_read and t_read - stamps[0] < 1.0
+        assert rx.stats.datagrams_in == 4 and rx.peer == tx.local_address
+        # the plain calls still work on a stamping socket (the stamp is discarded)
+        tx.send(b"plain", rx.local_address)
+        assert rx.recv(2.0) == (b"plain", tx.local_address)
+        assert rx.recv_stamped(0.0) is None and rx.recv_all_stamped() == []
+
+
+def test_stamped_calls_fall_back_to_the_read_time_and_time_out() -> None:
+    import time
+
+    with UdpTransport(spin_s=0.001) as rx, UdpTransport() as tx:
+        assert not rx.kernel_timestamps  # opt-in only
+        assert rx.recv_stamped(0.01) is None  # spins, then select, then gives up
+        tx.send(b"x", rx.local_address)
+        t0 = time.perf_counter()
+        got = rx.recv_stamped(2.0)
+        t1 = time.perf_counter()
+        assert got is not None and got[0] == b"x"
+        assert t0 <= got[2] <= t1  # the user-space read time
+
+
+def test_open_passes_kernel_timestamps() -> None:
+    with UdpTransport.open(parse_endpoint("udpin:127.0.0.1:0"), kernel_timestamps=True) as t:
+        assert isinstance(t.kernel_timestamps, bool)
+        with UdpTransport.open(parse_endpoint(f"udpout:127.0.0.1:{t.port}"),
+                               kernel_timestamps=True) as out:
+            assert out.kernel_timestamps == t.kernel_timestamps
+            out.send(b"hi")
+            got = t.recv_stamped(2.0)
+            assert got is not None and got[0] == b"hi"

@@ -2,13 +2,25 @@
 
 Starts ``ipi-mav link`` as a separate process for each requested delay D,
 sends it timestamped, numbered datagrams from this process and receives them
-back here, busy-polling (so that this process's own wake-up latency is not
-counted), all against one clock (``time.perf_counter``). For each datagram
+back here, all against one clock (``time.perf_counter``). For each datagram
 
     error = (arrival - send) - D
 
-which includes two loopback UDP hops, the relay's wake-up on arrival and its
-holding error. The same run also measures
+which includes two loopback UDP hops and the relay's holding error (and, with
+``--link-read-time``, the relay's wake-up on arrival). What "arrival" is
+depends on ``--receiver``:
+
+* ``kernel`` (default, and what ``measure_relay`` uses unless told): the
+  kernel's receive timestamp of the datagram (``SO_TIMESTAMPNS``, converted to
+  ``perf_counter``; see ``ipi_mav/transport.py``); this process sleeps in
+  ``select`` and its own wake-up is not in the figure, nor does it take a
+  core from the relay. Falls back to ``spin`` where the kernel cannot stamp.
+* ``spin`` (the measurement before kernel timestamps): the receiver sleeps
+  until 2 ms before a datagram is due, then busy-polls; arrival is the time
+  of the read, so a late wake-up or a preemption of this process counts. Its
+  rows also carry ``rx_kernel``: the same datagrams timed by the kernel stamp.
+
+The same run also measures
 
 * ``direct``: this process sending to itself, no relay (the floor of one hop);
 * ``relay_0``: the relay with D = 0 (the cost of two hops through a process);
@@ -78,16 +90,32 @@ def _percentiles_us(errors_s: list[float]) -> dict[str, float]:
 
 
 def _exchange(tx: UdpTransport, rx: UdpTransport, *, count: int, interval_s: float,
-              delay_s: float, drain_s: float, window_s: float) -> tuple[list[float], int]:
+              delay_s: float, drain_s: float, window_s: float,
+              receiver: str = "spin") -> tuple[list[float], int, list[float]]:
     """Send ``count`` datagrams every ``interval_s`` and receive them; return errors [s].
 
-    The receiver sleeps until ``window_s`` before a datagram is expected
-    (send time + ``delay_s``) and busy-polls from then until it arrives, so its
-    own wake-up latency stays out of the figures without keeping a core busy
-    (which would slow the relay down on a 2-core machine).
+    ``receiver="spin"``: the receiver sleeps until ``window_s`` before a
+    datagram is expected (send time + ``delay_s``) and busy-polls from then
+    until it arrives, so its own wake-up latency mostly stays out of the
+    figures without keeping a core busy all the time. ``receiver="kernel"``:
+    it sleeps in ``select`` until the next send or arrival and times each
+    datagram by its kernel receive timestamp (``rx`` must have
+    ``kernel_timestamps``).
+
+    Returns
+    -------
+    (errors, lost, kernel_errors)
+        Errors [s] by the receiver's arrival time, datagrams not received, and
+        (``spin`` with a stamping ``rx`` only, else empty) the errors of the
+        same datagrams by their kernel receive timestamps.
     """
+    if receiver == "kernel":
+        return _exchange_kernel(tx, rx, count=count, interval_s=interval_s,
+                                delay_s=delay_s, drain_s=drain_s)
     clock = time.perf_counter
     errors: list[float] = []
+    k_errors: list[float] = []
+    stamped = rx.kernel_timestamps
     expected: deque[float] = deque()
     next_send = clock()
     sent = 0
@@ -104,11 +132,13 @@ def _exchange(tx: UdpTransport, rx: UdpTransport, *, count: int, interval_s: flo
             sent += 1
             next_send += interval_s
         if expected and now >= expected[0] - window_s:
-            got = rx.recv(0.0)
+            got = rx.recv_stamped(0.0) if stamped else rx.recv(0.0)
             if got is not None:
                 t_arr = clock()
                 _, t_sent = _PAYLOAD.unpack_from(got[0])
                 errors.append(t_arr - t_sent - delay_s)
+                if len(got) == 3:
+                    k_errors.append(got[2] - t_sent - delay_s)
                 received += 1
                 expected.popleft()
             elif now > expected[0] + drain_s:
@@ -118,7 +148,35 @@ def _exchange(tx: UdpTransport, rx: UdpTransport, *, count: int, interval_s: flo
                    expected[0] - window_s if expected else stop_at)
         if wake - now > 0.0:
             time.sleep(wake - now)
-    return errors, count - received
+    return errors, count - received, k_errors
+
+
+def _exchange_kernel(tx: UdpTransport, rx: UdpTransport, *, count: int, interval_s: float,
+                     delay_s: float, drain_s: float) -> tuple[list[float], int, list[float]]:
+    """The ``kernel`` receiver of :func:`_exchange`: sleep in ``select``, time by the kernel."""
+    clock = time.perf_counter
+    errors: list[float] = []
+    next_send = clock()
+    sent = 0
+    received = 0
+    stop_at = next_send + count * interval_s + delay_s + drain_s
+    while received < count:
+        now = clock()
+        if now >= stop_at:
+            break
+        if sent < count and now >= next_send:
+            t_send = clock()
+            tx.send(_PAYLOAD.pack(sent, t_send) + _PAD)
+            sent += 1
+            next_send += interval_s
+            continue
+        wake = next_send if sent < count else stop_at
+        got = rx.recv_stamped(max(0.0, wake - now))
+        if got is not None:
+            _, t_sent = _PAYLOAD.unpack_from(got[0])
+            errors.append(got[2] - t_sent - delay_s)
+            received += 1
+    return errors, count - received, []
 
 
 def _wait_ready(path: Path, proc: subprocess.Popen[bytes], timeout_s: float) -> dict[str, Any]:
@@ -133,10 +191,31 @@ def _wait_ready(path: Path, proc: subprocess.Popen[bytes], timeout_s: float) -> 
     raise TimeoutError(f"ipi-mav link did not write {path} within {timeout_s} s")
 
 
+def _check_receiver(receiver: str) -> None:
+    if receiver not in ("kernel", "spin"):
+        raise ValueError(f"receiver={receiver!r} is unknown; use 'kernel' or 'spin'")
+
+
+def _receiver(rx: UdpTransport, receiver: str) -> str:
+    """The receiver actually used: ``kernel`` needs a stamping ``rx``, else ``spin``."""
+    return receiver if rx.kernel_timestamps else "spin"
+
+
 def measure_relay(delay_s: float, *, count: int, interval_s: float, spin_us: float,
-                  workdir: Path, spin_after_us: float = 0.0) -> dict[str, Any]:
-    """Run one relay at ``delay_s`` and measure its end-to-end delay error."""
-    rx = UdpTransport(port=0)
+                  workdir: Path, spin_after_us: float = 0.0, receiver: str = "kernel",
+                  link_read_time: bool = False) -> dict[str, Any]:
+    """Run one relay at ``delay_s`` and measure its end-to-end delay error.
+
+    ``receiver``: ``"kernel"`` (arrival = kernel receive timestamp; falls back
+    to ``"spin"`` where unsupported) or ``"spin"`` (arrival = this process's
+    busy-polled read); the row's ``receiver`` says which was used.
+    ``link_read_time``: run the relay with ``--no-kernel-timestamps`` (its
+    hold starts when it reads the datagram, the behaviour before kernel
+    timestamps).
+    """
+    _check_receiver(receiver)
+    rx = UdpTransport(port=0, kernel_timestamps=True)
+    used = _receiver(rx, receiver)
     ready = workdir / f"ready-{delay_s:g}.json"
     stats = workdir / f"stats-{delay_s:g}.json"
     cmd = [sys.executable, "-m", "ipi_mav", "link", "--listen", "udpin:127.0.0.1:0",
@@ -144,14 +223,17 @@ def measure_relay(delay_s: float, *, count: int, interval_s: float, spin_us: flo
            "--spin-us", f"{spin_us:g}", "--spin-after-us", f"{spin_after_us:g}",
            "--ready-file", str(ready), "--stats-json", str(stats),
            "--quiet"]
+    if link_read_time:
+        cmd.append("--no-kernel-timestamps")
     proc = subprocess.Popen(cmd)
     try:
         info = _wait_ready(ready, proc, 30.0)
         tx = UdpTransport(port=0, peer=("127.0.0.1", int(info["listen_port"])))
         _exchange(tx, rx, count=20, interval_s=interval_s, delay_s=delay_s, drain_s=0.5,
-                  window_s=0.002)  # warm-up
-        errors, lost = _exchange(tx, rx, count=count, interval_s=interval_s, delay_s=delay_s,
-                                 drain_s=1.0, window_s=0.002)
+                  window_s=0.002, receiver=used)  # warm-up
+        errors, lost, k_errors = _exchange(tx, rx, count=count, interval_s=interval_s,
+                                           delay_s=delay_s, drain_s=1.0, window_s=0.002,
+                                           receiver=used)
         tx.close()
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -161,7 +243,10 @@ def measure_relay(delay_s: float, *, count: int, interval_s: float, spin_us: flo
             proc.kill()
             proc.wait(timeout=10.0)
         rx.close()
-    row: dict[str, Any] = {"delay_ms": delay_s * 1e3, **_percentiles_us(errors), "lost": lost}
+    row: dict[str, Any] = {"delay_ms": delay_s * 1e3, **_percentiles_us(errors), "lost": lost,
+                           "receiver": used}
+    if k_errors:
+        row["rx_kernel"] = _percentiles_us(k_errors)
     if stats.exists():
         late = json.loads(stats.read_text())["up"]["late"]
         row["hold_p50_us"] = None if late["p50_s"] is None else late["p50_s"] * 1e6
@@ -169,29 +254,39 @@ def measure_relay(delay_s: float, *, count: int, interval_s: float, spin_us: flo
     return row
 
 
-def measure_direct(*, count: int, interval_s: float) -> dict[str, Any]:
+def measure_direct(*, count: int, interval_s: float, receiver: str = "kernel") -> dict[str, Any]:
     """One loopback hop with no relay: the floor of the measurement."""
-    with UdpTransport(port=0) as rx, UdpTransport(port=0, peer=rx.local_address) as tx:
-        errors, lost = _exchange(tx, rx, count=count, interval_s=interval_s, delay_s=0.0,
-                                 drain_s=0.5, window_s=0.002)
-    return {"delay_ms": 0.0, **_percentiles_us(errors), "lost": lost}
+    _check_receiver(receiver)
+    with (UdpTransport(port=0, kernel_timestamps=True) as rx,
+          UdpTransport(port=0, peer=rx.local_address) as tx):
+        used = _receiver(rx, receiver)
+        errors, lost, k_errors = _exchange(tx, rx, count=count, interval_s=interval_s,
+                                           delay_s=0.0, drain_s=0.5, window_s=0.002,
+                                           receiver=used)
+    row: dict[str, Any] = {"delay_ms": 0.0, **_percentiles_us(errors), "lost": lost,
+                           "receiver": used}
+    if k_errors:
+        row["rx_kernel"] = _percentiles_us(k_errors)
+    return row
 
 
 def run_benchmark(*, delays_ms: list[float], count: int, interval_s: float,
-                  spin_us: float, spin_after_us: float = 0.0) -> dict[str, Any]:
+                  spin_us: float, spin_after_us: float = 0.0, receiver: str = "kernel",
+                  link_read_time: bool = False) -> dict[str, Any]:
     """Measure the direct floor, the zero-delay relay and each delay; return a JSON-ready dict."""
     cpu0 = _cpu_times()
     with tempfile.TemporaryDirectory(prefix="ipi-link-acc-") as tmp:
         work = Path(tmp)
-        direct = measure_direct(count=count, interval_s=interval_s)
+        direct = measure_direct(count=count, interval_s=interval_s, receiver=receiver)
         relay0 = measure_relay(0.0, count=count, interval_s=interval_s, spin_us=spin_us,
-                               spin_after_us=spin_after_us,
-                               workdir=work)
+                               spin_after_us=spin_after_us, receiver=receiver,
+                               link_read_time=link_read_time, workdir=work)
         rows = [measure_relay(d * 1e-3, count=count, interval_s=interval_s, spin_us=spin_us,
-                              spin_after_us=spin_after_us,
-                              workdir=work) for d in delays_ms]
+                              spin_after_us=spin_after_us, receiver=receiver,
+                              link_read_time=link_read_time, workdir=work) for d in delays_ms]
     return {"count": count, "interval_s": interval_s, "spin_us": spin_us,
-            "spin_after_us": spin_after_us,
+            "spin_after_us": spin_after_us, "receiver": direct["receiver"],
+            "link_kernel_timestamps": not link_read_time,
             "cpu_count": os.cpu_count(), "load_avg": list(os.getloadavg()),
             "cpu_share": _cpu_share(cpu0, _cpu_times()),
             "direct": direct, "relay_0": relay0, "delays": rows}
@@ -199,6 +294,11 @@ def run_benchmark(*, delays_ms: list[float], count: int, interval_s: float,
 
 def _fmt(x: Any) -> str:
     return "-" if x is None else f"{x:9.1f}"
+
+
+def _fmt_k(row: dict[str, Any]) -> str:
+    k = row.get("rx_kernel")
+    return f"{'-':>18}" if k is None else f"{k['p50_us']:8.1f}/{k['p99_us']:<9.1f}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -216,6 +316,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="the relay's --spin-after-us: busy-poll this long after each "
                              "received datagram (>= the send interval keeps it awake, so its "
                              "wake-up on arrival stays out of the delay; default 0)")
+    parser.add_argument("--receiver", choices=("kernel", "spin"), default="kernel",
+                        help="how this process times arrivals: kernel receive timestamps "
+                             "(default) or a busy-polled read (the older measurement)")
+    parser.add_argument("--link-read-time", action="store_true",
+                        help="run the relay with --no-kernel-timestamps (its hold starts "
+                             "when it reads each datagram, as before kernel timestamps)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the table")
     args = parser.parse_args(argv)
     try:
@@ -230,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     result = run_benchmark(delays_ms=delays, count=args.count,
                            interval_s=args.interval_ms * 1e-3, spin_us=args.spin_us,
-                           spin_after_us=args.spin_after_us)
+                           spin_after_us=args.spin_after_us, receiver=args.receiver,
+                           link_read_time=args.link_read_time)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -238,17 +345,20 @@ def main(argv: list[str] | None = None) -> int:
     cpu = ("" if share is None else
            f", cpu busy {share['busy']:.0%} idle {share['idle']:.0%} steal {share['steal']:.0%}")
     print(f"link delay error, {args.count} datagrams every {args.interval_ms:g} ms, relay "
-          f"spin {args.spin_us:g} us, load {result['load_avg'][0]:.2f} "
+          f"spin {args.spin_us:g} us, receiver {result['receiver']}, relay hold from "
+          f"{'its read' if args.link_read_time else 'kernel arrival'}, "
+          f"load {result['load_avg'][0]:.2f} "
           f"({result['cpu_count']} cpus){cpu}")
     print(f"{'case':>12} {'p50 us':>9} {'p99 us':>9} {'max us':>9} {'hold p50':>9} "
-          f"{'hold p99':>9} {'lost':>5}")
+          f"{'hold p99':>9} {'lost':>5} {'rx-kernel p50/p99':>18}")
     d = result["direct"]
     print(f"{'direct hop':>12} {_fmt(d['p50_us'])} {_fmt(d['p99_us'])} {_fmt(d['max_us'])} "
-          f"{'-':>9} {'-':>9} {d['lost']:5d}")
+          f"{'-':>9} {'-':>9} {d['lost']:5d} {_fmt_k(d)}")
     for row in [result["relay_0"], *result["delays"]]:
         name = f"D={row['delay_ms']:g} ms"
         print(f"{name:>12} {_fmt(row['p50_us'])} {_fmt(row['p99_us'])} {_fmt(row['max_us'])} "
-              f"{_fmt(row.get('hold_p50_us'))} {_fmt(row.get('hold_p99_us'))} {row['lost']:5d}")
+              f"{_fmt(row.get('hold_p50_us'))} {_fmt(row.get('hold_p99_us'))} {row['lost']:5d} "
+              f"{_fmt_k(row)}")
     return 0
 
 

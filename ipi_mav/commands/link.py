@@ -79,6 +79,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--spin-after-us", type=float, default=0.0,
                    help="busy-poll this long after each received datagram [us], 0..10000 "
                         "(default 0; a few hundred speeds lockstep up when a core is free)")
+    p.add_argument("--no-kernel-timestamps", dest="kernel_timestamps", action="store_false",
+                   help="real time: start each hold when the link reads the datagram, not at "
+                        "the kernel's receive timestamp (the default where Linux provides it)")
     p.add_argument("--duration-s", type=float, default=None,
                    help="stop after this many seconds (default: run until SIGTERM/SIGINT)")
     p.add_argument("--stats-json", type=Path, default=None,
@@ -151,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         spin_s=args.spin_us * 1e-6, duration_s=args.duration_s,
         stats_json=args.stats_json, ready_file=args.ready_file,
         lockstep_initial=args.lockstep_initial, spin_after_s=spin_after_us * 1e-6,
+        kernel_timestamps=args.kernel_timestamps,
     )
     result = run_link(config)
     if not args.quiet:
