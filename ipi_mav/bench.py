@@ -653,7 +653,10 @@ def _link(work: Path, count: int) -> dict[str, Any]:
                                 workdir=work)
         out[f"{d_ms:g}ms"] = {"p50": float(row["p50_us"]), "p99": float(row["p99_us"]),
                               "max": float(row["max_us"]), "n": int(row["n"]),
-                              "lost": int(row["lost"])}
+                              "lost": int(row["lost"]),
+                              # arrival = the kernel's receive timestamp at the measuring end
+                              "receiver": str(row.get("receiver", "")),
+                              "hold_p99_us": row.get("hold_p99_us")}
     return out
 
 
