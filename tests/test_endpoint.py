@@ -11,10 +11,10 @@ from ipi_mav.errors import ConfigError
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("udpin:127.0.0.1:24560", Endpoint("udpin", "127.0.0.1", 24560)),
+        ("udpin:127.0.0.1:39217", Endpoint("udpin", "127.0.0.1", 39217)),
         ("udpout:127.0.0.1:24550", Endpoint("udpout", "127.0.0.1", 24550)),
         ("udp:0.0.0.0:24550", Endpoint("udpin", "0.0.0.0", 24550)),
-        ("udpin:24560", Endpoint("udpin", "127.0.0.1", 24560)),
+        ("udpin:39217", Endpoint("udpin", "127.0.0.1", 39217)),
         ("udpin::0", Endpoint("udpin", "127.0.0.1", 0)),
         ("  UDPOUT:localhost:5000 ", Endpoint("udpout", "localhost", 5000)),
     ],
@@ -24,10 +24,10 @@ def test_parse_accepted_forms(text: str, expected: Endpoint) -> None:
 
 
 def test_str_round_trips_and_peer_string_swaps_direction() -> None:
-    ep = parse_endpoint("udpin:127.0.0.1:24560")
+    ep = parse_endpoint("udpin:127.0.0.1:39217")
     assert parse_endpoint(str(ep)) == ep
-    assert ep.peer_string() == "udpout:127.0.0.1:24560"
-    assert ep.address == ("127.0.0.1", 24560)
+    assert ep.peer_string() == "udpout:127.0.0.1:39217"
+    assert ep.address == ("127.0.0.1", 39217)
 
 
 def test_loopback_detection() -> None:
@@ -57,6 +57,6 @@ def test_bad_strings_raise_config_error_naming_the_problem(text: str, needle: st
 
 
 def test_endpoint_is_frozen() -> None:
-    ep = parse_endpoint("udpin:24560")
+    ep = parse_endpoint("udpin:39217")
     with pytest.raises(AttributeError):
         ep.port = 1  # type: ignore[misc]
