@@ -12,9 +12,10 @@ dominates (perf-baselines: ~485 us per RK4 step with numpy against ~52 us in
 scalar Python). Everything that does not depend on the state is prepared once
 per (params, water density): the prime-scaled coefficients, the inverse mass
 matrix (6x6, and the 5x5 lower block for held surge), the cross-flow stations
-and the restoring lever arms. The same kernel compiled by numba
-(:mod:`sim.dynamics_jit`, ~3-4 us per step) is the optional fast backend;
-:func:`sim.model_backend.make_model` picks one.
+and the restoring lever arms. :func:`deriv` is the one right-hand side of
+both backends: :class:`FastNpsAuv` calls it as Python, :mod:`sim.dynamics_jit`
+compiles the same function with numba (~3-4 us per step), the optional fast
+backend; :func:`sim.model_backend.make_model` picks one.
 
 Use::
 
@@ -30,8 +31,9 @@ Pass plain lists/tuples of Python floats (numpy scalars work but are slower).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from collections.abc import Sequence
+from math import cos, sin, sqrt
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -41,22 +43,21 @@ from sim.environment import Environment
 from sim.kinematics import COS_THETA_MIN
 from sim.params import NpsAuvParams
 
-__all__ = ["FastNpsAuv", "KernelConstants", "kernel_constants"]
+__all__ = ["FastNpsAuv", "KernelConstants", "deriv", "environment_tuple", "kernel_constants",
+           "singular_error"]
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
-# f(x, act, current_ned, tau_ext) -> xdot
-_Kernel = Callable[
-    [Sequence[float], Sequence[float], Sequence[float], Sequence[float]], list[float]
-]
+#: what FastNpsAuv prepares per environment: deriv's k, env and stations arguments
+_Prepared = tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
 
 
 class KernelConstants(NamedTuple):
     """Everything the NPS AUV II right-hand side needs that does not depend on the state.
 
-    Built once per (parameters, water density) by :func:`kernel_constants` and shared by
-    both backends: the pure-Python kernel binds the fields as closure constants, the
-    numba kernel (:mod:`sim.dynamics_jit`) reads them from a float64 array in field order.
+    Built once per (parameters, water density) by :func:`kernel_constants`; every field
+    but ``stations``, in field order, is :func:`deriv`'s ``k`` (a tuple for the Python
+    backend, the head of a float64 array for the numba one, :mod:`sim.dynamics_jit`).
     Names follow the kernel: ``aXvv`` is the prime-scaled hydrodynamic coefficient
     ``q2 · Xvv``, ``b*`` the control coefficients, ``aij`` the entries of the inverse mass
     matrix (the 5x5 block for held surge, zero in row/column 1), ``stations`` the
@@ -311,9 +312,40 @@ def kernel_constants(params: NpsAuvParams, rho: float) -> KernelConstants:
         a63=a63, a64=a64, a65=a65, a66=a66, stations=stations)
 
 
-def _make_kernel(params: NpsAuvParams, rho: float) -> _Kernel:
-    """Build the scalar right-hand side with every constant bound in its closure."""
-    sqrt, cos, sin = math.sqrt, math.cos, math.sin
+def deriv(x: Any, act: Any, k: Any, env: Any, stations: Any) -> Any:
+    """The NPS AUV II state derivative: the one kernel of both backends.
+
+    Parameters
+    ----------
+    x : sequence of 12 floats
+        ``[x, y, z, phi, theta, psi, u, v, w, p, q, r]``: NED position (m, z positive
+        down), zyx Euler angles (rad), body velocities (m/s) and rates (rad/s).
+    act : sequence of 5 floats
+        ``[delta_r, delta_s, delta_bp, delta_bs]`` (rad) and the propeller ``n`` (rpm).
+    k : sequence of 142 floats
+        The state-independent constants, the fields of :class:`KernelConstants` up to
+        ``a66`` in field order (booleans as 0/1).
+    env : sequence of 12 floats
+        Current (NED, m/s; 3), external load (body, N and N m; 6), then the guards
+        ``U_EPS_M_S``, ``COS_THETA_MIN`` and the rpm-to-rad/s factor.
+    stations : sequence of floats
+        Cross-flow strip midpoints along the hull (m).
+
+    Returns
+    -------
+    (xdot, singular_pitch)
+        ``xdot`` a 12-tuple in the layout of ``x``; ``singular_pitch`` NaN when the
+        zyx kinematics are regular, else the pitch (rad) at which they are singular
+        (``xdot`` is then all NaN; the caller raises).
+
+    Notes
+    -----
+    Plain Python on scalars, called as it is by :class:`FastNpsAuv` and compiled by
+    numba in :mod:`sim.dynamics_jit`, so the two backends run the same source: keep it
+    to what both accept (scalar float arithmetic, ``math`` functions, tuple
+    unpacking, one ``for`` loop). It has the equations, arithmetic order and guards of
+    the reference :func:`sim.dynamics.rhs` (tested to round-off over random states).
+    """
     (m, xg, yg, zg, ix, iy, iz, ixy, iyz, ixz, mss, z_sign, m_pr_corr, hold, u_hold, aXvv, aXww,
         aXvr, aXwq, aXvp, aXqq, aXrr, aXpr, aXpp, aYv, aYvw, aYp, aYr, aYvq, aYwp, aYwr, aYpq,
         aYqr, aZw, aZvv, aZq, aZvp, aZvr, aZpp, aZpr, aZrr, aKv, aKvw, aKp, aKr, aKvq, aKwp,
@@ -323,174 +355,166 @@ def _make_kernel(params: NpsAuvParams, rho: float) -> _Kernel:
         bMdb, bMqn, bMwn, bMdsn, bNdr, bNprop, k_adv, x_prop_gain, kk, half_c_l2, inv_den_eps,
         cyh, czb, hrdx, w_b, gx_, gy_, gz_, a11, a12, a13, a14, a15, a16, a21, a22, a23, a24,
         a25, a26, a31, a32, a33, a34, a35, a36, a41, a42, a43, a44, a45, a46, a51, a52, a53,
-        a54, a55, a56, a61, a62, a63, a64, a65, a66, stations) = kernel_constants(params, rho)
+        a54, a55, a56, a61, a62, a63, a64, a65, a66) = k
+    cn, ce, cd, tx, ty, tz, tk, tm, tn, u_eps, cos_theta_min, rpm_to_rad_s = env
+    _, _, _, phi, th, psi, u, v, w, p, q, r = x
+    dr, ds, dbp, dbs, n_rpm = act
+    cphi, sphi = cos(phi), sin(phi)
+    cth, sth = cos(th), sin(th)
+    cpsi, spsi = cos(psi), sin(psi)
+    r11 = cpsi * cth
+    r12 = -spsi * cphi + cpsi * sth * sphi
+    r13 = spsi * sphi + cpsi * cphi * sth
+    r21 = spsi * cth
+    r22 = cpsi * cphi + sphi * sth * spsi
+    r23 = -cpsi * sphi + sth * spsi * cphi
+    r31 = -sth
+    r32 = cth * sphi
+    r33 = cth * cphi
+    # current in body axes (R^T v_c)
+    ucb = r11 * cn + r21 * ce + r31 * cd
+    vcb = r12 * cn + r22 * ce + r32 * cd
+    wcb = r13 * cn + r23 * ce + r33 * cd
+    if hold:
+        u = u_hold + ucb
+    ur = u - ucb
+    vr = v - vcb
+    wr = w - wcb
 
-    def kernel(x: Sequence[float], act: Sequence[float], cur: Sequence[float],
-               text: Sequence[float]) -> list[float]:
-        _, _, _, phi, th, psi, u, v, w, p, q, r = x
-        dr, ds, dbp, dbs, n_rpm = act
-        cn, ce, cd = cur
-        cphi, sphi = cos(phi), sin(phi)
-        cth, sth = cos(th), sin(th)
-        cpsi, spsi = cos(psi), sin(psi)
-        r11 = cpsi * cth
-        r12 = -spsi * cphi + cpsi * sth * sphi
-        r13 = spsi * sphi + cpsi * cphi * sth
-        r21 = spsi * cth
-        r22 = cpsi * cphi + sphi * sth * spsi
-        r23 = -cpsi * sphi + sth * spsi * cphi
-        r31 = -sth
-        r32 = cth * sphi
-        r33 = cth * cphi
-        # current in body axes (R^T v_c)
-        ucb = r11 * cn + r21 * ce + r31 * cd
-        vcb = r12 * cn + r22 * ce + r32 * cd
-        wcb = r13 * cn + r23 * ce + r33 * cd
-        if hold:
-            u = u_hold + ucb
-        ur = u - ucb
-        vr = v - vcb
-        wr = w - wcb
+    # --- rigid body (Newton-Euler about CO) ---
+    b1 = q * wr - r * vr
+    b2 = r * ur - p * wr
+    b3 = p * vr - q * ur
+    g1 = q * zg - r * yg
+    g2 = r * xg - p * zg
+    g3 = p * yg - q * xg
+    fx = -m * (b1 + (q * g3 - r * g2))
+    fy = -m * (b2 + (r * g1 - p * g3))
+    fz = -m * (b3 + (p * g2 - q * g1)) * z_sign
+    h1 = ix * p - ixy * q - ixz * r
+    h2 = -ixy * p + iy * q - iyz * r
+    h3 = -ixz * p - iyz * q + iz * r
+    mk = -((q * h3 - r * h2) + m * (yg * b3 - zg * b2))
+    mm = -((r * h1 - p * h3) + m * (zg * b1 - xg * b3)) + m_pr_corr * p * r
+    mn = -((p * h2 - q * h1) + m * (xg * b2 - yg * b1))
 
-        # --- rigid body (Newton-Euler about CO) ---
-        b1 = q * wr - r * vr
-        b2 = r * ur - p * wr
-        b3 = p * vr - q * ur
-        g1 = q * zg - r * yg
-        g2 = r * xg - p * zg
-        g3 = p * yg - q * xg
-        fx = -m * (b1 + (q * g3 - r * g2))
-        fy = -m * (b2 + (r * g1 - p * g3))
-        fz = -m * (b3 + (p * g2 - q * g1)) * z_sign
-        h1 = ix * p - ixy * q - ixz * r
-        h2 = -ixy * p + iy * q - iyz * r
-        h3 = -ixz * p - iyz * q + iz * r
-        mk = -((q * h3 - r * h2) + m * (yg * b3 - zg * b2))
-        mm = -((r * h1 - p * h3) + m * (zg * b1 - xg * b3)) + m_pr_corr * p * r
-        mn = -((p * h2 - q * h1) + m * (xg * b2 - yg * b1))
+    # --- hydrodynamic ---
+    uv, uw, up, uq, ur_ = ur * vr, ur * wr, ur * p, ur * q, ur * r
+    vv, ww, vw = vr * vr, wr * wr, vr * wr
+    vp, vq, vr2, wp, wq, wr2 = vr * p, vr * q, vr * r, wr * p, wr * q, wr * r
+    pp, qq, rr, pq, pr, qr = p * p, q * q, r * r, p * q, p * r, q * r
+    fx += (aXvv * vv + aXww * ww + aXvr * vr2 + aXwq * wq + aXvp * vp
+           + aXqq * qq + aXrr * rr + aXpr * pr + aXpp * pp)
+    fy += (aYv * uv + aYvw * vw + aYp * up + aYr * ur_ + aYvq * vq + aYwp * wp
+           + aYwr * wr2 + aYpq * pq + aYqr * qr)
+    fz += (aZw * uw + aZvv * vv + aZq * uq + aZvp * vp + aZvr * vr2
+           + aZpp * pp + aZpr * pr + aZrr * rr)
+    mk += (aKv * uv + aKvw * vw + aKp * up + aKr * ur_ + aKvq * vq + aKwp * wp
+           + aKwr * wr2 + aKpq * pq + aKqr * qr)
+    mm += (aMuw * uw + aMvv * vv + aMuq * uq + aMvp * vp + aMvr * vr2
+           + aMpp * pp + aMpr * pr + aMrr * rr)
+    mn += (aNv * uv + aNvw * vw + aNp * up + aNr * ur_ + aNvq * vq + aNwp * wp
+           + aNwr * wr2 + aNpq * pq + aNqr * qr)
 
-        # --- hydrodynamic ---
-        uv, uw, up, uq, ur_ = ur * vr, ur * wr, ur * p, ur * q, ur * r
-        vv, ww, vw = vr * vr, wr * wr, vr * wr
-        vp, vq, vr2, wp, wq, wr2 = vr * p, vr * q, vr * r, wr * p, wr * q, wr * r
-        pp, qq, rr, pq, pr, qr = p * p, q * q, r * r, p * q, p * r, q * r
-        fx += (aXvv * vv + aXww * ww + aXvr * vr2 + aXwq * wq + aXvp * vp
-               + aXqq * qq + aXrr * rr + aXpr * pr + aXpp * pp)
-        fy += (aYv * uv + aYvw * vw + aYp * up + aYr * ur_ + aYvq * vq + aYwp * wp
-               + aYwr * wr2 + aYpq * pq + aYqr * qr)
-        fz += (aZw * uw + aZvv * vv + aZq * uq + aZvp * vp + aZvr * vr2
-               + aZpp * pp + aZpr * pr + aZrr * rr)
-        mk += (aKv * uv + aKvw * vw + aKp * up + aKr * ur_ + aKvq * vq + aKwp * wp
-               + aKwr * wr2 + aKpq * pq + aKqr * qr)
-        mm += (aMuw * uw + aMvv * vv + aMuq * uq + aMvp * vp + aMvr * vr2
-               + aMpp * pp + aMpr * pr + aMrr * rr)
-        mn += (aNv * uv + aNvw * vw + aNp * up + aNr * ur_ + aNvq * vq + aNwp * wp
-               + aNwr * wr2 + aNpq * pq + aNqr * qr)
+    # --- control surfaces and propeller ---
+    db = dbp + dbs
+    n = n_rpm * rpm_to_rad_s
+    uu = ur * ur
+    if hold:
+        eps = 0.0
+    else:
+        sgn_u = 1.0 if ur >= 0.0 else -1.0
+        au = -ur if ur < 0.0 else ur
+        u_safe = sgn_u * (au if au > u_eps else u_eps)
+        eta_p = k_adv * n / u_safe
+        ct1 = 1.0 + half_c_l2 * eta_p * (eta_p if eta_p >= 0.0 else -eta_p)
+        sgn_n = 1.0 if n > 0.0 else (-1.0 if n < 0.0 else 0.0)
+        eps = -1.0 + sgn_n * sgn_u * (sqrt(ct1 if ct1 > 0.0 else 0.0) - 1.0) * inv_den_eps
+    an = -n if n < 0.0 else n
+    fx += (bXrdr * ur_ * dr + (bXqds * ds + bXqdb * db) * uq
+           + bXvdr * uv * dr + (bXwds * ds + bXwdb * db) * uw
+           + (bXdsds * ds * ds + bXdrdr * dr * dr) * uu
+           + eps * (bXqdsn * uq * ds + bXwdsn * uw * ds + bXdsdsn * uu * ds * ds)
+           + x_prop_gain * (kk * n * an - ur * (-ur if ur < 0.0 else ur)))
+    fy += bYdr * uu * dr
+    fz += uu * (bZds * ds + bZdb * db) + eps * (bZqn * uq + bZwn * uw + bZdsn * uu * ds)
+    mk += eps * bKpn * up + bKdb * uu * db + bKprop * uu
+    mm += uu * (bMds * ds + bMdb * db) + eps * (bMqn * uq + bMwn * uw + bMdsn * uu * ds)
+    mn += uu * (bNdr * dr + bNprop)
 
-        # --- control surfaces and propeller ---
-        db = dbp + dbs
-        n = n_rpm * _RPM_TO_RAD_S
-        uu = ur * ur
-        if hold:
-            eps = 0.0
-        else:
-            sgn_u = 1.0 if ur >= 0.0 else -1.0
-            au = -ur if ur < 0.0 else ur
-            u_safe = sgn_u * (au if au > U_EPS_M_S else U_EPS_M_S)
-            eta_p = k_adv * n / u_safe
-            ct1 = 1.0 + half_c_l2 * eta_p * (eta_p if eta_p >= 0.0 else -eta_p)
-            sgn_n = 1.0 if n > 0.0 else (-1.0 if n < 0.0 else 0.0)
-            eps = -1.0 + sgn_n * sgn_u * (sqrt(ct1 if ct1 > 0.0 else 0.0) - 1.0) * inv_den_eps
-        an = -n if n < 0.0 else n
-        fx += (bXrdr * ur_ * dr + (bXqds * ds + bXqdb * db) * uq
-               + bXvdr * uv * dr + (bXwds * ds + bXwdb * db) * uw
-               + (bXdsds * ds * ds + bXdrdr * dr * dr) * uu
-               + eps * (bXqdsn * uq * ds + bXwdsn * uw * ds + bXdsdsn * uu * ds * ds)
-               + x_prop_gain * (kk * n * an - ur * (-ur if ur < 0.0 else ur)))
-        fy += bYdr * uu * dr
-        fz += uu * (bZds * ds + bZdb * db) + eps * (bZqn * uq + bZwn * uw + bZdsn * uu * ds)
-        mk += eps * bKpn * up + bKdb * uu * db + bKprop * uu
-        mm += uu * (bMds * ds + bMdb * db) + eps * (bMqn * uq + bMwn * uw + bMdsn * uu * ds)
-        mn += uu * (bNdr * dr + bNprop)
+    # --- cross-flow drag, midpoint strips ---
+    sy = sz = sm = sn = sx2 = 0.0
+    for xi in stations:
+        vl = vr + xi * r
+        wl = wr - xi * q
+        v2 = vl * vl
+        w2 = wl * wl
+        u2 = v2 + w2
+        if u2 > 0.0:
+            gg = (cyh * v2 + czb * w2) / sqrt(u2)
+            gv = gg * vl
+            gw = gg * wl
+            sy += gv
+            sz += gw
+            sn += xi * gv
+            sm += xi * gw
+            if mss:
+                sx2 += xi * xi * gg
+    fy -= hrdx * sy
+    fz -= hrdx * sz
+    # MSS: -rho/2 sum x g (w + x q) = -rho/2 (sum x g w_l + 2 q sum x^2 g)
+    mm += -hrdx * (sm + 2.0 * q * sx2) if mss else hrdx * sm
+    mn -= hrdx * sn
 
-        # --- cross-flow drag, midpoint strips ---
-        sy = sz = sm = sn = sx2 = 0.0
-        for xi in stations:
-            vl = vr + xi * r
-            wl = wr - xi * q
-            v2 = vl * vl
-            w2 = wl * wl
-            u2 = v2 + w2
-            if u2 > 0.0:
-                gg = (cyh * v2 + czb * w2) / sqrt(u2)
-                gv = gg * vl
-                gw = gg * wl
-                sy += gv
-                sz += gw
-                sn += xi * gv
-                sm += xi * gw
-                if mss:
-                    sx2 += xi * xi * gg
-        fy -= hrdx * sy
-        fz -= hrdx * sz
-        # MSS: -rho/2 sum x g (w + x q) = -rho/2 (sum x g w_l + 2 q sum x^2 g)
-        mm += -hrdx * (sm + 2.0 * q * sx2) if mss else hrdx * sm
-        mn -= hrdx * sn
+    # --- restoring, -g(eta) ---
+    fx -= w_b * sth
+    fy += w_b * cth * sphi
+    fz += w_b * cth * cphi
+    mk -= -gy_ * cth * cphi + gz_ * cth * sphi
+    mm -= gz_ * sth + gx_ * cth * cphi
+    mn -= -gx_ * cth * sphi - gy_ * sth
 
-        # --- restoring, -g(eta) ---
-        fx -= w_b * sth
-        fy += w_b * cth * sphi
-        fz += w_b * cth * cphi
-        mk -= -gy_ * cth * cphi + gz_ * cth * sphi
-        mm -= gz_ * sth + gx_ * cth * cphi
-        mn -= -gx_ * cth * sphi - gy_ * sth
+    # --- external load ---
+    fx += tx
+    fy += ty
+    fz += tz
+    mk += tk
+    mm += tm
+    mn += tn
 
-        # --- external load ---
-        tx, ty, tz, tk, tm, tn = text
-        fx += tx
-        fy += ty
-        fz += tz
-        mk += tk
-        mm += tm
-        mn += tn
+    # --- M^-1 tau (+ current frame rotation) ---
+    if hold:
+        du = 0.0
+        dv = a22 * fy + a23 * fz + a24 * mk + a25 * mm + a26 * mn
+        dw = a32 * fy + a33 * fz + a34 * mk + a35 * mm + a36 * mn
+        dp = a42 * fy + a43 * fz + a44 * mk + a45 * mm + a46 * mn
+        dq = a52 * fy + a53 * fz + a54 * mk + a55 * mm + a56 * mn
+        dr_ = a62 * fy + a63 * fz + a64 * mk + a65 * mm + a66 * mn
+    else:
+        du = a11 * fx + a12 * fy + a13 * fz + a14 * mk + a15 * mm + a16 * mn
+        dv = a21 * fx + a22 * fy + a23 * fz + a24 * mk + a25 * mm + a26 * mn
+        dw = a31 * fx + a32 * fy + a33 * fz + a34 * mk + a35 * mm + a36 * mn
+        dp = a41 * fx + a42 * fy + a43 * fz + a44 * mk + a45 * mm + a46 * mn
+        dq = a51 * fx + a52 * fy + a53 * fz + a54 * mk + a55 * mm + a56 * mn
+        dr_ = a61 * fx + a62 * fy + a63 * fz + a64 * mk + a65 * mm + a66 * mn
+    du -= q * wcb - r * vcb
+    dv -= r * ucb - p * wcb
+    dw -= p * vcb - q * ucb
 
-        # --- M^-1 tau (+ current frame rotation) ---
-        if hold:
-            du = 0.0
-            dv = a22 * fy + a23 * fz + a24 * mk + a25 * mm + a26 * mn
-            dw = a32 * fy + a33 * fz + a34 * mk + a35 * mm + a36 * mn
-            dp = a42 * fy + a43 * fz + a44 * mk + a45 * mm + a46 * mn
-            dq = a52 * fy + a53 * fz + a54 * mk + a55 * mm + a56 * mn
-            dr_ = a62 * fy + a63 * fz + a64 * mk + a65 * mm + a66 * mn
-        else:
-            du = a11 * fx + a12 * fy + a13 * fz + a14 * mk + a15 * mm + a16 * mn
-            dv = a21 * fx + a22 * fy + a23 * fz + a24 * mk + a25 * mm + a26 * mn
-            dw = a31 * fx + a32 * fy + a33 * fz + a34 * mk + a35 * mm + a36 * mn
-            dp = a41 * fx + a42 * fy + a43 * fz + a44 * mk + a45 * mm + a46 * mn
-            dq = a51 * fx + a52 * fy + a53 * fz + a54 * mk + a55 * mm + a56 * mn
-            dr_ = a61 * fx + a62 * fy + a63 * fz + a64 * mk + a65 * mm + a66 * mn
-        du -= q * wcb - r * vcb
-        dv -= r * ucb - p * wcb
-        dw -= p * vcb - q * ucb
-
-        # --- kinematics ---
-        if (cth if cth >= 0.0 else -cth) < COS_THETA_MIN:
-            raise SimulationError(
-                f"Euler-angle kinematics singular at theta = {th!r} rad (pitch +-90 deg); "
-                "the zyx attitude is undefined there: keep |pitch| well below 90 deg"
-            )
-        sq_cr = sphi * q + cphi * r
-        return [
-            r11 * u + r12 * v + r13 * w,
-            r21 * u + r22 * v + r23 * w,
-            r31 * u + r32 * v + r33 * w,
-            p + sq_cr * sth / cth,
-            cphi * q - sphi * r,
-            sq_cr / cth,
-            du, dv, dw, dp, dq, dr_,
-        ]
-
-    return kernel
+    # --- kinematics ---
+    if (cth if cth >= 0.0 else -cth) < cos_theta_min:
+        z = math.nan
+        return (z, z, z, z, z, z, z, z, z, z, z, z), th
+    sq_cr = sphi * q + cphi * r
+    return (
+        r11 * u + r12 * v + r13 * w,
+        r21 * u + r22 * v + r23 * w,
+        r31 * u + r32 * v + r33 * w,
+        p + sq_cr * sth / cth,
+        cphi * q - sphi * r,
+        sq_cr / cth,
+        du, dv, dw, dp, dq, dr_,
+    ), math.nan
 
 
 class FastNpsAuv:
@@ -510,7 +534,7 @@ class FastNpsAuv:
     arithmetic as :func:`sim.integrate.rk4_step_list`).
     """
 
-    __slots__ = ("_calm", "_kernels", "_last_env", "_last_prep", "params")
+    __slots__ = ("_calm", "_consts", "_last_env", "_last_prep", "params")
 
     #: Which implementation this is (:mod:`sim.model_backend`).
     backend = "python"
@@ -519,24 +543,21 @@ class FastNpsAuv:
         if not isinstance(params, NpsAuvParams):
             raise ConfigError(f"FastNpsAuv needs NpsAuvParams, got {type(params).__name__}")
         self.params = params
-        self._kernels: dict[float, _Kernel] = {}
+        self._consts: dict[float, KernelConstants] = {}
         self._calm = Environment()
         self._last_env: Environment | None = None
-        self._last_prep: tuple[_Kernel, tuple[float, ...], tuple[float, ...]] | None = None
+        self._last_prep: _Prepared | None = None
 
-    def _prepare(
-        self, env: Environment | None,
-    ) -> tuple[_Kernel, tuple[float, ...], tuple[float, ...]]:
+    def _prepare(self, env: Environment | None) -> _Prepared:
         e = self._calm if env is None else env
         if e is self._last_env and self._last_prep is not None:
             return self._last_prep
         rho = self.params.rho_kg_m3 if e.rho_kg_m3 is None else float(e.rho_kg_m3)
-        kernel = self._kernels.get(rho)
-        if kernel is None:
-            kernel = _make_kernel(self.params, rho)
-            self._kernels[rho] = kernel
-        prep = (kernel, tuple(float(a) for a in e.current_ned_m_s),
-                tuple(float(a) for a in e.tau_ext_body))
+        consts = self._consts.get(rho)
+        if consts is None:
+            consts = kernel_constants(self.params, rho)
+            self._consts[rho] = consts
+        prep = (tuple(consts[:-1]), environment_tuple(e), consts.stations)
         self._last_env, self._last_prep = e, prep
         return prep
 
@@ -548,20 +569,45 @@ class FastNpsAuv:
         delta_bs]`` rad, ``n`` rpm); no shape checks beyond unpacking
         (a wrong length raises ``ValueError``).
         """
-        kernel, cur, text = self._prepare(env)
-        return kernel(x, u, cur, text)
+        k, e, st = self._prepare(env)
+        xdot, bad = deriv(x, u, k, e, st)
+        if bad == bad:
+            raise singular_error(bad)
+        return list(xdot)
 
     def rk4_step(self, t_s: float, x: Sequence[float], u: Sequence[float], dt_s: float,
                  env: Environment | None = None) -> list[float]:
         """One RK4 step of ``dt_s`` (s) with ``u`` held; returns the new state (list)."""
-        kernel, cur, text = self._prepare(env)
+        k, e, st = self._prepare(env)
         h = dt_s
         hh = 0.5 * h
-        k1 = kernel(x, u, cur, text)
-        k2 = kernel(_axpy(x, hh, k1), u, cur, text)
-        k3 = kernel(_axpy(x, hh, k2), u, cur, text)
-        k4 = kernel(_axpy(x, h, k3), u, cur, text)
+        k1, bad = deriv(x, u, k, e, st)
+        if bad == bad:  # NaN when regular
+            raise singular_error(bad)
+        k2, bad = deriv(_axpy(x, hh, k1), u, k, e, st)
+        if bad == bad:
+            raise singular_error(bad)
+        k3, bad = deriv(_axpy(x, hh, k2), u, k, e, st)
+        if bad == bad:
+            raise singular_error(bad)
+        k4, bad = deriv(_axpy(x, h, k3), u, k, e, st)
+        if bad == bad:
+            raise singular_error(bad)
         return _rk4_combine(x, h / 6.0, k1, k2, k3, k4)
+
+
+def environment_tuple(env: Environment) -> tuple[float, ...]:
+    """:func:`deriv`'s ``env`` argument: current, external load, then the three guards."""
+    return (*(float(a) for a in env.current_ned_m_s), *(float(a) for a in env.tau_ext_body),
+            U_EPS_M_S, COS_THETA_MIN, _RPM_TO_RAD_S)
+
+
+def singular_error(theta_rad: float) -> SimulationError:
+    """The error :func:`deriv`'s singular pitch is reported with (both backends)."""
+    return SimulationError(
+        f"Euler-angle kinematics singular at theta = {theta_rad!r} rad (pitch +-90 deg); "
+        "the zyx attitude is undefined there: keep |pitch| well below 90 deg"
+    )
 
 
 def _axpy(x: Sequence[float], h: float, k: Sequence[float]) -> list[float]:

@@ -1,12 +1,12 @@
 """NPS AUV II right-hand side and RK4 step compiled with numba: the optional fast backend.
 
-The same equations, arithmetic order and guards as the pure-Python kernel of
-:mod:`sim.dynamics_fast` (which mirrors the reference :func:`sim.dynamics.rhs`;
-read its docstring for the model, the state and input layout, hold-u mode and the
-singularity guards), compiled to machine code by numba: one whole RK4 step (four
-right-hand-side evaluations) is a single compiled call. A test asserts that both
-backends agree (to round-off, in practice bit for bit) over random states, inputs,
-both sign conventions, both surge modes, currents and external loads.
+numba compiles :func:`sim.dynamics_fast.deriv`, the very function the pure-Python
+backend calls (so there is one source of the equations; read :mod:`sim.dynamics_fast`
+and the reference :func:`sim.dynamics.rhs` for the model, the state and input layout,
+hold-u mode and the singularity guards), and an RK4 step around it: one whole step
+(four right-hand-side evaluations) is a single compiled call. A test asserts that both
+backends agree bit for bit over random states, inputs, both sign conventions, both
+surge modes, currents and external loads, and over whole flights.
 
 Compilation and its cache
 -------------------------
@@ -15,13 +15,16 @@ and its LLVM library add about 80-100 MB of shared, file-backed pages and about 
 private memory to the process: a sim process's peak RSS goes from about 45 to about
 165 MB); nothing is compiled at import. The first :class:`JitNpsAuv` of a process
 compiles :func:`_rk4` (a few seconds) or, normally, loads it from numba's on-disk
-cache (``cache=True``: ``sim/__pycache__/dynamics_jit.*.nbi|nbc`` next to this file,
-or numba's user-wide cache directory where that is not writable). numba writes cache
-files through a temporary file and an atomic rename, so sweep workers that compile at
-the same time are safe (each may compile; every one loads a complete file). The cache
-is keyed by this file's modification time, numba's version and the CPU, and every
-constant the compiled code depends on is passed in at run time (the coefficient
-array), never baked in from another module.
+cache (``cache=True``: ``sim/__pycache__/dynamics_fast.deriv-*.nbi|nbc`` and
+``dynamics_jit._rk4-*`` next to the sources, or numba's user-wide cache directory where
+that is not writable). numba writes cache files through a temporary file and an atomic
+rename, so sweep workers that compile at the same time are safe (each may compile;
+every one loads a complete file). numba keys each cache file by its own source file's
+modification time, numba's version and the CPU; ``_rk4`` also carries ``deriv``'s code,
+from the other file, so :data:`DERIV_SOURCE_SHA256` pins the ``deriv`` source it was
+cached against (on a mismatch it is compiled without the cache). Every constant the
+compiled code depends on is passed in at run time (the coefficient array), never baked
+in.
 
 Determinism
 -----------
@@ -37,21 +40,27 @@ Use :func:`sim.model_backend.make_model` to pick a backend; this module raises
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import importlib
+import inspect
+import logging
 import math
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from math import cos, sin, sqrt
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ipi_mav.errors import ConfigError, SimulationError
-from sim.dynamics import U_EPS_M_S
-from sim.dynamics_fast import KernelConstants, kernel_constants
+from ipi_mav.errors import ConfigError
+from sim.dynamics_fast import (
+    KernelConstants,
+    deriv,
+    environment_tuple,
+    kernel_constants,
+    singular_error,
+)
 from sim.environment import Environment
-from sim.kinematics import COS_THETA_MIN
 from sim.params import NpsAuvParams
 
 __all__ = ["JitNpsAuv"]
@@ -60,210 +69,30 @@ __all__ = ["JitNpsAuv"]
 # "numba is not installed", which sim.model_backend turns into the pure-Python backend).
 numba: Any = importlib.import_module("numba")
 
-_RPM_TO_RAD_S = 2.0 * math.pi / 60.0
-
-#: The float fields of KernelConstants in the order the compiled kernel unpacks them
-#: (checked against sim.dynamics_fast at construction: a change there must be made here too).
-_CONST_FIELDS = ("m", "xg", "yg", "zg", "ix", "iy", "iz", "ixy", "iyz", "ixz", "mss", "z_sign",
-    "m_pr_corr", "hold", "u_hold", "aXvv", "aXww", "aXvr", "aXwq", "aXvp", "aXqq", "aXrr",
-    "aXpr", "aXpp", "aYv", "aYvw", "aYp", "aYr", "aYvq", "aYwp", "aYwr", "aYpq", "aYqr", "aZw",
-    "aZvv", "aZq", "aZvp", "aZvr", "aZpp", "aZpr", "aZrr", "aKv", "aKvw", "aKp", "aKr", "aKvq",
-    "aKwp", "aKwr", "aKpq", "aKqr", "aMuw", "aMvv", "aMuq", "aMvp", "aMvr", "aMpp", "aMpr",
-    "aMrr", "aNv", "aNvw", "aNp", "aNr", "aNvq", "aNwp", "aNwr", "aNpq", "aNqr", "bXrdr",
-    "bXqds", "bXqdb", "bXvdr", "bXwds", "bXwdb", "bXdsds", "bXdrdr", "bXqdsn", "bXwdsn",
-    "bXdsdsn", "bYdr", "bZds", "bZdb", "bZqn", "bZwn", "bZdsn", "bKpn", "bKdb", "bKprop",
-    "bMds", "bMdb", "bMqn", "bMwn", "bMdsn", "bNdr", "bNprop", "k_adv", "x_prop_gain", "kk",
-    "half_c_l2", "inv_den_eps", "cyh", "czb", "hrdx", "w_b", "gx_", "gy_", "gz_", "a11", "a12",
-    "a13", "a14", "a15", "a16", "a21", "a22", "a23", "a24", "a25", "a26", "a31", "a32", "a33",
-    "a34", "a35", "a36", "a41", "a42", "a43", "a44", "a45", "a46", "a51", "a52", "a53", "a54",
-    "a55", "a56", "a61", "a62", "a63", "a64", "a65", "a66")
+_log = logging.getLogger(__name__)
 
 _N_CONST = 142
 # coefficient array layout: [constants (142) | current NED (3) | tau_ext body (6) |
-# U_EPS_M_S, COS_THETA_MIN, rpm -> rad/s | cross-flow stations (n)]
+# U_EPS_M_S, COS_THETA_MIN, rpm -> rad/s | cross-flow stations (n)]: deriv's k | env | stations
 _I_ENV = _N_CONST
-_I_GUARDS = _N_CONST + 9
 _I_STATIONS = _N_CONST + 12
 
-
-def _deriv(x: Any, act: Any, coef: Any) -> Any:
-    """State derivative (a 12-tuple) and the pitch at a singularity (NaN when regular).
-
-    numba-compiled (``_deriv_jit``); the body is the Python kernel of
-    :mod:`sim.dynamics_fast` with the constants read from ``coef``.
-    """
-    (m, xg, yg, zg, ix, iy, iz, ixy, iyz, ixz, mss, z_sign, m_pr_corr, hold, u_hold, aXvv, aXww,
-        aXvr, aXwq, aXvp, aXqq, aXrr, aXpr, aXpp, aYv, aYvw, aYp, aYr, aYvq, aYwp, aYwr, aYpq,
-        aYqr, aZw, aZvv, aZq, aZvp, aZvr, aZpp, aZpr, aZrr, aKv, aKvw, aKp, aKr, aKvq, aKwp,
-        aKwr, aKpq, aKqr, aMuw, aMvv, aMuq, aMvp, aMvr, aMpp, aMpr, aMrr, aNv, aNvw, aNp, aNr,
-        aNvq, aNwp, aNwr, aNpq, aNqr, bXrdr, bXqds, bXqdb, bXvdr, bXwds, bXwdb, bXdsds, bXdrdr,
-        bXqdsn, bXwdsn, bXdsdsn, bYdr, bZds, bZdb, bZqn, bZwn, bZdsn, bKpn, bKdb, bKprop, bMds,
-        bMdb, bMqn, bMwn, bMdsn, bNdr, bNprop, k_adv, x_prop_gain, kk, half_c_l2, inv_den_eps,
-        cyh, czb, hrdx, w_b, gx_, gy_, gz_, a11, a12, a13, a14, a15, a16, a21, a22, a23, a24,
-        a25, a26, a31, a32, a33, a34, a35, a36, a41, a42, a43, a44, a45, a46, a51, a52, a53,
-        a54, a55, a56, a61, a62, a63, a64, a65, a66) = coef[0:142]
-    cn, ce, cd, tx, ty, tz, tk, tm, tn = coef[_I_ENV:_I_GUARDS]
-    u_eps, cos_theta_min, rpm_to_rad_s = coef[_I_GUARDS:_I_STATIONS]
-    stations = coef[_I_STATIONS:]
-    _, _, _, phi, th, psi, u, v, w, p, q, r = x
-    dr, ds, dbp, dbs, n_rpm = act
-    cphi, sphi = cos(phi), sin(phi)
-    cth, sth = cos(th), sin(th)
-    cpsi, spsi = cos(psi), sin(psi)
-    r11 = cpsi * cth
-    r12 = -spsi * cphi + cpsi * sth * sphi
-    r13 = spsi * sphi + cpsi * cphi * sth
-    r21 = spsi * cth
-    r22 = cpsi * cphi + sphi * sth * spsi
-    r23 = -cpsi * sphi + sth * spsi * cphi
-    r31 = -sth
-    r32 = cth * sphi
-    r33 = cth * cphi
-    # current in body axes (R^T v_c)
-    ucb = r11 * cn + r21 * ce + r31 * cd
-    vcb = r12 * cn + r22 * ce + r32 * cd
-    wcb = r13 * cn + r23 * ce + r33 * cd
-    if hold:
-        u = u_hold + ucb
-    ur = u - ucb
-    vr = v - vcb
-    wr = w - wcb
-
-    # --- rigid body (Newton-Euler about CO) ---
-    b1 = q * wr - r * vr
-    b2 = r * ur - p * wr
-    b3 = p * vr - q * ur
-    g1 = q * zg - r * yg
-    g2 = r * xg - p * zg
-    g3 = p * yg - q * xg
-    fx = -m * (b1 + (q * g3 - r * g2))
-    fy = -m * (b2 + (r * g1 - p * g3))
-    fz = -m * (b3 + (p * g2 - q * g1)) * z_sign
-    h1 = ix * p - ixy * q - ixz * r
-    h2 = -ixy * p + iy * q - iyz * r
-    h3 = -ixz * p - iyz * q + iz * r
-    mk = -((q * h3 - r * h2) + m * (yg * b3 - zg * b2))
-    mm = -((r * h1 - p * h3) + m * (zg * b1 - xg * b3)) + m_pr_corr * p * r
-    mn = -((p * h2 - q * h1) + m * (xg * b2 - yg * b1))
-
-    # --- hydrodynamic ---
-    uv, uw, up, uq, ur_ = ur * vr, ur * wr, ur * p, ur * q, ur * r
-    vv, ww, vw = vr * vr, wr * wr, vr * wr
-    vp, vq, vr2, wp, wq, wr2 = vr * p, vr * q, vr * r, wr * p, wr * q, wr * r
-    pp, qq, rr, pq, pr, qr = p * p, q * q, r * r, p * q, p * r, q * r
-    fx += (aXvv * vv + aXww * ww + aXvr * vr2 + aXwq * wq + aXvp * vp
-           + aXqq * qq + aXrr * rr + aXpr * pr + aXpp * pp)
-    fy += (aYv * uv + aYvw * vw + aYp * up + aYr * ur_ + aYvq * vq + aYwp * wp
-           + aYwr * wr2 + aYpq * pq + aYqr * qr)
-    fz += (aZw * uw + aZvv * vv + aZq * uq + aZvp * vp + aZvr * vr2
-           + aZpp * pp + aZpr * pr + aZrr * rr)
-    mk += (aKv * uv + aKvw * vw + aKp * up + aKr * ur_ + aKvq * vq + aKwp * wp
-           + aKwr * wr2 + aKpq * pq + aKqr * qr)
-    mm += (aMuw * uw + aMvv * vv + aMuq * uq + aMvp * vp + aMvr * vr2
-           + aMpp * pp + aMpr * pr + aMrr * rr)
-    mn += (aNv * uv + aNvw * vw + aNp * up + aNr * ur_ + aNvq * vq + aNwp * wp
-           + aNwr * wr2 + aNpq * pq + aNqr * qr)
-
-    # --- control surfaces and propeller ---
-    db = dbp + dbs
-    n = n_rpm * rpm_to_rad_s
-    uu = ur * ur
-    if hold:
-        eps = 0.0
-    else:
-        sgn_u = 1.0 if ur >= 0.0 else -1.0
-        au = -ur if ur < 0.0 else ur
-        u_safe = sgn_u * (au if au > u_eps else u_eps)
-        eta_p = k_adv * n / u_safe
-        ct1 = 1.0 + half_c_l2 * eta_p * (eta_p if eta_p >= 0.0 else -eta_p)
-        sgn_n = 1.0 if n > 0.0 else (-1.0 if n < 0.0 else 0.0)
-        eps = -1.0 + sgn_n * sgn_u * (sqrt(ct1 if ct1 > 0.0 else 0.0) - 1.0) * inv_den_eps
-    an = -n if n < 0.0 else n
-    fx += (bXrdr * ur_ * dr + (bXqds * ds + bXqdb * db) * uq
-           + bXvdr * uv * dr + (bXwds * ds + bXwdb * db) * uw
-           + (bXdsds * ds * ds + bXdrdr * dr * dr) * uu
-           + eps * (bXqdsn * uq * ds + bXwdsn * uw * ds + bXdsdsn * uu * ds * ds)
-           + x_prop_gain * (kk * n * an - ur * (-ur if ur < 0.0 else ur)))
-    fy += bYdr * uu * dr
-    fz += uu * (bZds * ds + bZdb * db) + eps * (bZqn * uq + bZwn * uw + bZdsn * uu * ds)
-    mk += eps * bKpn * up + bKdb * uu * db + bKprop * uu
-    mm += uu * (bMds * ds + bMdb * db) + eps * (bMqn * uq + bMwn * uw + bMdsn * uu * ds)
-    mn += uu * (bNdr * dr + bNprop)
-
-    # --- cross-flow drag, midpoint strips ---
-    sy = sz = sm = sn = sx2 = 0.0
-    for xi in stations:
-        vl = vr + xi * r
-        wl = wr - xi * q
-        v2 = vl * vl
-        w2 = wl * wl
-        u2 = v2 + w2
-        if u2 > 0.0:
-            gg = (cyh * v2 + czb * w2) / sqrt(u2)
-            gv = gg * vl
-            gw = gg * wl
-            sy += gv
-            sz += gw
-            sn += xi * gv
-            sm += xi * gw
-            if mss:
-                sx2 += xi * xi * gg
-    fy -= hrdx * sy
-    fz -= hrdx * sz
-    # MSS: -rho/2 sum x g (w + x q) = -rho/2 (sum x g w_l + 2 q sum x^2 g)
-    mm += -hrdx * (sm + 2.0 * q * sx2) if mss else hrdx * sm
-    mn -= hrdx * sn
-
-    # --- restoring, -g(eta) ---
-    fx -= w_b * sth
-    fy += w_b * cth * sphi
-    fz += w_b * cth * cphi
-    mk -= -gy_ * cth * cphi + gz_ * cth * sphi
-    mm -= gz_ * sth + gx_ * cth * cphi
-    mn -= -gx_ * cth * sphi - gy_ * sth
-
-    # --- external load ---
-    fx += tx
-    fy += ty
-    fz += tz
-    mk += tk
-    mm += tm
-    mn += tn
-
-    # --- M^-1 tau (+ current frame rotation) ---
-    if hold:
-        du = 0.0
-        dv = a22 * fy + a23 * fz + a24 * mk + a25 * mm + a26 * mn
-        dw = a32 * fy + a33 * fz + a34 * mk + a35 * mm + a36 * mn
-        dp = a42 * fy + a43 * fz + a44 * mk + a45 * mm + a46 * mn
-        dq = a52 * fy + a53 * fz + a54 * mk + a55 * mm + a56 * mn
-        dr_ = a62 * fy + a63 * fz + a64 * mk + a65 * mm + a66 * mn
-    else:
-        du = a11 * fx + a12 * fy + a13 * fz + a14 * mk + a15 * mm + a16 * mn
-        dv = a21 * fx + a22 * fy + a23 * fz + a24 * mk + a25 * mm + a26 * mn
-        dw = a31 * fx + a32 * fy + a33 * fz + a34 * mk + a35 * mm + a36 * mn
-        dp = a41 * fx + a42 * fy + a43 * fz + a44 * mk + a45 * mm + a46 * mn
-        dq = a51 * fx + a52 * fy + a53 * fz + a54 * mk + a55 * mm + a56 * mn
-        dr_ = a61 * fx + a62 * fy + a63 * fz + a64 * mk + a65 * mm + a66 * mn
-    du -= q * wcb - r * vcb
-    dv -= r * ucb - p * wcb
-    dw -= p * vcb - q * ucb
+#: SHA-256 of the source of :func:`sim.dynamics_fast.deriv` that the cached ``_rk4`` and
+#: ``_rhs`` were written against. numba keys a cache file by its own source file only, and
+#: the compiled ``_rk4`` carries ``deriv``'s machine code from another file, so a change
+#: there would not reach a cached ``_rk4``. Where the hash differs, the two are compiled
+#: without the cache (correct, slower to start) and a test fails until this is updated
+#: (which also changes this file, so numba drops the stale cache).
+DERIV_SOURCE_SHA256 = "cd12bea622869f2812e679cbfbad1edff23a8ab28173c1df187700f15efda973"
 
 
-    # --- kinematics ---
-    if (cth if cth >= 0.0 else -cth) < cos_theta_min:
-        z = math.nan
-        return (z, z, z, z, z, z, z, z, z, z, z, z), th
-    sq_cr = sphi * q + cphi * r
-    return (
-        r11 * u + r12 * v + r13 * w,
-        r21 * u + r22 * v + r23 * w,
-        r31 * u + r32 * v + r33 * w,
-        p + sq_cr * sth / cth,
-        cphi * q - sphi * r,
-        sq_cr / cth,
-        du, dv, dw, dp, dq, dr_,
-    ), math.nan
+def deriv_source_sha256() -> str:
+    """SHA-256 (hex) of the source text of :func:`sim.dynamics_fast.deriv` ("" without source)."""
+    try:
+        source = inspect.getsource(deriv)
+    except (OSError, TypeError):  # installed without .py files: never trust the cache
+        return ""
+    return hashlib.sha256(source.encode("utf-8")).hexdigest()
 
 
 def _rk4(x: Any, u: Any, coef: Any, h: float) -> Any:
@@ -274,25 +103,26 @@ def _rk4(x: Any, u: Any, coef: Any, h: float) -> Any:
     """
     z = math.nan
     hh = 0.5 * h
-    a, bad = _deriv_jit(x, u, coef)
+    k, e, st = coef[:_I_ENV], coef[_I_ENV:_I_STATIONS], coef[_I_STATIONS:]
+    a, bad = _deriv_jit(x, u, k, e, st)
     if bad == bad:
         return (z, z, z, z, z, z, z, z, z, z, z, z, bad)
     x2 = (x[0] + hh * a[0], x[1] + hh * a[1], x[2] + hh * a[2], x[3] + hh * a[3],
           x[4] + hh * a[4], x[5] + hh * a[5], x[6] + hh * a[6], x[7] + hh * a[7],
           x[8] + hh * a[8], x[9] + hh * a[9], x[10] + hh * a[10], x[11] + hh * a[11])
-    b, bad = _deriv_jit(x2, u, coef)
+    b, bad = _deriv_jit(x2, u, k, e, st)
     if bad == bad:
         return (z, z, z, z, z, z, z, z, z, z, z, z, bad)
     x3 = (x[0] + hh * b[0], x[1] + hh * b[1], x[2] + hh * b[2], x[3] + hh * b[3],
           x[4] + hh * b[4], x[5] + hh * b[5], x[6] + hh * b[6], x[7] + hh * b[7],
           x[8] + hh * b[8], x[9] + hh * b[9], x[10] + hh * b[10], x[11] + hh * b[11])
-    c, bad = _deriv_jit(x3, u, coef)
+    c, bad = _deriv_jit(x3, u, k, e, st)
     if bad == bad:
         return (z, z, z, z, z, z, z, z, z, z, z, z, bad)
     x4 = (x[0] + h * c[0], x[1] + h * c[1], x[2] + h * c[2], x[3] + h * c[3],
           x[4] + h * c[4], x[5] + h * c[5], x[6] + h * c[6], x[7] + h * c[7],
           x[8] + h * c[8], x[9] + h * c[9], x[10] + h * c[10], x[11] + h * c[11])
-    d, bad = _deriv_jit(x4, u, coef)
+    d, bad = _deriv_jit(x4, u, k, e, st)
     if bad == bad:
         return (z, z, z, z, z, z, z, z, z, z, z, z, bad)
     h6 = h / 6.0
@@ -313,7 +143,7 @@ def _rk4(x: Any, u: Any, coef: Any, h: float) -> Any:
 
 def _rhs(x: Any, u: Any, coef: Any) -> Any:
     """The state derivative (12) and the singular pitch (NaN when regular), as one tuple."""
-    a, bad = _deriv_jit(x, u, coef)
+    a, bad = _deriv_jit(x, u, coef[:_I_ENV], coef[_I_ENV:_I_STATIONS], coef[_I_STATIONS:])
     return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10], a[11], bad)
 
 
@@ -366,10 +196,15 @@ def _compiled_fn(name: str) -> Callable[..., tuple[float, ...]]:
         with _without_scipy_blas():
             if _deriv_jit is None:
                 try:  # (lazy dispatcher: this compiles nothing yet)
-                    _deriv_jit = numba.njit(cache=True, **_OPTIONS)(_deriv)
+                    _deriv_jit = numba.njit(cache=True, **_OPTIONS)(deriv)
                     _OPTIONS["cache"] = True
                 except RuntimeError:  # numba found no writable cache directory
-                    _deriv_jit = numba.njit(**_OPTIONS)(_deriv)
+                    _deriv_jit = numba.njit(**_OPTIONS)(deriv)
+                if _OPTIONS.get("cache") and deriv_source_sha256() != DERIV_SOURCE_SHA256:
+                    _log.warning("sim.dynamics_fast.deriv changed since DERIV_SOURCE_SHA256 in "
+                                 "sim/dynamics_jit.py was set: compiling the RK4 step without "
+                                 "numba's cache (update the constant)")
+                    _OPTIONS["cache"] = False
             py_fn = _rk4 if name == "rk4" else _rhs
             fn = numba.njit(_SIGNATURES[name], **_OPTIONS)(py_fn)
         assert fn is not None
@@ -377,26 +212,15 @@ def _compiled_fn(name: str) -> Callable[..., tuple[float, ...]]:
     return fn
 
 
-def _singular(th: float) -> SimulationError:
-    return SimulationError(
-        f"Euler-angle kinematics singular at theta = {th!r} rad (pitch +-90 deg); "
-        "the zyx attitude is undefined there: keep |pitch| well below 90 deg"
-    )
-
-
 def coefficient_array(consts: KernelConstants, env: Environment) -> NDArray[np.float64]:
-    """The compiled kernel's float64 input: constants, environment, guards, stations."""
-    fields = KernelConstants._fields
-    if fields[:-1] != _CONST_FIELDS or fields[-1] != "stations":
-        raise ConfigError(
-            "sim.dynamics_fast.KernelConstants changed its fields; update _CONST_FIELDS and "
-            "the unpacking in sim/dynamics_jit.py to match (the compiled kernel reads them "
-            "by position)"
-        )
+    """The compiled step's float64 input: :func:`sim.dynamics_fast.deriv`'s k, env, stations."""
     values = [float(v) for v in consts[:-1]]
-    values += [float(v) for v in env.current_ned_m_s]
-    values += [float(v) for v in env.tau_ext_body]
-    values += [U_EPS_M_S, COS_THETA_MIN, _RPM_TO_RAD_S]
+    if len(values) != _N_CONST:
+        raise ConfigError(
+            f"sim.dynamics_fast.KernelConstants has {len(values)} constants before "
+            f"'stations', sim/dynamics_jit.py's coefficient layout {_N_CONST}: update _N_CONST"
+        )
+    values += environment_tuple(env)
     values += [float(v) for v in consts.stations]
     return np.ascontiguousarray(values, dtype=np.float64)
 
@@ -456,7 +280,7 @@ class JitNpsAuv:
         out = _compiled_fn("rhs")(tuple(x), tuple(u), self._coef(env))
         bad = out[12]
         if bad == bad:
-            raise _singular(bad)
+            raise singular_error(bad)
         return list(out[:12])
 
     def rk4_step(self, t_s: float, x: Sequence[float], u: Sequence[float], dt_s: float,
@@ -465,7 +289,7 @@ class JitNpsAuv:
         out = self._rk4(tuple(x), tuple(u), self._coef(env), dt_s)
         bad = out[12]
         if bad == bad:
-            raise _singular(bad)
+            raise singular_error(bad)
         return list(out[:12])
 
 

@@ -127,14 +127,25 @@ def test_numba_raises_the_same_singularity_error() -> None:
 
 
 @numba_only
-def test_compiled_kernel_reads_the_constants_in_kernel_constants_order() -> None:
-    """The numba kernel unpacks the coefficient array by position: its field list must be
-    KernelConstants' (construction refuses otherwise; this test says it before a run does)."""
+def test_the_coefficient_layout_fits_kernel_constants() -> None:
+    """deriv unpacks its constants by position from a tuple (Python) or the head of the
+    coefficient array (numba): the array layout must hold exactly KernelConstants' fields."""
     from sim import dynamics_jit
 
-    assert KernelConstants._fields[:-1] == dynamics_jit._CONST_FIELDS
     assert KernelConstants._fields[-1] == "stations"
-    assert len(dynamics_jit._CONST_FIELDS) == dynamics_jit._N_CONST
+    assert len(KernelConstants._fields) - 1 == dynamics_jit._N_CONST
+
+
+@numba_only
+def test_the_cached_step_is_pinned_to_the_deriv_source() -> None:
+    """numba keys _rk4's cache by sim/dynamics_jit.py alone, but _rk4 carries the code of
+    sim.dynamics_fast.deriv: after any edit of deriv, DERIV_SOURCE_SHA256 must be updated
+    (which also invalidates the stale cache file)."""
+    from sim import dynamics_jit
+
+    assert dynamics_jit.deriv_source_sha256() == dynamics_jit.DERIV_SOURCE_SHA256, (
+        "sim.dynamics_fast.deriv changed: set DERIV_SOURCE_SHA256 in sim/dynamics_jit.py to "
+        f"{dynamics_jit.deriv_source_sha256()!r}")
 
 
 def _flight_digest(backend: str, seed: int) -> str:
@@ -203,6 +214,36 @@ def test_concurrent_cold_compiles_share_the_cache_safely(tmp_path: Path) -> None
         core.set_command(ActuatorCommand(stern_rad=0.1, rudder_rad=0.05, prop_rpm=700.0))
         core.advance(0.01)
     assert outs == [["numba", h.hexdigest()]] * 3
+
+
+_STALE_CHILD = """
+import hashlib, logging
+logging.basicConfig(level=logging.WARNING)
+from sim import dynamics_jit
+dynamics_jit.DERIV_SOURCE_SHA256 = "0" * 64  # as if deriv had been edited since
+""" + _CHILD
+
+
+@numba_only
+def test_a_changed_deriv_is_compiled_without_the_cache(tmp_path: Path) -> None:
+    """When deriv's source no longer matches the pinned hash, the RK4 step is compiled
+    fresh (a warning says so), not loaded from a cache that may hold the old equations;
+    it still flies the Python backend's bytes."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache"),
+           "PYTHONPATH": str(REPO)}
+    env.pop("IPI_MAV_MODEL", None)
+    out = subprocess.run([sys.executable, "-c", _STALE_CHILD], env=env, capture_output=True,
+                         text=True, timeout=240, check=True)
+    assert "compiling the RK4 step without numba's cache" in out.stderr
+    cached = sorted(p.name for p in (tmp_path / "numba-cache").rglob("*.nbi"))
+    assert cached and all("deriv" in name for name in cached), cached  # no _rk4 file
+    core = SimCore(SimConfig(seed=2, model_backend="python"))
+    h = hashlib.sha256()
+    for _ in range(300):
+        h.update(repr(core.sensors()).encode())
+        core.set_command(ActuatorCommand(stern_rad=0.1, rudder_rad=0.05, prop_rpm=700.0))
+        core.advance(0.01)
+    assert out.stdout.split() == ["numba", h.hexdigest()]
 
 
 # ---------------------------------------------------------------- selection
