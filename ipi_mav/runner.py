@@ -199,6 +199,12 @@ class RunSpec:
         ``"none"`` (default: the scheduler's choice), ``"auto"`` (a lockstep run on the
         idlest CPU, a real-time run unpinned), or the CPU number to pin the children to
         (Linux; elsewhere ignored). See the module docstring for when it pays.
+    model_backend
+        The simulator's NPS AUV II step (``ipi-mav sim --model-backend``): ``"python"``,
+        ``"numba"`` (``pip install 'ipi-mav[fast]'``) or ``"auto"``; None (default): the
+        simulator's own default (python, unless ``IPI_MAV_MODEL`` is set). Every backend
+        flies the same bytes; in lockstep numba makes the run about 1.4x faster and
+        costs about 1 s of start-up and 110 MB in the sim process.
     """
 
     schedule: DepthSchedule | None
@@ -216,6 +222,7 @@ class RunSpec:
     wall_timeout_s: float | None = None
     link: LinkSpec | None = None
     cpu: int | str = "none"
+    model_backend: str | None = None
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (
@@ -242,6 +249,9 @@ class RunSpec:
                 self.cpu in ("auto", "none") or (isinstance(self.cpu, int) and self.cpu >= 0)):
             raise ConfigError(f"cpu={self.cpu!r} is invalid: use 'auto', 'none' or a CPU "
                               "number >= 0")
+        if self.model_backend not in (None, "python", "numba", "auto"):
+            raise ConfigError(f"model_backend={self.model_backend!r} is invalid: use 'python', "
+                              "'numba', 'auto' or None (the simulator's default)")
         if self.link is not None and self.lockstep:
             self.link.check_lockstep()
 
@@ -308,6 +318,8 @@ def sim_argv(spec: RunSpec, *, ready_path: Path, summary_path: Path,
                  "--dead-time", repr(spec.depth_loop.dead_time_s)]
     if spec.initial_depth_m is not None:
         argv += ["--initial-depth", repr(spec.initial_depth_m)]
+    if spec.model_backend is not None and spec.vehicle == "npsauv":
+        argv += ["--model-backend", spec.model_backend]
     argv += ["--realtime", "--speedup", repr(spec.speedup)] if not spec.lockstep else [
         "--lockstep"]
     if duration_s is not None:

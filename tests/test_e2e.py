@@ -112,6 +112,23 @@ def test_lockstep_is_bit_identical_whatever_the_wall_clock(tmp_path: Path) -> No
     assert _sha(other / "run.csv") != _sha(runs["plain"][0] / "run.csv")
 
 
+def test_the_sim_model_backend_changes_speed_not_bytes(tmp_path: Path) -> None:
+    """``RunSpec.model_backend`` reaches the sim process (its summary names the backend it
+    ran) and the python and numba steps fly byte-identical runs."""
+    pytest.importorskip("numba")
+    works = {}
+    for backend in ("python", "numba"):
+        spec = RunSpec(schedule=parse_depth_steps("0:20,2:22"), duration_s=10.0, seed=5,
+                       model_backend=backend)
+        res = run_sitl(spec, tmp_path / backend, plot=False)
+        assert res.summary["sim_model_backend"] == backend
+        works[backend] = tmp_path / backend
+    for name in ("run.csv", "run.tlog", "truth.csv"):
+        assert _sha(works["python"] / name) == _sha(works["numba"] / name), name
+    with pytest.raises(ConfigError, match="model_backend='jit' is invalid"):
+        RunSpec(schedule=parse_depth_steps("0:20"), duration_s=5.0, model_backend="jit")
+
+
 def test_mavlogdump_reads_the_tlog_with_sim_time_stamps(tmp_path: Path) -> None:
     spec = RunSpec(schedule=parse_depth_steps("0:20"), duration_s=5.0, vehicle="ipdt")
     res = run_sitl(spec, tmp_path / "out", plot=False)

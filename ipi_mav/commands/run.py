@@ -60,6 +60,11 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
                    help="CPU affinity of the children (Linux): none (default) leaves them to "
                         "the scheduler; N pins them to CPU N; auto pins a lockstep run to the "
                         "idlest usable CPU (pays when other runs go on in parallel)")
+    p.add_argument("--model-backend", choices=("python", "numba", "auto"), default=None,
+                   help="the simulator's NPS AUV II step: python (the default unless "
+                        "IPI_MAV_MODEL is set), numba (pip install 'ipi-mav[fast]'; lockstep "
+                        "about 1.4x faster, ~1 s start-up, ~110 MB more in the sim process) "
+                        "or auto (numba when installed); every choice flies the same bytes")
     g = p.add_argument_group(
         "link emulator", "any of these puts `ipi-mav link` between the autopilot and the "
         "simulator (a third process); the same impairment each way; times are sim time "
@@ -145,7 +150,8 @@ def spec_from_args(args: argparse.Namespace, *, depth_steps: str) -> Any:
                    lockstep=not args.realtime, speedup=args.speedup, seed=args.seed,
                    depth_loop=depth_loop_from_args(args), surge_speed_m_s=args.speed,
                    initial_depth_m=args.initial_depth, sim_rate_hz=args.sim_rate_hz,
-                   link=link_from_args(args), cpu=cpu_from_args(args.cpu))
+                   link=link_from_args(args), cpu=cpu_from_args(args.cpu),
+                   model_backend=args.model_backend)
 
 
 def _fmt(v: Any, spec: str = ".2f", unit: str = "") -> str:
