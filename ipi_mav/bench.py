@@ -362,13 +362,18 @@ class _Echo:
 
 
 def _lockstep_trial(work: Path, sim_s: float, seed: int, rss: _RssTracker, *,
-                    pin_cpu: int | None = None) -> dict[str, Any]:
-    """One ``ipi-mav run``-style lockstep flight; ``pin_cpu``: both processes on that CPU."""
+                    pin_cpu: int | None = None,
+                    model_backend: ModelBackend | None = None) -> dict[str, Any]:
+    """One ``ipi-mav run``-style lockstep flight; ``pin_cpu``: both processes on that CPU;
+    ``model_backend``: the sim's model step (None: the sim's default; its RSS is then
+    tracked as ``sim``, otherwise as ``sim_<backend>``)."""
     from ipi_mav.runner import RunSpec, SitlProcesses
     from ipi_mav.schedule import parse_depth_steps
 
     spec = RunSpec(schedule=parse_depth_steps("0:20,5:30"), duration_s=sim_s,
-                   vehicle="npsauv", lockstep=True, seed=seed, sim_rate_hz=_RATE_HZ)
+                   vehicle="npsauv", lockstep=True, seed=seed, sim_rate_hz=_RATE_HZ,
+                   model_backend=model_backend)
+    sim_role = "sim" if model_backend is None else f"sim_{model_backend}"
     procs = SitlProcesses(spec, work, duration_s=sim_s)
     cpu_before = _children_cpu_s()
     procs.start()
@@ -382,7 +387,7 @@ def _lockstep_trial(work: Path, sim_s: float, seed: int, rss: _RssTracker, *,
         cpu_startup = _cpu_s(sim_pid) + _cpu_s(ap_pid)  # imports etc., before the flight
         deadline = time.monotonic() + 60.0 + sim_s
         while procs.autopilot.poll() is None:
-            rss.sample("sim", sim_pid)
+            rss.sample(sim_role, sim_pid)
             rss.sample("autopilot", ap_pid)
             if time.monotonic() > deadline:
                 raise LinkTimeout(f"lockstep trial did not finish {sim_s:g} s of sim time "
@@ -416,6 +421,10 @@ def _lockstep_trial(work: Path, sim_s: float, seed: int, rss: _RssTracker, *,
         "cpu_in_flight_per_cycle_us": (
             (float(sim.get("cpu_s") or math.nan) + float(ap.get("cpu_s") or math.nan))
             / steps * 1e6 if steps > 0 else math.nan),
+        "sim_cpu_per_cycle_us": (float(sim.get("cpu_s") or math.nan) / steps * 1e6
+                                 if steps > 0 else math.nan),
+        "ap_cpu_per_cycle_us": (float(ap.get("cpu_s") or math.nan) / steps * 1e6
+                                if steps > 0 else math.nan),
         "model_backend": sim.get("model_backend", ""),
     }
 
@@ -747,6 +756,10 @@ def run_bench(config: BenchConfig | None = None, *,
         raw_all: list[float] = []
         ls: list[dict[str, Any]] = []
         pinned: list[dict[str, Any]] = []
+        jit: list[dict[str, Any]] = []
+        from sim.model_backend import numba_available
+
+        with_numba = numba_available()
         cpus = sorted(os.sched_getaffinity(0))
         pin_cpu = cpus[-1] if len(cpus) > 1 else None
         try:
@@ -759,6 +772,9 @@ def run_bench(config: BenchConfig | None = None, *,
                 if pin_cpu is not None:
                     pinned.append(_lockstep_trial(work / f"lockstep-pinned-{i}",
                                                   cfg.lockstep_sim_s, i, rss, pin_cpu=pin_cpu))
+                if with_numba:
+                    jit.append(_lockstep_trial(work / f"lockstep-numba-{i}", cfg.lockstep_sim_s,
+                                               i, rss, model_backend="numba"))
             rtts = echo.trial(cfg.raw_round_trips)  # after the last lockstep trial, too
             raw_all += rtts
             raw_after = _pct(rtts, 50.0) * 1e6
@@ -786,6 +802,19 @@ def run_bench(config: BenchConfig | None = None, *,
             res["autopilot_latency_pinned_us"] = {
                 "p50": _pct([t["ap_processing_p50_us"] for t in pinned], 50.0),
                 "p99": _pct([t["ap_processing_p99_us"] for t in pinned], 50.0)}
+        if jit:
+            res["lockstep_numba_rtf"] = _spread([t["rtf"] for t in jit])
+            res["lockstep_numba_rtf"]["note"] = (
+                "as lockstep_rtf with the sim process on the numba model step "
+                "(ipi-mav run --model-backend numba); same bytes, more memory")
+            res["lockstep_numba_cycle_over_raw"] = _spread(
+                [t["cycle_us"] / r for t, r in zip(jit, raw_medians, strict=True)])
+            res["lockstep_numba_sim_cpu_per_cycle_us"] = _spread(
+                [t["sim_cpu_per_cycle_us"] for t in jit])
+            res["lockstep_numba_ap_cpu_per_cycle_us"] = _spread(
+                [t["ap_cpu_per_cycle_us"] for t in jit])
+        res["lockstep_sim_cpu_per_cycle_us"] = _spread([t["sim_cpu_per_cycle_us"] for t in ls])
+        res["lockstep_ap_cpu_per_cycle_us"] = _spread([t["ap_cpu_per_cycle_us"] for t in ls])
         res["lockstep_cpu_in_flight_per_cycle_us"] = _spread(
             [t["cpu_in_flight_per_cycle_us"] for t in ls])
         res["lockstep_model_backend"] = ls[0]["model_backend"] if ls else ""
@@ -888,18 +917,25 @@ def _targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
         **({"lockstep_rtf >= 100, both processes pinned to one CPU": (
             res["lockstep_pinned_rtf"]["median"], 100.0, True)}
            if "lockstep_pinned_rtf" in res else {}),
+        **({"lockstep_rtf >= 100, sim on the numba model": (
+            res["lockstep_numba_rtf"]["median"], 100.0, True),
+            "lockstep cycle <= 3.5 raw RTT, sim on the numba model": (
+            res["lockstep_numba_cycle_over_raw"]["median"], 3.5, False)}
+           if "lockstep_numba_rtf" in res else {}),
         "inprocess_rtf >= 1000": (res["inprocess_rtf"]["median"], 1000.0, True),
         "realtime period error p99 < 500 us": (res["realtime_period_error_us"]["p99"], 500.0,
                                                False),
         "link delay error p99 < 500 us (worst of 1/10/100 ms)": (link99, 500.0, False),
         "2 workers >= 1.8x sweep throughput": (res["sweep_per_min"]["speedup_2_over_1"], 1.8,
                                                True),
-        # the programs' processes (sim, autopilot, the real-time sim, the raw-floor echo);
-        # the bench process itself, which runs the in-process loops with numba when it is
-        # installed, is reported beside them
+        # the programs' processes in their default configuration (sim, autopilot, the
+        # real-time sim, the raw-floor echo); the bench process itself (in-process loops,
+        # with numba when installed) and the sim on the numba step are reported beside them
         "max RSS per process < 150 MB (sim, autopilot, echo)": (
-            max(v for k, v in res["rss_mb"].items() if k not in ("children_max", "bench")),
-            150.0, False),
+            max(v for k, v in res["rss_mb"].items()
+                if k not in ("children_max", "bench", "sim_numba")), 150.0, False),
+        **({"RSS < 150 MB, sim on the numba model": (res["rss_mb"]["sim_numba"], 150.0, False)}
+           if "sim_numba" in res["rss_mb"] else {}),
     }
     out: dict[str, dict[str, Any]] = {}
     for name, (value, bound, at_least) in rows.items():
@@ -938,6 +974,16 @@ def format_table(res: dict[str, Any]) -> str:
     row("lockstep CPU per cycle, both processes [us]", res["lockstep_cpu_per_cycle_us"])
     row("lockstep CPU per cycle in flight (shells' own) [us]",
         res["lockstep_cpu_in_flight_per_cycle_us"])
+    row("lockstep CPU per cycle in flight: sim [us]", res["lockstep_sim_cpu_per_cycle_us"])
+    row("lockstep CPU per cycle in flight: autopilot [us]", res["lockstep_ap_cpu_per_cycle_us"])
+    if "lockstep_numba_rtf" in res:
+        row("lockstep, sim on numba: sim s per wall s", res["lockstep_numba_rtf"])
+        row("lockstep, sim on numba: cycle / raw round trip",
+            res["lockstep_numba_cycle_over_raw"], "10.2f")
+        row("lockstep, sim on numba: sim CPU per cycle [us]",
+            res["lockstep_numba_sim_cpu_per_cycle_us"])
+        row("lockstep, sim on numba: autopilot CPU per cycle [us]",
+            res["lockstep_numba_ap_cpu_per_cycle_us"])
     if "lockstep_pinned_rtf" in res:
         row("lockstep, both pinned to one CPU: sim s per wall s", res["lockstep_pinned_rtf"])
         row("lockstep pinned: cycle / raw round trip", res["lockstep_pinned_cycle_over_raw"],
@@ -1013,7 +1059,20 @@ def format_markdown(res: dict[str, Any]) -> str:
         ("lockstep CPU per cycle, sim + autopilot [µs]", sp(res["lockstep_cpu_per_cycle_us"])),
         ("lockstep CPU per cycle in flight, each shell's own count [µs]",
          sp(res["lockstep_cpu_in_flight_per_cycle_us"])),
+        ("lockstep CPU per cycle in flight: sim / autopilot [µs]",
+         f"{res['lockstep_sim_cpu_per_cycle_us']['median']:.0f} / "
+         f"{res['lockstep_ap_cpu_per_cycle_us']['median']:.0f}"),
     ]
+    if "lockstep_numba_rtf" in res:
+        rows += [
+            ("lockstep, sim on the numba step (`--model-backend numba`): sim s per wall s",
+             sp(res["lockstep_numba_rtf"])),
+            ("lockstep, sim on numba: cycle / raw round trip",
+             sp(res["lockstep_numba_cycle_over_raw"], ".2f")),
+            ("lockstep, sim on numba: CPU per cycle in flight, sim / autopilot [µs]",
+             f"{res['lockstep_numba_sim_cpu_per_cycle_us']['median']:.0f} / "
+             f"{res['lockstep_numba_ap_cpu_per_cycle_us']['median']:.0f}"),
+        ]
     if "lockstep_pinned_rtf" in res:
         rows += [
             ("lockstep, sim + autopilot pinned to one CPU: sim s per wall s",

@@ -90,6 +90,23 @@ def test_figures_are_physically_consistent(report: dict[str, Any]) -> None:
     # the in-process loop without the codec does less work than the one through bytes
     assert report["inprocess_direct_cpu_rtf"]["median"] > report["inprocess_cpu_rtf"]["median"]
     assert isinstance(report["lockstep_timeouts"], int)
+    # the per-process split adds up to the in-flight CPU of both shells
+    for total, sim, ap in zip(report["lockstep_cpu_in_flight_per_cycle_us"]["trials"],
+                              report["lockstep_sim_cpu_per_cycle_us"]["trials"],
+                              report["lockstep_ap_cpu_per_cycle_us"]["trials"], strict=True):
+        assert _positive(sim) and _positive(ap)
+        assert total == pytest.approx(sim + ap, rel=1e-9)
+
+
+def test_the_sim_on_the_numba_step_is_measured_beside_the_default(
+        report: dict[str, Any]) -> None:
+    pytest.importorskip("numba")
+    for key in ("lockstep_numba_rtf", "lockstep_numba_cycle_over_raw",
+                "lockstep_numba_sim_cpu_per_cycle_us", "lockstep_numba_ap_cpu_per_cycle_us"):
+        fig = report[key]
+        assert _positive(fig["median"]) and len(fig["trials"]) == report["config"]["trials"]
+    assert _positive(report["rss_mb"]["sim_numba"])
+    assert "lockstep_rtf >= 100, sim on the numba model" in report["targets"]
 
 
 def test_bad_settings_are_refused() -> None:
