@@ -103,12 +103,11 @@ def add_parser(subparsers: Any) -> None:
     veh.add_argument("--noiseless", action="store_true", help="exact sensors (no noise)")
     veh.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     veh.add_argument("--model-backend", choices=("python", "numba", "auto"), default=None,
-                     help="NPS AUV II step: python (the default unless IPI_MAV_MODEL is set; "
-                          "in lockstep the sim steps the physics while the autopilot works, "
-                          "so a compiled step gains little, and numba costs ~0.5 s start-up "
-                          "and ~110 MB), numba (pip install 'ipi-mav[fast]'), auto "
-                          "(IPI_MAV_MODEL, else numba when installed); all give "
-                          "bit-identical runs")
+                     help="NPS AUV II step: python (the default unless IPI_MAV_MODEL is set), "
+                          "numba (pip install 'ipi-mav[fast]'; in lockstep the sim is the "
+                          "busier process, and numba makes a run about 1.4x faster for ~1 s "
+                          "of start-up and ~110 MB), auto (IPI_MAV_MODEL, else numba when "
+                          "installed); all give bit-identical runs")
     run_g = p.add_argument_group("run")
     run_g.add_argument("--duration-s", type=float, default=None,
                        help="stop after this much sim time [s] (default: until stopped)")
@@ -156,25 +155,17 @@ def _write_json(path: Path, payload: dict[str, Any]) -> None:
     atomic_write_text(path, json.dumps(clean, indent=1) + "\n")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the sim process; 0 on a clean end, raises LinkTimeout (exit 3) on a failed run."""
-    from ipi_mav.errors import ConfigError, LinkTimeout
+def core_configs(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The ``(SimConfig, SitlConfig)`` of the options: the plant and its lockstep or
+    real-time exchange, as the sim process runs them (and :mod:`ipi_mav.inprocess`)."""
+    from ipi_mav.errors import ConfigError
     from sim.core import SimConfig
     from sim.model_backend import MODEL_BACKEND_ENV
     from sim.sensors import SensorConfig
-    from sim.sitl import SimProcess, SimProcessConfig
     from sim.sitl_core import SitlConfig
 
-    for name in ("ready_file", "truth_csv", "summary_json"):
-        path = getattr(args, name)
-        if path is not None and not Path(path).parent.is_dir():
-            raise ConfigError(f"--{name.replace('_', '-')} {path}: directory "
-                              f"{Path(path).parent} does not exist")
-    apply_cpu(args)
     if not math.isfinite(args.heading_deg):
         raise ConfigError(f"--heading-deg {args.heading_deg} is invalid: must be finite")
-    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
-        raise ConfigError(f"--spin-us {args.spin_us} is invalid: use 0..10000 µs")
     sim_cfg = SimConfig(
         vehicle=args.vehicle, physics_dt_s=args.physics_dt_s,
         initial_depth_m=args.initial_depth, heading_rad=math.radians(args.heading_deg),
@@ -191,6 +182,23 @@ def run(args: argparse.Namespace) -> int:
         give_up_s=args.give_up_s, actuator_delay_steps=args.actuator_delay_steps,
         duration_s=args.duration_s, speculate=_speculate(args.speculate),
     )
+    return sim_cfg, sitl_cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sim process; 0 on a clean end, raises LinkTimeout (exit 3) on a failed run."""
+    from ipi_mav.errors import ConfigError, LinkTimeout
+    from sim.sitl import SimProcess, SimProcessConfig
+
+    for name in ("ready_file", "truth_csv", "summary_json"):
+        path = getattr(args, name)
+        if path is not None and not Path(path).parent.is_dir():
+            raise ConfigError(f"--{name.replace('_', '-')} {path}: directory "
+                              f"{Path(path).parent} does not exist")
+    apply_cpu(args)
+    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
+        raise ConfigError(f"--spin-us {args.spin_us} is invalid: use 0..10000 µs")
+    sim_cfg, sitl_cfg = core_configs(args)
     cfg = SimProcessConfig(
         host=args.host, port=args.port, sim=sim_cfg, sitl=sitl_cfg, spin_s=args.spin_us * 1e-6,
         connect_timeout_s=None if args.connect_timeout_s == 0 else args.connect_timeout_s,
