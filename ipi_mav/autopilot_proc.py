@@ -258,7 +258,9 @@ class AutopilotProcess:
     config
         Shell settings.
     transport
-        The simulator transport; default ``UdpTransport.open(config.sim)``.
+        The simulator transport; default ``UdpTransport.open(config.sim, wait_in_recv=True)``
+        (the shell only waits for the simulator or its idle poll, so it sleeps inside
+        ``recvfrom``: one system call per datagram).
     side_ports
         Further endpoints to service (the ground-station side, issue 5).
     """
@@ -269,7 +271,8 @@ class AutopilotProcess:
         self.core = core
         self.config = config
         self.transport: Transport = (transport if transport is not None
-                                     else UdpTransport.open(config.sim, spin_s=config.spin_s))
+                                     else UdpTransport.open(config.sim, spin_s=config.spin_s,
+                                                            wait_in_recv=True))
         cfg = core.config
         self.codec = MavCodec(system_id=cfg.system_id, component_id=cfg.component_id)
         self._hello_codec = MavCodec(system_id=cfg.system_id, component_id=cfg.component_id)

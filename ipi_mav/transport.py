@@ -23,6 +23,14 @@ core while spinning; the default ``spin_s=0`` never burns a core (see
 ``docs/sim-link.md`` for the measured figures). The wall clock used for
 ``timeout_s`` is private to the transport and never reaches a simulation.
 
+``UdpTransport(wait_in_recv=True)`` (Linux) sleeps inside ``recvfrom`` itself
+instead: the socket is blocking with a kernel receive timeout (``SO_RCVTIMEO``)
+and every other call passes ``MSG_DONTWAIT``, so a waiting :meth:`UdpTransport.recv`
+is one system call (no ``select``, no second call after the wake-up): about
+9 µs less per datagram in CPython. The price is the timeout's resolution: the
+kernel rounds it up to its timer tick (a 50 ms wait ends after 50-60 ms), so it
+suits a reactive peer with an idle poll (the autopilot), not real-time pacing.
+
 Kernel receive timestamps
 -------------------------
 ``UdpTransport(kernel_timestamps=True)`` asks Linux for ``SO_TIMESTAMPNS``:
@@ -101,6 +109,9 @@ def _so_timestampns() -> int | None:
 
 
 _SO_TIMESTAMPNS = _so_timestampns()
+#: ``struct timeval`` of SO_RCVTIMEO on Linux (time_t and suseconds_t, both C ``long``).
+_TIMEVAL = struct.Struct("@ll")
+_MSG_DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
 #: ``struct timespec`` of SO_TIMESTAMPNS_OLD: time_t and long, both C ``long`` on Linux.
 _TIMESPEC = struct.Struct("@ll")
 _ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
@@ -202,6 +213,12 @@ class UdpTransport:
         back to user-space read times where unsupported (see
         :attr:`kernel_timestamps`). :meth:`recv` and :meth:`recv_all` are unchanged
         (they discard the stamp). Default False.
+    wait_in_recv : bool
+        A waiting :meth:`recv` sleeps in ``recvfrom`` itself (kernel receive timeout,
+        see the module docstring): one system call per datagram instead of two, the
+        timeout rounded up to the kernel's tick. Linux only; elsewhere (or if the
+        kernel refuses the option) it silently keeps ``select`` (see
+        :attr:`wait_in_recv`). Default False.
 
     Raises
     ------
@@ -211,7 +228,8 @@ class UdpTransport:
 
     def __init__(self, *, host: str = LOOPBACK, port: int = 0, peer: Address | None = None,
                  learn_peer: bool | None = None, spin_s: float = 0.0,
-                 read_first: bool = False, kernel_timestamps: bool = False) -> None:
+                 read_first: bool = False, kernel_timestamps: bool = False,
+                 wait_in_recv: bool = False) -> None:
         if not 0 <= port <= 65535:
             raise ConfigError(f"port={port} is out of range; use 0..65535 (0 = a free port)")
         if not 0.0 <= spin_s <= 0.01:
@@ -234,6 +252,9 @@ class UdpTransport:
         self._sock = sock
         self._recvfrom = sock.recvfrom
         self._sendto = sock.sendto
+        #: flags of every call that must not block (MSG_DONTWAIT on a blocking socket)
+        self._nb = 0
+        self._rcvtimeo_s = math.nan  # the SO_RCVTIMEO set last (wait_in_recv)
         self._poller = select.poll()
         self._poller.register(sock.fileno(), select.POLLIN)
         self._fdlist = [sock.fileno()]
@@ -247,6 +268,27 @@ class UdpTransport:
         self.stats = TransportStats()
         self._closed = False
         self._kernel_ts = kernel_timestamps and self._enable_kernel_timestamps()
+        self._wait_in_recv = wait_in_recv and self._enable_wait_in_recv()
+
+    def _enable_wait_in_recv(self) -> bool:
+        if not sys.platform.startswith("linux") or not _MSG_DONTWAIT:
+            return False
+        sock = self._sock
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _TIMEVAL.pack(0, 50_000))
+            sock.setblocking(True)
+        except OSError:
+            sock.setblocking(False)
+            return False
+        self._rcvtimeo_s = 0.05
+        self._nb = _MSG_DONTWAIT
+        return True
+
+    @property
+    def wait_in_recv(self) -> bool:
+        """True if a waiting :meth:`recv` sleeps in ``recvfrom`` (``wait_in_recv=True``
+        and supported)."""
+        return self._wait_in_recv
 
     def _enable_kernel_timestamps(self) -> bool:
         opt = _SO_TIMESTAMPNS
@@ -265,7 +307,7 @@ class UdpTransport:
 
     @classmethod
     def open(cls, endpoint: Endpoint, *, spin_s: float = 0.0,
-             kernel_timestamps: bool = False) -> UdpTransport:
+             kernel_timestamps: bool = False, wait_in_recv: bool = False) -> UdpTransport:
         """Open the transport an :class:`~ipi_mav.endpoint.Endpoint` describes.
 
         ``udpin``: bind ``host:port``, learn the peer. ``udpout``: bind a free
@@ -274,14 +316,14 @@ class UdpTransport:
         """
         if endpoint.kind == "udpin":
             return cls(host=endpoint.host, port=endpoint.port, spin_s=spin_s,
-                       kernel_timestamps=kernel_timestamps)
+                       kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv)
         local = LOOPBACK if endpoint.is_loopback else "0.0.0.0"
         try:
             dest = socket.gethostbyname(endpoint.host)
         except OSError as exc:
             raise LinkError(f"cannot resolve host {endpoint.host!r} of {endpoint}: {exc}") from exc
         return cls(host=local, port=0, peer=(dest, endpoint.port), spin_s=spin_s,
-                   kernel_timestamps=kernel_timestamps)
+                   kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv)
 
     # -- properties -----------------------------------------------------
     @property
@@ -317,7 +359,7 @@ class UdpTransport:
                 "has spoken (start the peer, or give a udpout endpoint)"
             )
         try:
-            self._sendto(data, dest)
+            self._sendto(data, self._nb, dest)
         except (BlockingIOError, ConnectionRefusedError):
             self.stats.send_dropped += 1
             return
@@ -346,15 +388,16 @@ class UdpTransport:
             The datagram and its source, or ``None`` if none arrived in time.
         """
         recvfrom = self._recvfrom
+        nb = self._nb
         if timeout_s <= 0.0:
             try:
-                data, addr = recvfrom(_MAX_DATAGRAM)
+                data, addr = recvfrom(_MAX_DATAGRAM, nb)
             except (BlockingIOError, ConnectionRefusedError):
                 return None
             except OSError as exc:
                 raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
             return self._got(data, addr)
-        if self.read_first:
+        if self.read_first and not nb:
             try:
                 data, addr = recvfrom(_MAX_DATAGRAM)
                 return self._got(data, addr)
@@ -367,7 +410,7 @@ class UdpTransport:
             spin_end = clock() + min(self._spin_s, timeout_s)
             while True:
                 try:
-                    data, addr = recvfrom(_MAX_DATAGRAM)
+                    data, addr = recvfrom(_MAX_DATAGRAM, nb)
                     return self._got(data, addr)
                 except (BlockingIOError, ConnectionRefusedError):
                     if clock() >= spin_end:
@@ -375,12 +418,21 @@ class UdpTransport:
             timeout_s -= self._spin_s
             if timeout_s <= 0.0:
                 return None
+        if nb:
+            return self._recv_waiting(timeout_s)
+        return self._recv_select(timeout_s)
+
+    def _recv_select(self, timeout_s: float) -> tuple[bytes, Address] | None:
+        """Sleep in ``select`` (at most ``timeout_s``), then read without blocking."""
+        clock = time.perf_counter
         deadline = clock() + timeout_s
+        recvfrom = self._recvfrom
+        nb = self._nb
         wait = self._wait
         while True:
             if wait(timeout_s):
                 try:
-                    data, addr = recvfrom(_MAX_DATAGRAM)
+                    data, addr = recvfrom(_MAX_DATAGRAM, nb)
                     return self._got(data, addr)
                 except (BlockingIOError, ConnectionRefusedError):
                     pass  # spurious wake-up (or an ICMP error): wait again
@@ -390,14 +442,34 @@ class UdpTransport:
             if timeout_s <= 0.0:
                 return None
 
+    def _recv_waiting(self, timeout_s: float) -> tuple[bytes, Address] | None:
+        """``wait_in_recv``: one blocking ``recvfrom`` under ``SO_RCVTIMEO`` = ``timeout_s``."""
+        if timeout_s != self._rcvtimeo_s:
+            # (a zero timeval would mean "wait forever": at least 1 µs)
+            usec = max(1, math.ceil(timeout_s * 1e6))
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                  _TIMEVAL.pack(usec // 1_000_000, usec % 1_000_000))
+            self._rcvtimeo_s = timeout_s
+        t0 = time.perf_counter()
+        try:
+            data, addr = self._recvfrom(_MAX_DATAGRAM)
+        except BlockingIOError:  # the kernel's timeout
+            return None
+        except ConnectionRefusedError:  # an ICMP error was reported: wait out the rest
+            remaining = timeout_s - (time.perf_counter() - t0)
+            return self._recv_select(remaining) if remaining > 0.0 else None
+        except OSError as exc:
+            raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
+        return self._got(data, addr)
+
     def _read_stamped(self) -> Stamped:
         """One non-blocking read with its arrival time (raises BlockingIOError if none)."""
         if not self._kernel_ts:
-            data, addr = self._recvfrom(_MAX_DATAGRAM)
+            data, addr = self._recvfrom(_MAX_DATAGRAM, self._nb)
             t_user = time.perf_counter()
             data, addr = self._got(data, addr)
             return data, addr, t_user
-        data, anc, _flags, addr = self._sock.recvmsg(_MAX_DATAGRAM, _ANC_SIZE)
+        data, anc, _flags, addr = self._sock.recvmsg(_MAX_DATAGRAM, _ANC_SIZE, self._nb)
         r0 = time.time_ns()
         m = time.perf_counter_ns()
         r1 = time.time_ns()
@@ -480,9 +552,10 @@ class UdpTransport:
         """Every datagram already waiting in the socket buffer, in order; never blocks."""
         out: list[tuple[bytes, Address]] = []
         recvfrom = self._recvfrom
+        nb = self._nb
         while True:
             try:
-                data, addr = recvfrom(_MAX_DATAGRAM)
+                data, addr = recvfrom(_MAX_DATAGRAM, nb)
             except (BlockingIOError, ConnectionRefusedError):
                 return out
             except OSError as exc:
@@ -513,9 +586,10 @@ class UdpTransport:
 
 
 def open_endpoint(endpoint: Endpoint, *, spin_s: float = 0.0,
-                  kernel_timestamps: bool = False) -> UdpTransport:
+                  kernel_timestamps: bool = False, wait_in_recv: bool = False) -> UdpTransport:
     """Shorthand for :meth:`UdpTransport.open`."""
-    return UdpTransport.open(endpoint, spin_s=spin_s, kernel_timestamps=kernel_timestamps)
+    return UdpTransport.open(endpoint, spin_s=spin_s, kernel_timestamps=kernel_timestamps,
+                             wait_in_recv=wait_in_recv)
 
 
 def free_udp_port(host: str = LOOPBACK) -> int:

@@ -217,3 +217,45 @@ def test_open_passes_kernel_timestamps() -> None:
             out.send(b"hi")
             got = t.recv_stamped(2.0)
             assert got is not None and got[0] == b"hi"
+
+
+def test_wait_in_recv_sleeps_in_recvfrom_and_never_blocks_elsewhere() -> None:
+    with UdpTransport(wait_in_recv=True) as rx, UdpTransport() as tx:
+        if not rx.wait_in_recv:
+            pytest.skip("no kernel receive timeout here (wait_in_recv is Linux only)")
+        assert rx.recv(0.0) is None
+        assert rx.recv(0.02) is None  # the kernel's timeout: None, as with select
+        tx.send(b"a", rx.local_address)
+        tx.send(b"b", rx.local_address)
+        # a 30 s wait that returns at once (queued), leaving SO_RCVTIMEO at 30 s ...
+        assert rx.recv(30.0) == (b"a", tx.local_address)
+        assert rx.recv_all() == [(b"b", tx.local_address)]
+        # ... so any call that forgot MSG_DONTWAIT would block for 30 s here
+        results: list[object] = []
+
+        def non_blocking_calls() -> None:
+            results.extend([rx.recv(0.0), rx.recv_all(), rx.recv_stamped(0.0),
+                            rx.recv_all_stamped()])
+
+        worker = threading.Thread(target=non_blocking_calls, daemon=True)
+        worker.start()
+        worker.join(10.0)
+        assert not worker.is_alive(), "a non-blocking call blocked"
+        assert results == [None, [], None, []]
+        rx.send(b"reply", tx.local_address)  # sends do not block either (MSG_DONTWAIT)
+        assert tx.recv(2.0) == (b"reply", rx.local_address)
+        assert rx.stats.datagrams_in == 2 and rx.stats.datagrams_out == 1
+
+
+def test_wait_in_recv_spins_then_waits_and_open_passes_it() -> None:
+    with UdpTransport.open(parse_endpoint("udpin:127.0.0.1:0"), wait_in_recv=True,
+                           spin_s=0.001) as rx:
+        assert isinstance(rx.wait_in_recv, bool)
+        assert rx.recv(0.005) is None  # spins 1 ms, then the kernel's timeout
+        with UdpTransport.open(parse_endpoint(f"udpout:127.0.0.1:{rx.port}"),
+                               wait_in_recv=True) as out:
+            out.send(b"hi")
+            got = rx.recv(2.0)
+            assert got is not None and got[0] == b"hi" and rx.peer == out.local_address
+    with UdpTransport() as plain:
+        assert not plain.wait_in_recv  # opt-in only
