@@ -810,13 +810,9 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
         A process did not start, failed, or the run overran its wall budget.
         Nothing is left in ``out_dir`` in that case.
     """
-    from ipi_mav.outputs import run_summary, write_run_plot, write_summary_json
-    from ipi_mav.runlog import RunLog
-
     if spec.schedule is None or spec.duration_s is None:
         raise ConfigError("run_sitl needs a depth schedule and a duration "
                           "(use SitlProcesses for an open-ended session)")
-    schedule = spec.schedule
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".ipi-mav-run-", dir=out))
@@ -835,41 +831,54 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
         if spec.link is not None and link_stats is None:
             raise SimulationError("the link emulator wrote no statistics: "
                                   f"{_tail(work / 'link.err') or 'no error output'}")
-        log = RunLog.from_csv(work / "run.csv")
         sim_stats = _load_json(work / "sim.json")
         ap_stats = _load_json(work / "autopilot.json")
-        d = spec.depth_loop
-        t = d.tuning()
-        extra: dict[str, Any] = {
-            "vehicle": spec.vehicle,
-            "timing": "lockstep" if spec.lockstep else f"realtime x{spec.speedup:g}",
-            "seed": spec.seed,
-            "surge_speed_m_s": spec.surge_speed_m_s,
-            "controller": {"kp_m_s_per_rad": d.kp_m_s_per_rad, "dead_time_s": d.dead_time_s,
-                           "zeta": d.zeta, "wn_rad_s": t.wn_rad_s, "k": d.k, "kc": t.kc,
-                           "ti_s": t.ti_s, "rate_hz": d.rate_hz,
-                           "stern_limit_deg": math.degrees(d.stern_limit_rad)},
-            "run_wall_time_s": wall_s,
-            "cpu": procs.cpu,
-        }
-        extra.update(_link_summary(sim_stats, ap_stats))
+        extra = {**spec_summary(spec), "run_wall_time_s": wall_s, "cpu": procs.cpu,
+                 **_link_summary(sim_stats, ap_stats)}
         if spec.link is not None and link_stats is not None:
             extra["link"] = _emulator_summary(spec, link_stats)
-        summary = run_summary(log, schedule, extra=extra)
-        if plot:
-            write_run_plot(log, work / "run.png", title=title,
-                           truth=_read_truth(work / "truth.csv"))
-        write_summary_json(work / "summary.json", summary)
-        names = ["run.tlog", "run.csv"]
-        if (work / "truth.csv").exists():
-            names.append("truth.csv")
-        if link_stats is not None:
-            names.append("link.json")
-        names += (["run.png"] if plot else []) + ["summary.json"]
-        for name in names:  # summary.json last: its presence means the run is complete
-            os.replace(work / name, out / name)
+        return publish_run(spec, work, out, extra=extra, plot=plot, title=title)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def spec_summary(spec: RunSpec) -> dict[str, Any]:
+    """What ``summary.json`` says about the run's settings (vehicle, timing, controller)."""
+    d = spec.depth_loop
+    t = d.tuning()
+    return {
+        "vehicle": spec.vehicle,
+        "timing": "lockstep" if spec.lockstep else f"realtime x{spec.speedup:g}",
+        "seed": spec.seed,
+        "surge_speed_m_s": spec.surge_speed_m_s,
+        "controller": {"kp_m_s_per_rad": d.kp_m_s_per_rad, "dead_time_s": d.dead_time_s,
+                       "zeta": d.zeta, "wn_rad_s": t.wn_rad_s, "k": d.k, "kc": t.kc,
+                       "ti_s": t.ti_s, "rate_hz": d.rate_hz,
+                       "stern_limit_deg": math.degrees(d.stern_limit_rad)},
+    }
+
+
+def publish_run(spec: RunSpec, work: Path, out: Path, *, extra: dict[str, Any], plot: bool,
+                title: str | None) -> RunResult:
+    """Summarise the flight in ``work`` (run.csv, run.tlog, truth.csv, link.json) and move
+    the files into ``out``, ``summary.json`` last (its presence means the run is complete)."""
+    from ipi_mav.outputs import run_summary, write_run_plot, write_summary_json
+    from ipi_mav.runlog import RunLog
+
+    assert spec.schedule is not None
+    log = RunLog.from_csv(work / "run.csv")
+    summary = run_summary(log, spec.schedule, extra=extra)
+    if plot:
+        write_run_plot(log, work / "run.png", title=title, truth=_read_truth(work / "truth.csv"))
+    write_summary_json(work / "summary.json", summary)
+    names = ["run.tlog", "run.csv"]
+    if (work / "truth.csv").exists():
+        names.append("truth.csv")
+    if (work / "link.json").exists():
+        names.append("link.json")
+    names += (["run.png"] if plot else []) + ["summary.json"]
+    for name in names:
+        os.replace(work / name, out / name)
     return RunResult(out_dir=out, tlog_path=out / "run.tlog", csv_path=out / "run.csv",
                      png_path=out / "run.png" if plot else None,
                      summary_path=out / "summary.json", summary=summary,
