@@ -7,10 +7,12 @@ setpoint step, vehicle, timing mode, ...). Each point is resolved
 that do not apply to the point normalised away, so that equal experiments are
 equal points), keyed by a stable hash of its parameters (:meth:`SweepPoint.key`),
 and run by a **point executor**: a picklable callable ``(point, work_dir) ->
-Measurement``. The default executor, :func:`run_point_sitl`, is one ``ipi-mav
-run``: simulator and autopilot (and the link emulator when the point has link
-impairments) as OS processes on their own free loopback ports. Tests inject
-their own executors.
+Measurement``. :func:`run_point_sitl` is one ``ipi-mav run``: simulator and
+autopilot (and the link emulator when the point has link impairments) as OS
+processes on their own free loopback ports. The default, :func:`run_point`, flies
+a lockstep point in-process instead (:mod:`ipi_mav.inprocess`: the same cores,
+MAVLink bytes, byte-identical results, one CPU per point) and a real-time point
+as :func:`run_point_sitl` does. Tests inject their own executors.
 
 For every point the row also gets the prediction of the identified IPDT model
 with the total dead time (:mod:`ipi_mav.predict`: simulated metrics, critical
@@ -30,8 +32,8 @@ its ``error``, never dropped. Run artefacts of point KEY go to
 ``run.png`` with ``plots=True``).
 
 Execution: in-process when ``workers == 1``, else a local process pool of
-``workers`` processes (default: the usable cores; each lockstep point keeps
-about one core busy: two processes that take turns, pinned to worker i's CPU
+``workers`` processes (default: the usable cores; a lockstep point keeps one core
+busy in-process, about one and a half as programs; worker i's points run on CPU
 i % ncpu), or, with ``scheduler``, a
 Dask distributed cluster (``pip install 'ipi-mav[dask]'``; imported lazily).
 On a multi-machine cluster ``OUT`` must be on a file system the workers share
@@ -80,6 +82,7 @@ __all__ = [
     "link_spec",
     "load_grid_toml",
     "parse_set",
+    "run_point",
     "run_point_sitl",
     "run_sweep",
     "stability_boundary",
@@ -541,7 +544,7 @@ def evaluate_point(point: SweepPoint, out_dir: str | os.PathLike[str],
     """
     from ipi_mav.predict import classify_stability
 
-    run = executor if executor is not None else run_point_sitl
+    run = executor if executor is not None else run_point
     p = point.resolved()
     key = p.key()
     row: dict[str, Any] = {"key": key, **p.params(), "status": "failed", "error": ""}
@@ -708,7 +711,6 @@ def run_point_sitl(point: SweepPoint, work_dir: Path, *, plot: bool = False) -> 
     humans, and matplotlib costs a large share of a short point's wall time).
     """
     from ipi_mav import runner
-    from ipi_mav.runlog import RunLog
 
     p = point.resolved()
     assert p.duration_s is not None
@@ -716,9 +718,45 @@ def run_point_sitl(point: SweepPoint, work_dir: Path, *, plot: bool = False) -> 
     pin = _WORKER_CPU if _WORKER_CPU is not None and p.lockstep else None
     spec = _run_spec(p, cpu="none" if pin is None else pin)
     work_dir.mkdir(parents=True, exist_ok=True)
-    result = runner.run_sitl(spec, work_dir, plot=plot,
-                             title=f"sweep point {p.key()}: link {p.link_delay_s:g} s, "
-                                   f"{p.mode}")
+    result = runner.run_sitl(spec, work_dir, plot=plot, title=_title(p))
+    return _measurement(p, result, work_dir)
+
+
+def run_point(point: SweepPoint, work_dir: Path, *, plot: bool = False) -> Measurement:
+    """The default executor: a lockstep point in this process, a real-time point as programs.
+
+    A lockstep point is flown by :func:`ipi_mav.inprocess.run_inprocess`: the sim, link
+    and autopilot cores of :func:`run_point_sitl`'s three programs, MAVLink bytes between
+    them, no sockets. Its ``run.csv``, ``run.tlog``, ``truth.csv`` and metrics are byte
+    for byte those of :func:`run_point_sitl` (a lockstep run depends on the message
+    sequence alone), while it keeps one CPU busy instead of about one and a half, so
+    workers scale with the cores. What it lacks is the wall-clock transport figures
+    (``latency_median_s``, ``latency_p99_s``: no UDP round trip to measure), which do
+    not enter a lockstep result. A real-time point needs the wall clock and the
+    transport: :func:`run_point_sitl`.
+    """
+    p = point.resolved()
+    if not p.lockstep:
+        return run_point_sitl(p, work_dir, plot=plot)
+    from ipi_mav.inprocess import run_inprocess
+
+    if _WORKER_CPU is not None and hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, {_WORKER_CPU})  # this worker flies the point itself
+    work_dir.mkdir(parents=True, exist_ok=True)
+    result = run_inprocess(_run_spec(p), work_dir, plot=plot, title=_title(p))
+    return _measurement(p, result, work_dir)
+
+
+def _title(p: SweepPoint) -> str:
+    return f"sweep point {p.key()}: link {p.link_delay_s:g} s, {p.mode}"
+
+
+def _measurement(p: SweepPoint, result: Any, work_dir: Path) -> Measurement:
+    """The sweep's figures of one finished run (:class:`ipi_mav.runner.RunResult`)."""
+    from ipi_mav.runlog import RunLog
+
+    assert p.duration_s is not None
     s = result.summary
     log = RunLog.from_csv(result.csv_path)
     has_truth = np.isfinite(log.true_depth_m)
@@ -962,7 +1000,9 @@ def run_sweep(
     out_dir : path
         ``results.json``, ``results.csv`` and ``points/KEY/`` go here (created).
     executor : PointExecutor, optional
-        Runs one point; default :func:`run_point_sitl` (must be picklable when
+        Runs one point; default :func:`run_point` (lockstep points in-process, real-time
+        points as programs; :func:`run_point_sitl` runs every point as programs; must be
+        picklable when
         ``workers > 1`` or with ``scheduler``: a module-level function).
     workers : int, optional
         Local processes (default :func:`default_workers`); 1 runs in this process.
@@ -992,7 +1032,7 @@ def run_sweep(
     if executor is None and plots:
         import functools
 
-        executor = functools.partial(run_point_sitl, plot=True)
+        executor = functools.partial(run_point, plot=True)
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: must be >= 1")
     out = Path(out_dir)

@@ -1,19 +1,21 @@
 """Parallel sweep points with the link emulator in the loop: real processes, no port race.
 
-Each point is ``ipi-mav sim`` + ``ipi-mav link`` + ``ipi-mav autopilot``; every
+With the programs executor (:func:`ipi_mav.sweep.run_point_sitl`) each point is
+``ipi-mav sim`` + ``ipi-mav link`` + ``ipi-mav autopilot``; every
 port is the kernel's choice (port 0, reported in ready files), so points running
 side by side cannot collide. Worker i pins its lockstep points to CPU i % n.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
 
 import pytest
 
-from ipi_mav.sweep import SweepPoint, run_sweep
+from ipi_mav.sweep import SweepPoint, run_point_sitl, run_sweep
 
 
 def _points(delays: tuple[float, ...]) -> list[SweepPoint]:
@@ -24,7 +26,7 @@ def _points(delays: tuple[float, ...]) -> list[SweepPoint]:
 @pytest.mark.integration
 def test_parallel_link_points_run_on_their_own_ports_and_cpus(tmp_path: Path) -> None:
     delays = (0.2, 0.4, 0.6, 0.8)
-    result = run_sweep(_points(delays), tmp_path, workers=2)
+    result = run_sweep(_points(delays), tmp_path, workers=2, executor=run_point_sitl)
     assert not result.failed(), [r["error"] for r in result.failed()]
     rows = sorted(result.rows.values(), key=lambda r: r["link_delay_s"])
     usable = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -49,12 +51,34 @@ def test_parallel_link_points_run_on_their_own_ports_and_cpus(tmp_path: Path) ->
 
 @pytest.mark.integration
 def test_plots_draw_each_points_figure_and_one_worker_does_not_pin(tmp_path: Path) -> None:
-    result = run_sweep(_points((0.2,)), tmp_path, workers=1, plots=True)
+    result = run_sweep(_points((0.2,)), tmp_path, workers=1,
+                       executor=functools.partial(run_point_sitl, plot=True))
     assert not result.failed(), [r["error"] for r in result.failed()]
     (row,) = result.rows.values()
     run_dir = Path(row["run_dir"])
     assert (run_dir / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((run_dir / "summary.json").read_text())["cpu"] is None
+
+
+@pytest.mark.integration
+def test_the_default_executor_flies_lockstep_points_in_process_with_the_same_results(
+        tmp_path: Path) -> None:
+    """Two workers, the default executor: each lockstep point is flown in its worker (no
+    child process, one CPU), and its row and files are those of the programs."""
+    delays = (0.2, 0.6)
+    inproc = run_sweep(_points(delays), tmp_path / "inproc", workers=2)
+    progs = run_sweep(_points(delays), tmp_path / "progs", workers=2, executor=run_point_sitl)
+    assert not inproc.failed() and not progs.failed()
+    for key, row in inproc.rows.items():
+        other = progs.rows[key]
+        run_dir, other_dir = Path(row["run_dir"]), Path(other["run_dir"])
+        assert json.loads((run_dir / "summary.json").read_text())["executor"] == "in-process"
+        for name in ("run.csv", "run.tlog", "truth.csv"):
+            assert (run_dir / name).read_bytes() == (other_dir / name).read_bytes(), name
+        for col in ("rise_s", "settling_s", "overshoot_pct", "iae", "peak_stern_deg",
+                    "link_delay_applied_s", "dead_time_s", "stable"):
+            assert row[col] == other[col], col
+        assert row["latency_median_s"] is None and other["latency_median_s"] is not None
 
 
 @pytest.mark.integration

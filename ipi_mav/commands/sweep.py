@@ -50,6 +50,12 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--plots", action="store_true",
                    help="also draw each point's run.png (off by default: it costs a large "
                         "share of a short point's time)")
+    p.add_argument("--executor", choices=("auto", "processes"), default="auto",
+                   help="auto (default): lockstep points in-process (the sim, link and "
+                        "autopilot cores, MAVLink bytes, no sockets: byte-identical results, "
+                        "one CPU per point), real-time points as programs; processes: every "
+                        "point as `ipi-mav run` does it (sim, autopilot, link as processes "
+                        "over UDP; adds the measured UDP round trip to the results)")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     p.add_argument("--list-axes", action="store_true", help="list the axes and exit")
     p.set_defaults(func=run)
@@ -117,7 +123,15 @@ def run(args: argparse.Namespace) -> int:
                               "(ipi-mav sweep --list-axes lists the axes)")
         points = grid.points()  # validates every point before anything runs
         print(f"ipi-mav sweep: {len(points)} points -> {args.out}", file=sys.stderr)
-        result = run_sweep(grid, args.out, workers=args.workers, scheduler=args.scheduler,
+        executor = None
+        if args.executor == "processes":
+            import functools
+
+            from ipi_mav.sweep import run_point_sitl
+
+            executor = functools.partial(run_point_sitl, plot=args.plots)
+        result = run_sweep(grid, args.out, executor=executor, workers=args.workers,
+                           scheduler=args.scheduler,
                            progress=None if args.no_progress else sys.stderr,
                            plots=args.plots)
         keys = [p.key() for p in points]
