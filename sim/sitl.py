@@ -172,6 +172,9 @@ class SimSummary:
     speculated, speculation_hits : int
         Lockstep steps taken ahead while the autopilot worked, and those its answer
         confirmed (:meth:`sim.sitl_core.SitlCore.speculate`).
+    speculation_skips : int
+        Lockstep steps not taken ahead because the answer was expected to change the
+        controls (a control update of the autopilot).
     cpu_s : float
         CPU time of this process (user + system) from the autopilot's first message to
         the end, s: the exchange's cost without start-up.
@@ -208,6 +211,7 @@ class SimSummary:
     failed: bool
     speculated: int = 0
     speculation_hits: int = 0
+    speculation_skips: int = 0
     spin_window_us: float = math.nan
     spin_preemptions: int = 0
     predicted_answers: int = 0
@@ -679,6 +683,7 @@ class SimProcess:
             stop_reason=self.core.stop_reason or "stopped",
             failed=self.core.failed,
             speculated=st.speculated, speculation_hits=st.speculation_hits,
+            speculation_skips=st.speculation_skips,
             cpu_s=self._cpu_s,
             speculation_epochs=self.speculation.epochs,
             speculation_epochs_on=self.speculation.epochs_on,

@@ -267,6 +267,10 @@ class SitlStats:
     speculated, speculation_hits : int
         Lockstep steps taken ahead (:meth:`SitlCore.speculate`) and those the answer
         confirmed (the others were put back and stepped again).
+    speculation_skips : int
+        Lockstep steps not taken ahead because the answer was expected to change the
+        controls (the autopilot's control updates come at a steady period of sim time;
+        :meth:`SitlCore.speculate`).
     age_usec : deque of int
         Per applied actuator message: sim time at application minus its echoed
         ``time_usec`` (0 in lockstep without delay; the dead time in real time).
@@ -285,6 +289,7 @@ class SitlStats:
     ignored_messages: int = 0
     speculated: int = 0
     speculation_hits: int = 0
+    speculation_skips: int = 0
     age_usec: deque[int] = field(default_factory=lambda: deque(maxlen=_MAX_SAMPLES))
 
 
@@ -351,6 +356,11 @@ class SitlCore:
         self._failed = False
         self._stop_reason: str | None = None
         self._spec: _Speculation | None = None
+        # lockstep: the sim time of the sensor whose answer last changed the controls,
+        # the gap to the change before, and how many gaps in a row had that length
+        self._change_us: int | None = None
+        self._change_gap_us = 0
+        self._gap_repeats = 0
         self._can_speculate = (
             cfg.speculate and self._lockstep and cfg.actuator_delay_steps == 0
             and callable(getattr(plant, "snapshot", None))
@@ -584,7 +594,10 @@ class SitlCore:
         if self._awaiting_us is None or int(msg.time_usec) != self._awaiting_us:
             stats.stale_actuators += 1
             return
+        prev = self._last_cmd
         cmd, echo = self._decode(msg)
+        if cmd is not prev:  # not the repeat path of _decode: the controls changed
+            self._note_change(echo)
         if self._state == "starting":
             self._state = "running"
             self._events.append("lockstep running: first HIL_ACTUATOR_CONTROLS received")
@@ -599,6 +612,17 @@ class SitlCore:
         self._next_timeout_s = now_s + self._cfg.lockstep_timeout_s
 
     # -- speculation (lockstep) -------------------------------------------------------
+    def _note_change(self, t_us: int) -> None:
+        """The answer to the sensor stamped ``t_us`` changed the controls."""
+        last = self._change_us
+        if last is not None:
+            gap = t_us - last
+            if gap == self._change_gap_us:
+                self._gap_repeats += 1
+            else:
+                self._change_gap_us, self._gap_repeats = gap, 0
+        self._change_us = t_us
+
     def speculate(self) -> list[mavlink2.MAVLink_message]:
         """Take the next lockstep step ahead, under the command the last answer gave.
 
@@ -612,12 +636,20 @@ class SitlCore:
         first and the step taken as usual. Every output is bit-identical to a run
         without speculation: the speculative step is the step the answer would give.
 
+        A step the answer is expected to undo is not taken: when the controls changed
+        at a steady period of sim time (the same gap twice in a row: an autopilot's
+        control updates, e.g. every 10th sensor at 10 Hz), the answer due one period
+        after the last change is expected to change them again, and speculating on it
+        would only cost a step and its undoing (counted in ``stats.speculation_skips``;
+        should that answer repeat the controls after all, it is stepped when it comes).
+
         Returns
         -------
         list of MAVLink_message
             The messages the step would send if confirmed (empty: no speculation,
             because it is off, not lockstep, not running, or the last answer's
-            controls were rejected or clipped, or the next step would end the run).
+            controls were rejected or clipped, or the next step would end the run,
+            or the answer is expected to change the controls).
         """
         if (not self._can_speculate or self._spec is not None or self._state != "running"
                 or self._awaiting_us is None or self._last_key is None):
@@ -625,6 +657,9 @@ class SitlCore:
         plant = cast(SnapshotPlant, self._plant)
         t0 = plant.time_usec
         if self._end_us is not None and t0 + self._period_us >= self._end_us:
+            return []
+        if self._gap_repeats and t0 == cast(int, self._change_us) + self._change_gap_us:
+            self.stats.speculation_skips += 1
             return []
         snap = plant.snapshot()
         cmd = self._last_cmd

@@ -141,6 +141,67 @@ def test_speculation_changes_no_byte(vehicle: Literal["npsauv", "ipdt"]) -> None
     assert list(st.age_usec) == list(plain.sitl.stats.age_usec)
 
 
+def test_control_updates_at_a_steady_period_are_not_speculated_on() -> None:
+    # the autopilot's 10 Hz controller changes its output at every 10th answer: once the
+    # sim has seen that period twice it stops taking those steps ahead (they would only
+    # be undone), and takes every other step ahead as before
+    loop = _Loop(speculate=True)
+    loop.run(1000)
+    st = loop.sitl.stats
+    misses = st.speculated - st.speculation_hits
+    assert st.speculation_skips >= 0.09 * st.steps
+    assert misses <= 3  # only while learning the period
+    assert st.speculation_hits >= 0.88 * st.steps
+
+
+class _Scripted:
+    """A sim (SitlCore on a SimCore) answered by a script: ``controls(k)`` for the k-th
+    HIL_SENSOR, driven the way sim/sitl.py drives its core."""
+
+    def __init__(self, *, speculate: bool) -> None:
+        self.plant = SimCore(SimConfig(seed=11))
+        self.sitl = SitlCore(self.plant, SitlConfig(speculate=speculate))
+        self.sc, self.ac = _sim_codec(), MavCodec(system_id=1, component_id=1)
+        self.sent: list[bytes] = []
+
+    def run(self, controls: list[float]) -> None:
+        out = self.sitl.handle(self.ac.feed(self.ac.encode(hil.sim_heartbeat_msg()))[0],
+                               now_s=0.0)
+        for stern in controls:
+            sensor = out[-1]
+            assert sensor.get_type() == "HIL_SENSOR"
+            self.sent += [self.sc.encode(m) for m in out]
+            self.sitl.speculate()
+            answer = hil.actuator_command_to_msg(hil.HilCommand(stern_rad=stern, prop_rpm=600.0),
+                                                 time_usec=sensor.time_usec)
+            out = self.sitl.handle(self.ac.feed(self.ac.encode(answer))[0], now_s=0.0)
+
+
+def test_an_expected_change_that_does_not_come_costs_nothing_but_the_skip() -> None:
+    # changes every 10th answer for a while, then a hold (no change where one was
+    # expected), then changes every 7th answer, then at every answer: the same bytes as
+    # without speculation
+    def stern(k: int) -> float:
+        if k < 60:
+            return 0.01 * (k // 10)
+        if k < 100:
+            return 0.05
+        return 0.01 * (k // 7) if k < 150 else 0.02 * (k % 3)
+
+    script = [stern(k) for k in range(200)]
+    plain, fast = _Scripted(speculate=False), _Scripted(speculate=True)
+    plain.run(script)
+    fast.run(script)
+    assert fast.sent == plain.sent
+    assert fast.plant.state_vector().tolist() == plain.plant.state_vector().tolist()
+    st = fast.sitl.stats
+    # skipped: the 10-step changes from the third on and the one expected at k = 60 that
+    # did not come, the 7-step changes from their third on, then (nearly) every step
+    assert st.speculation_skips >= 45
+    assert st.speculated + st.speculation_skips <= st.steps
+    assert 0 < st.speculation_hits < st.speculated
+
+
 def test_speculation_is_undone_by_any_other_message() -> None:
     plain, fast = _Loop(speculate=False), _Loop(speculate=True)
     for loop in (plain, fast):
