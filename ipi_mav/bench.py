@@ -669,15 +669,19 @@ def _link(work: Path, count: int) -> dict[str, Any]:
     return out
 
 
-def _sweep(work: Path, points: int, sim_s: float) -> dict[str, Any]:
-    from ipi_mav.sweep import SweepPoint, run_sweep
+def _sweep(work: Path, points: int, sim_s: float, *, programs: bool = False) -> dict[str, Any]:
+    """Experiments per minute with 1 and 2 workers: the default executor (lockstep points
+    in-process), or with ``programs`` every point as sim + autopilot processes."""
+    from ipi_mav.sweep import SweepPoint, run_point_sitl, run_sweep
 
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"executor": "programs" if programs else "default (in-process)"}
+    tag = "-programs" if programs else ""
     for workers in (1, 2):
         grid = [SweepPoint(vehicle="ipdt", duration_s=sim_s, step_time_s=min(5.0, sim_s / 4),
                            seed=100 * workers + i) for i in range(points)]
         t0 = time.perf_counter()
-        result = run_sweep(grid, work / f"sweep-w{workers}", workers=workers)
+        result = run_sweep(grid, work / f"sweep{tag}-w{workers}", workers=workers,
+                           executor=run_point_sitl if programs else None)
         wall = time.perf_counter() - t0
         failed = result.failed()
         if failed:
@@ -896,6 +900,8 @@ def run_bench(config: BenchConfig | None = None, *,
 
         note("sweep throughput")
         res["sweep_per_min"] = _sweep(work, cfg.sweep_points, cfg.sweep_sim_s)
+        # the same points as programs (2 of them: the bench's two-minute budget)
+        res["sweep_programs_per_min"] = _sweep(work, 2, cfg.sweep_sim_s, programs=True)
 
     note("")
     res["part_wall_s"] = parts
@@ -928,6 +934,9 @@ def _targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
         "link delay error p99 < 500 us (worst of 1/10/100 ms)": (link99, 500.0, False),
         "2 workers >= 1.8x sweep throughput": (res["sweep_per_min"]["speedup_2_over_1"], 1.8,
                                                True),
+        **({"2 workers >= 1.8x, every point as programs": (
+            res["sweep_programs_per_min"]["speedup_2_over_1"], 1.8, True)}
+           if "sweep_programs_per_min" in res else {}),
         # the programs' processes in their default configuration (sim, autopilot, the
         # real-time sim, the raw-floor echo); the bench process itself (in-process loops,
         # with numba when installed) and the sim on the numba step are reported beside them
@@ -1027,7 +1036,12 @@ def format_table(res: dict[str, Any]) -> str:
     lines += ["",
               f"sweep: {sw['workers_1']:.1f} experiments/min with 1 worker, "
               f"{sw['workers_2']:.1f} with 2 ({sw['speedup_2_over_1']:.2f}x); "
-              f"{sw['points']} points of {sw['sim_s_per_point']:g} s sim",
+              f"{sw['points']} points of {sw['sim_s_per_point']:g} s sim, lockstep points "
+              "in-process (the default executor)",
+              *([f"sweep as programs: {sp_['workers_1']:.1f} experiments/min with 1 worker, "
+                 f"{sp_['workers_2']:.1f} with 2 ({sp_['speedup_2_over_1']:.2f}x); "
+                 f"{sp_['points']} points"] if (sp_ := res.get("sweep_programs_per_min"))
+                else []),
               "peak RSS [MB]: " + ", ".join(f"{k} {v:.0f}" for k, v in res["rss_mb"].items()),
               "", "targets:"]
     for name, t in res["targets"].items():
@@ -1116,8 +1130,13 @@ def format_markdown(res: dict[str, Any]) -> str:
     rows += [(f"link emulator delay error at {k}, p50 / p99 [µs]", ds(v))
              for k, v in res["link_delay_error_us"].items()]
     rows += [
-        ("sweep: experiments per minute, 1 / 2 workers",
+        ("sweep: experiments per minute, 1 / 2 workers (lockstep points in-process, the "
+         "default executor)",
          f"{sw['workers_1']:.1f} / {sw['workers_2']:.1f} ({sw['speedup_2_over_1']:.2f}×)"),
+        *([("sweep, every point as programs (`--executor processes`): 1 / 2 workers",
+            f"{sp_['workers_1']:.1f} / {sp_['workers_2']:.1f} "
+            f"({sp_['speedup_2_over_1']:.2f}×)")]
+          if (sp_ := res.get("sweep_programs_per_min")) else []),
         ("peak RSS per process [MB]",
          ", ".join(f"{k} {v:.0f}" for k, v in res["rss_mb"].items() if k != "children_max")),
     ]

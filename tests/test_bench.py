@@ -64,8 +64,9 @@ def test_every_other_figure_is_reported(report: dict[str, Any]) -> None:
     for d in links.values():
         assert math.isfinite(d["p50"]) and math.isfinite(d["p99"]) and d["p50"] <= d["p99"]
         assert d["n"] > 0
-    sw = report["sweep_per_min"]
-    assert _positive(sw["workers_1"]) and _positive(sw["workers_2"])
+    for key in ("sweep_per_min", "sweep_programs_per_min"):
+        sw = report[key]
+        assert _positive(sw["workers_1"]) and _positive(sw["workers_2"]), key
     for role in ("sim", "autopilot", "echo", "realtime_sim", "bench"):
         assert _positive(report["rss_mb"][role]), role
     for t in report["targets"].values():
