@@ -27,6 +27,8 @@ lockstep timeout can fire: every answer is there at once).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -60,9 +62,15 @@ _MAX_DATAGRAMS_PER_SIM_S = 100_000
 
 
 def _parse(argv: list[str]) -> Any:
+    """The parsed options of one program's command line (as :mod:`ipi_mav.runner` gives it)."""
     from ipi_mav.cli import build_parser
 
-    return build_parser().parse_args(argv[len(_cli()):])
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            return build_parser().parse_args(argv[len(_cli()):])
+    except SystemExit as exc:  # a bad RunSpec.sim_args / autopilot_args entry
+        raise ConfigError(f"in-process run: {err.getvalue().strip() or exc}") from None
 
 
 def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = True,

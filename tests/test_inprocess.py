@@ -71,4 +71,9 @@ def test_real_time_and_open_ended_specs_are_refused(tmp_path: Path) -> None:
                               lockstep=False), tmp_path)
     with pytest.raises(ConfigError, match="schedule and a duration"):
         run_inprocess(RunSpec(schedule=None, duration_s=None), tmp_path)
-    assert not any(tmp_path.iterdir())
+    with pytest.raises(ConfigError, match="unrecognized arguments: --warp"):
+        run_inprocess(RunSpec(schedule=parse_depth_steps("0:20"), duration_s=5.0,
+                              sim_args=("--warp", "9")), tmp_path / "bad")
+    # nothing is left behind: the output directory of the refused run is empty
+    assert [p.name for p in tmp_path.iterdir()] == ["bad"]
+    assert not any((tmp_path / "bad").iterdir())
