@@ -424,6 +424,7 @@ class SimCore:
         self._actuators = Actuators(cfg.actuators, initial=self._command)
         self._sensors = Sensors(cfg.sensors, seed=cfg.seed)
         self._sample: SensorSample | None = None
+        self._truth: TruthState | None = None  # truth() of the current sim time, once built
         self._gravity_m_s2 = cfg.sensors.gravity_m_s2
         dist = cfg.disturbance
         self._dist_start_us = (None if dist is None
@@ -571,7 +572,7 @@ class SimCore:
                 "Euler kinematics are singular at ±90°, outside the model's envelope; check "
                 "the disturbance and the commands"
             )
-        self._sample = None
+        self._sample = self._truth = None
         # specific force: mean kinematic acceleration over the interval (body derivative
         # plus omega x v) minus gravity, in body axes
         inv = 1.0 / (n * h)
@@ -602,6 +603,7 @@ class SimCore:
         snap = cast(_Snapshot, snapshot)
         (self._t_us, self._steps, self._x, self._command, _, _, self._sample,
          self._accel_body, _) = snap
+        self._truth = None
         self._actuators.reset(ActuatorCommand(*snap[4]))  # positions are within the limits
         self._sensors.restore(snap[5])
         if snap[8] is not None:
@@ -634,11 +636,15 @@ class SimCore:
         return sample
 
     def truth(self) -> TruthState:
-        """Ground truth at the current sim time."""
+        """Ground truth at the current sim time (built once per sim time, like
+        :meth:`sensors`: the SITL sends it and writes it to the truth CSV)."""
+        truth = self._truth
+        if truth is not None:
+            return truth
         x = self._x
         phi, theta, psi = x[3], x[4], x[5]
         v_body = (x[6], x[7], x[8])
-        return TruthState(
+        truth = self._truth = TruthState(
             time_usec=self._t_us,
             position_ned_m=(x[0], x[1], x[2]),
             euler_rad=(phi, theta, psi),
@@ -650,4 +656,5 @@ class SimCore:
             depth_m=x[2],
             actuators=self._actuators.position_command(),
         )
+        return truth
 

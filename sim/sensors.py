@@ -31,6 +31,7 @@ draws the same count of normals, so a run is reproducible for a seed.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -271,6 +272,7 @@ class Sensors:
         "_res",
         "_rho_g",
         "_rng",
+        "_rng_state",
         "_temp",
     )
 
@@ -299,6 +301,8 @@ class Sensors:
         # noise block (a list never mutated once drawn) and the index of the next value
         self._block: list[float] = [0.0] * self._DRAWS if self._noiseless else []
         self._i = 0
+        # the generator's state since the block was drawn (it draws nothing in between)
+        self._rng_state: Mapping[str, Any] = self._rng.bit_generator.state
 
     @property
     def config(self) -> SensorConfig:
@@ -306,13 +310,18 @@ class Sensors:
         return self._config
 
     def snapshot(self) -> object:
-        """An opaque copy of the noise state (generator, drawn block, position in it)."""
-        return (self._rng.bit_generator.state, self._block, self._i)
+        """An opaque copy of the noise state (generator, drawn block, position in it).
+
+        Cheap: the generator's state is read once per block drawn, not per snapshot.
+        """
+        return (self._rng_state, self._block, self._i)
 
     def restore(self, snapshot: object) -> None:
         """Return to a :meth:`snapshot` of this object: the same noise follows again."""
-        state, block, i = cast(tuple[dict[str, Any], list[float], int], snapshot)
-        self._rng.bit_generator.state = state
+        state, block, i = cast(tuple[Mapping[str, Any], list[float], int], snapshot)
+        if block is not self._block:  # a block was drawn since: the generator moved on
+            self._rng.bit_generator.state = state
+            self._rng_state = state
         self._block, self._i = block, i
 
     def _noise(self) -> list[float]:
@@ -322,8 +331,10 @@ class Sensors:
             return block
         i = self._i
         if i >= len(block):
-            block = self._rng.standard_normal(self._DRAWS * self.BLOCK_SAMPLES).tolist()
+            rng = self._rng
+            block = rng.standard_normal(self._DRAWS * self.BLOCK_SAMPLES).tolist()
             self._block = block
+            self._rng_state = rng.bit_generator.state
             i = 0
         j = self._i = i + self._DRAWS
         return block[i:j]

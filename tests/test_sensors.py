@@ -227,6 +227,25 @@ def test_snapshot_restore_replays_the_same_noise_across_a_block_boundary() -> No
     assert [_sample(fresh, 12.0, k) for k in range(10)] == first
 
 
+def test_snapshots_restore_in_any_order_across_several_blocks() -> None:
+    # the generator's state is kept per block drawn, not read per snapshot: restoring an
+    # old snapshot (blocks drawn since), then a newer one, then the old one again, each
+    # replays the noise that followed it
+    s = Sensors(seed=8)
+    n = Sensors.BLOCK_SAMPLES
+    old = s.snapshot()
+    after_old = [_sample(s, 3.0) for _ in range(2 * n + 7)]
+    new = s.snapshot()
+    after_new = [_sample(s, 3.0) for _ in range(n + 1)]
+    s.restore(old)
+    assert [_sample(s, 3.0) for _ in range(2 * n + 7)] == after_old
+    s.restore(new)
+    assert [_sample(s, 3.0) for _ in range(n + 1)] == after_new
+    s.restore(old)
+    s.restore(old)  # twice in a row: no block drawn in between
+    assert [_sample(s, 3.0) for _ in range(3 * n + 8)] == after_old + after_new
+
+
 def test_positional_read_is_the_keyword_sample() -> None:
     a, b = Sensors(seed=2), Sensors(seed=2)
     for k in range(5):

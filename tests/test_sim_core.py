@@ -70,12 +70,18 @@ def test_same_seed_is_bit_identical_and_seed_changes_only_noise() -> None:
     assert a[1] == c[1]  # the truth does not depend on the sensor seed
 
 
-def test_sensors_are_drawn_once_per_sim_time() -> None:
+def test_sensors_and_truth_are_built_once_per_sim_time() -> None:
     core = SimCore(SimConfig(seed=1))
-    first = core.sensors()
-    assert core.sensors() is first
+    first, truth = core.sensors(), core.truth()
+    assert core.sensors() is first and core.truth() is truth
+    snap = core.snapshot()
+    core.set_command(ActuatorCommand(stern_rad=0.1, prop_rpm=700.0))
+    assert core.truth() is truth  # a new command moves nothing before the next advance
     core.advance(0.01)
     assert core.sensors() != first
+    assert core.truth().time_usec == 10_000 and core.truth().actuators != truth.actuators
+    core.restore(snap)
+    assert core.truth() == truth and core.sensors() == first
 
 
 def test_actuator_lag_acts_inside_the_core() -> None:
