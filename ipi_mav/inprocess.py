@@ -100,22 +100,25 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
     work = Path(tempfile.mkdtemp(prefix=".ipi-mav-run-", dir=out))
     try:
         t0 = time.perf_counter()
-        cpu0 = time.process_time()
         flight = _Flight(spec, work)
         try:
+            t_fly = time.perf_counter()
+            cpu0 = time.process_time()
             flight.fly()
+            fly_s = time.perf_counter() - t_fly
+            cpu_s = time.process_time() - cpu0
         finally:
             flight.close()
         wall_s = time.perf_counter() - t0
-        cpu_s = time.process_time() - cpu0
         sim_s = flight.ap_sim_time_s
         extra: dict[str, Any] = {
             **spec_summary(spec), "run_wall_time_s": wall_s, "cpu": None,
             "executor": "in-process",
-            "realtime_factor": sim_s / wall_s if wall_s > 0.0 else None,
+            "realtime_factor": sim_s / fly_s if fly_s > 0.0 else None,
             "realtime_factor_source": (
                 "sim seconds / wall seconds of the in-process loop (sim, link and autopilot "
-                "cores in one process, MAVLink bytes, no sockets)"),
+                "cores in one process, MAVLink bytes, no sockets; set-up excluded)"),
+            "flight_wall_time_s": fly_s,
             "cpu_s": cpu_s,
             **{f"sim_{k}": v for k, v in flight.sim_stats().items()},
         }
