@@ -54,7 +54,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal, cast
+from typing import Literal, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -277,9 +277,11 @@ class SimConfig:
         return self.prop_rpm if self.prop_rpm is not None else rpm_for_speed(self.u_m_s)
 
 
-@dataclass(frozen=True, slots=True)
-class TruthState:
-    """Ground truth at one sim time (what ``HIL_STATE_QUATERNION`` carries).
+class TruthState(NamedTuple):
+    """Ground truth at one sim time (what ``HIL_STATE_QUATERNION`` carries; immutable).
+
+    A named tuple rather than a frozen dataclass, like :class:`sim.sensors.SensorSample`:
+    it is built at the truth rate, and a tuple is built several times faster.
 
     Attributes
     ----------

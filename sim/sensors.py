@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -196,9 +196,11 @@ class SensorConfig:
                 and self.attitude_noise_std_rad == 0.0)
 
 
-@dataclass(frozen=True, slots=True)
-class SensorSample:
-    """One sensor reading, in the units of PX4's ``HIL_SENSOR``.
+class SensorSample(NamedTuple):
+    """One sensor reading, in the units of PX4's ``HIL_SENSOR`` (immutable).
+
+    A named tuple rather than a frozen dataclass: the sim builds one per exchange step,
+    and a tuple is built several times faster.
 
     Attributes
     ----------

@@ -531,7 +531,9 @@ class SimProcess:
         speculate = core.speculate
         chooser = (self.speculation if cfg.adaptive_speculation and cfg.sitl.speculate
                    and not realtime else None)
-        encode = codec.encode
+        encode, encode_ahead, take_ahead = codec.encode, codec.encode_ahead, codec.take_ahead
+        feed, expect = codec.feed, codec.expect
+        handle, poll, next_poll_s, stats = core.handle, core.poll, core.next_poll_s, core.stats
         send = tr.send
         # the speculative step's messages, packed ahead (see SitlCore.speculate)
         ahead: EncodedAhead | None = None
@@ -558,7 +560,7 @@ class SimProcess:
                         f"{cfg.connect_timeout_s:g} s; start it with the sim endpoint "
                         f"{self.endpoint}"
                     )
-                due = core.next_poll_s()
+                due = next_poll_s()
                 wait = min(due - now, _IDLE_WAIT_S)
                 if realtime:
                     # sleep to the spin window before the step, then busy-poll
@@ -586,7 +588,7 @@ class SimProcess:
                     if known:
                         peer_rx = now
                     if known or self.peer is None or now - peer_rx >= _PEER_SILENCE_S:
-                        msgs = codec.feed(data, expected if known else None)
+                        msgs = feed(data, expected if known else None)
                         if msgs and not known:
                             # the first autopilot, or (after its silence) a restarted one
                             # on a new port: adopted at its first valid frame
@@ -604,12 +606,12 @@ class SimProcess:
                                 if t_sent is not None:
                                     rtts.append(now - t_sent)
                                 last_answer = msg
-                            out += core.handle(msg, now_s=now)
+                            out += handle(msg, now_s=now)
                     else:
                         self.foreign_datagrams += 1
-                steps_before = core.stats.steps
-                out += core.poll(now_s=now)
-                if realtime and core.stats.steps != steps_before:
+                steps_before = stats.steps
+                out += poll(now_s=now)
+                if realtime and stats.steps != steps_before:
                     if spun_in_time and now - due > _PREEMPTED_S:
                         # woken in time, yet the step is late: preempted while spinning
                         spin.preempted()
@@ -617,7 +619,7 @@ class SimProcess:
                 if out:
                     peer = self.peer
                     if peer is not None:
-                        frames = None if ahead is None else codec.take_ahead(ahead, out)
+                        frames = None if ahead is None else take_ahead(ahead, out)
                         ahead = None
                         truths = 0
                         t_sensor: int | None = None
@@ -645,15 +647,22 @@ class SimProcess:
                         # ahead (bit-identical either way; after the truth row, which
                         # reads the plant)
                         pre = (speculate() if chooser is None or chooser.update(
-                            steps=core.stats.steps, now_s=now) else None)
+                            steps=stats.steps, now_s=now) else None)
                         if pre:
-                            ahead = codec.encode_ahead(pre)
+                            ahead = encode_ahead(pre)
                         if t_sensor is not None and last_answer is not None:
-                            expected = codec.expect(
-                                hil.repeat_actuator_msg(last_answer, time_usec=t_sensor),
-                                seq=last_answer.get_seq() + 1,
-                                src_system=last_answer.get_srcSystem(),
-                                src_component=last_answer.get_srcComponent())
+                            seq = last_answer.get_seq() + 1
+                            if expected is not None and last_answer is expected.msg:
+                                # the prediction came true and has been handled: it is
+                                # the next one but for its time (nothing else keeps it)
+                                predicted = last_answer
+                                predicted.time_usec = t_sensor
+                            else:
+                                predicted = hil.repeat_actuator_msg(last_answer,
+                                                                    time_usec=t_sensor)
+                            expected = expect(predicted, seq=seq,
+                                              src_system=last_answer.get_srcSystem(),
+                                              src_component=last_answer.get_srcComponent())
                 if core.has_events:
                     self._log_events()
             ok = True
