@@ -445,6 +445,8 @@ class AutopilotCore:
         self._held: tuple[hil.HilCommand, list[float]] | None = None
         self._cmd: hil.HilCommand = hil.HilCommand()
         self._controls: list[float] = []
+        #: the answer built by :meth:`answer_ahead`: (message, its time, command, armed)
+        self._ahead: tuple[Any, int, hil.HilCommand, bool] | None = None
         self._reset_run()
 
     # ------------------------------------------------------------------ public views
@@ -473,11 +475,37 @@ class AutopilotCore:
         """The actuator command currently sent (physical units; :mod:`ipi_mav.hil` maps it)."""
         return self._cmd
 
+    @property
+    def records_pending(self) -> bool:
+        """True if control updates have made log records since the last :meth:`drain_records`."""
+        return bool(self._records)
+
     def drain_records(self) -> list[LogRecord]:
         """Return and clear the log records of the control updates since the last call."""
         out = self._records
         self._records = []
         return out
+
+    def answer_ahead(self, time_usec: int) -> Any:
+        """The HIL_ACTUATOR_CONTROLS this core will answer a HIL_SENSOR stamped ``time_usec``
+        [µs] with if it holds its output until then; None if a control update is due by
+        then (the output will probably change).
+
+        For a shell that packs its next answer while it waits (:meth:`MavCodec.encode_ahead`):
+        if, when that sensor message comes, no control update ran, the command is the same
+        object and the arming unchanged, :meth:`handle` returns *this very message object*
+        (so the shell can tell by identity that the frame packed ahead is the answer);
+        otherwise it builds a new one, as without the call. Nothing else changes.
+        """
+        nxt = self._next_update_us
+        if nxt is None or time_usec >= nxt:
+            self._ahead = None
+            return None
+        armed = self.state.armed
+        msg = hil.actuator_command_to_msg(self._cmd, time_usec=time_usec,
+                                          lockstep=self.config.lockstep, armed=armed)
+        self._ahead = (msg, time_usec, self._cmd, armed)
+        return msg
 
     # ------------------------------------------------------------------ messages
     def hello(self) -> list[Any]:
@@ -592,6 +620,7 @@ class AutopilotCore:
 
     # ------------------------------------------------------------------ internals
     def _reset_run(self) -> None:
+        self._ahead = None
         self._last_t_us: int | None = None
         self._next_update_us: int | None = None
         self._last_update_us: int | None = None
@@ -689,9 +718,14 @@ class AutopilotCore:
                 nxt = t_us + period
             self._next_update_us = nxt
         self.stats.actuator_messages += 1
+        armed = self.state.armed
+        ahead = self._ahead
+        if ahead is not None:
+            self._ahead = None
+            if ahead[1] == t_us and ahead[2] is self._cmd and ahead[3] == armed:
+                return [ahead[0]]  # what answer_ahead promised: the same fields, same object
         return [hil.actuator_command_to_msg(self._cmd, time_usec=t_us,
-                                            lockstep=self.config.lockstep,
-                                            armed=self.state.armed)]
+                                            lockstep=self.config.lockstep, armed=armed)]
 
     def _check_params(self) -> None:
         st = self.state

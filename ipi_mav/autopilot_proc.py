@@ -42,8 +42,10 @@ simulator-link and GCS-heartbeat timeouts are evaluated in wall time there
 (see that module for why).
 
 Ground-station side: :class:`SidePort` is the seam for the GCS endpoints
-(issue 5). A side port is serviced after every simulator datagram and at least
-every ``idle_poll_s`` of wall time; it gets the sim time and must not block.
+(issue 5). A side port is serviced after every simulator datagram that holds a
+sensor message (sim time moved; the ground-truth datagrams in between change
+nothing a side port reads) and at least every ``idle_poll_s`` of wall time; it
+gets the sim time and must not block.
 """
 
 from __future__ import annotations
@@ -73,7 +75,6 @@ from ipi_mav.outputs import TlogWriter, latency_stats
 from ipi_mav.runlog import CsvLogWriter
 from ipi_mav.transport import Transport, UdpTransport
 
-_ID_ACTUATOR = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 #: Wall seconds of silence from the simulator after which the opening HEARTBEAT is repeated.
 _RELINK_AFTER_S = 1.0
 #: Timing samples kept (the most recent), for the median/p99 in the stats file.
@@ -101,10 +102,12 @@ class TlogPacker:
 
     def pack(self, msg: Any) -> bytes:
         """The frame of ``msg`` to log, with its source's next sequence number."""
-        key = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
-        seq = self._next.get(key, 0)
-        self._next[key] = (seq + 1) & 0xFF
-        if int(msg.get_seq()) == seq:
+        head = msg.get_header()
+        key = (head.srcSystem, head.srcComponent)
+        nxt = self._next
+        seq = nxt.get(key, 0)
+        nxt[key] = (seq + 1) & 0xFF
+        if head.seq == seq:
             raw: bytes = bytes(msg.get_msgbuf())
             return raw
         mav = self._mavs.get(key)
@@ -312,6 +315,7 @@ class AutopilotProcess:
             if self._cpu0 == self._cpu0:  # not NaN: the flight started
                 self.stats.cpu_s = time.process_time() - self._cpu0
             self.stats.control_updates = self.core.stats.control_updates
+            self.stats.datagrams_in = self.codec.stats.datagrams_in  # (it reads them all)
             if csv is not None:
                 csv.close()
             if tlog is not None:
@@ -347,26 +351,24 @@ class AutopilotProcess:
             info = {"pid": os.getpid(), "sim": str(cfg.sim),
                     "local_port": local[1] if local else None}
             atomic_write_text(cfg.ready_path, json.dumps(info) + "\n")
-        last_hello = last_flush = last_data = start
+        last_hello = last_flush = last_data = last_side = start
         last_sensor_wall: float | None = None
         last_sensor_us: int | None = None
-        last_answer: list[bytes] = []
-        last_reply: mavlink2.MAVLink_message | None = None
+        last_answer: Sequence[bytes] = ()
         packer = TlogPacker()
         started = False
         duration_us = None if cfg.duration_s is None else round(cfg.duration_s * 1e6)
+        idle_poll_s, flush_interval_s = cfg.idle_poll_s, cfg.flush_interval_s
         side = self.side_ports
         # the answer to the next HIL_SENSOR if the core holds its output, packed ahead
-        predicted: mavlink2.MAVLink_message | None = None
         ahead: EncodedAhead | None = None
-        take_ahead = codec.take_ahead
-        recv = transport.recv
-        feed = codec.feed
-        handle = core.handle
-        encode = codec.encode
-        send = transport.send
+        take_ahead, encode_ahead = codec.take_ahead, codec.encode_ahead
+        recv, feed, send = transport.recv, codec.feed, transport.send
+        handle, encode = core.handle, codec.encode
+        tlog_write = tlog.write if tlog is not None else None
+        processing, cycle = st.processing_s.append, st.cycle_s.append
         while self._stop is None:
-            got = recv(cfg.idle_poll_s)
+            got = recv(idle_poll_s)
             now = clock()
             if got is None:
                 if started and now - last_data > _RELINK_AFTER_S and (
@@ -390,79 +392,90 @@ class AutopilotProcess:
                     raise LinkTimeout(
                         f"the simulator at {cfg.sim} sent nothing for {cfg.sim_timeout_s:g} s "
                         "(stopped or crashed?); the autopilot gives up")
+                sensed = True  # (service the side ports: nothing else happens now)
             else:
                 last_data = now
-                st.datagrams_in += 1
+                sensed = False
                 for msg in feed(got[0]):
-                    mtype = msg.get_type()
-                    t_msg: int = int(getattr(msg, "time_usec", core.sim_time_us or 0))
-                    is_sensor = mtype == "HIL_SENSOR" and getattr(msg, "id", 0) == 0
-                    duplicate = is_sensor and t_msg == last_sensor_us
-                    if is_sensor and not started:
-                        started = True
-                        st.first_sim_time_s = t_msg / 1e6
-                        st.first_sensor_wall_s = now
-                        self._cpu0 = time.process_time()
-                        if tlog is not None:
-                            tlog.write(t_msg, encode(core.heartbeat()))
-                    if duplicate:
+                    if msg.get_type() != "HIL_SENSOR" or msg.id != 0:
+                        # ground truth, heartbeats, ...: given to the core, logged as received
+                        t_log = max(0, int(getattr(msg, "time_usec", core.sim_time_us or 0)))
+                        replies = handle(msg)
+                        answer: Sequence[bytes] = [encode(r) for r in replies] if replies else ()
+                        for data in answer:
+                            send(data)
+                        if tlog_write is not None:
+                            tlog_write(t_log, packer.pack(msg))
+                            for data in answer:
+                                tlog_write(t_log, data)
+                        continue
+                    sensed = True
+                    t_msg: int = msg.time_usec
+                    if t_msg == last_sensor_us:
                         # A retransmission of the sensor message we answered last: repeat
                         # our answer byte for byte (same sequence number), log neither.
                         for data in last_answer:
                             send(data)
+                        st.duplicate_sensors += 1
+                        continue
+                    if not started:
+                        started = True
+                        st.first_sim_time_s = t_msg / 1e6
+                        st.first_sensor_wall_s = now
+                        self._cpu0 = time.process_time()
+                        if tlog_write is not None:
+                            tlog_write(t_msg, encode(core.heartbeat()))
+                    replies = handle(msg)
+                    # the frame packed ahead if the core answered with the message it
+                    # promised (identity; take_ahead also checks the sequence number)
+                    frames = take_ahead(ahead, replies) if ahead is not None else None
+                    ahead = None
+                    if frames:
+                        answer = frames
+                        st.answers_packed_ahead += 1
                     else:
-                        replies = handle(msg)
-                        frames = None
-                        if is_sensor and ahead is not None:
-                            if predicted is not None and _same_answer(replies, predicted):
-                                frames = take_ahead(ahead, [predicted])
-                                if frames:
-                                    st.answers_packed_ahead += 1
-                            ahead = predicted = None
-                        answer = list(frames) if frames else [encode(r) for r in replies]
+                        answer = [encode(r) for r in replies]
+                    for data in answer:
+                        send(data)
+                    t_out = clock()  # datagram in -> answer out: the critical path
+                    # log after sending (same frames, same order: received, then
+                    # answers): the re-pack is off the lockstep critical path
+                    if tlog_write is not None:
+                        t_log = max(0, t_msg)
+                        tlog_write(t_log, packer.pack(msg))
                         for data in answer:
-                            send(data)
-                        t_out = clock()  # datagram in -> answer out: the critical path
-                        # log after sending (same frames, same order: received, then
-                        # answers): the re-pack is off the lockstep critical path
-                        if tlog is not None:
-                            t_log = max(0, t_msg)
-                            tlog.write(t_log, packer.pack(msg))
-                            for data in answer:
-                                tlog.write(t_log, data)
-                        if is_sensor:
-                            last_answer = answer
-                            last_reply = replies[0] if len(replies) == 1 else None
-                    if is_sensor:
-                        if duplicate:
-                            st.duplicate_sensors += 1
-                            continue
-                        if last_sensor_us is not None and t_msg > last_sensor_us:
-                            # off the critical path: the next answer, if it repeats this
-                            # one's controls, is already packed when its sensor arrives
-                            predicted = _next_answer(last_reply, 2 * t_msg - last_sensor_us)
-                            if predicted is not None:
-                                ahead = codec.encode_ahead([predicted])
-                        last_sensor_us = t_msg
-                        st.sensor_messages += 1
-                        st.processing_s.append(t_out - now)
-                        if last_sensor_wall is not None:
-                            st.cycle_s.append(now - last_sensor_wall)
-                        last_sensor_wall = now
-                        st.last_sensor_wall_s = now
-                        st.last_sim_time_s = t_msg / 1e6
-                        if duration_us is not None and t_msg >= duration_us:
-                            self._stop = "duration reached"
-                if csv is not None:
-                    for rec in core.drain_records():
-                        csv.write(rec)
-                else:
-                    core.drain_records()
-            if side:
+                            tlog_write(t_log, data)
+                    last_answer = answer
+                    if last_sensor_us is not None and t_msg > last_sensor_us:
+                        # off the critical path: the next answer, if the core holds its
+                        # output, is already packed when its sensor message arrives
+                        nxt = core.answer_ahead(2 * t_msg - last_sensor_us)
+                        if nxt is not None:
+                            ahead = encode_ahead([nxt])
+                    last_sensor_us = t_msg
+                    st.sensor_messages += 1
+                    processing(t_out - now)
+                    if last_sensor_wall is not None:
+                        cycle(now - last_sensor_wall)
+                    last_sensor_wall = now
+                    st.last_sensor_wall_s = now
+                    st.last_sim_time_s = t_msg / 1e6
+                    if duration_us is not None and t_msg >= duration_us:
+                        self._stop = "duration reached"
+                if core.records_pending:  # a control update ran (10 Hz)
+                    records = core.drain_records()
+                    if csv is not None:
+                        for rec in records:
+                            csv.write(rec)
+            # The side ports (failsafes first) after every sensor message (sim time moved)
+            # and at least every idle_poll_s: the datagrams in between (ground truth) change
+            # nothing they look at.
+            if side and (sensed or now - last_side >= idle_poll_s):
+                last_side = now
                 sim_s = core.sim_time_s
                 for port in side:
                     port.service(sim_time_s=sim_s, wall_s=now)
-            if now - last_flush >= cfg.flush_interval_s:
+            if now - last_flush >= flush_interval_s:
                 if csv is not None:
                     csv.flush()
                 if tlog is not None:
@@ -470,29 +483,6 @@ class AutopilotProcess:
                 last_flush = now
         if not st.stop_reason:
             st.stop_reason = self._stop or ""
-
-
-def _next_answer(reply: mavlink2.MAVLink_message | None,
-                 time_usec: int) -> mavlink2.MAVLink_message | None:
-    """The HIL_ACTUATOR_CONTROLS repeating ``reply`` (the core's last answer) for the
-    sensor expected at ``time_usec`` (same controls list object, mode and flags)."""
-    if reply is None or reply.get_msgId() != _ID_ACTUATOR:
-        return None
-    return mavlink2.MAVLink_hil_actuator_controls_message(
-        time_usec, reply.controls, reply.mode, reply.flags)
-
-
-def _same_answer(replies: list[Any], predicted: mavlink2.MAVLink_message) -> bool:
-    """True if the core answered exactly ``predicted``: one HIL_ACTUATOR_CONTROLS with the
-    very same controls list (:func:`ipi_mav.hil.actuator_command_to_msg` reuses it for a
-    held command: identity, so -0.0 against 0.0 or NaN can never pass) and equal time,
-    mode and flags; its frame is then byte for byte the one packed ahead."""
-    if len(replies) != 1:
-        return False
-    r = replies[0]
-    return bool(r.get_msgId() == _ID_ACTUATOR and r.controls is predicted.controls
-                and r.time_usec == predicted.time_usec and r.mode == predicted.mode
-                and r.flags == predicted.flags)
 
 
 def _finite_json(obj: Any) -> Any:

@@ -18,8 +18,8 @@ Two pieces, both free of sockets and clocks (times are arguments):
     Watches the shared :class:`~ipi_mav.vehicle_state.VehicleState` and acts.
     It has the :class:`ipi_mav.autopilot_proc.SidePort` shape
     (``service(sim_time_s=, wall_s=)``), so the autopilot process shell
-    services it after every simulator datagram and at least every
-    ``idle_poll_s`` of wall time, whether or not the simulator talks.
+    services it after every simulator datagram with a sensor message and at least
+    every ``idle_poll_s`` of wall time, whether or not the simulator talks.
 
 Every failsafe is a parameter-configured action, a STATUSTEXT (through
 ``state.post_status``) and an entry in ``state.failsafes`` (which the GcsCore
@@ -383,7 +383,7 @@ class FailsafeMonitor:
                 if "gcs" in self.state.failsafes:
                     self._clear("gcs", "GCS Failsafe Cleared")
         # Each check runs only when its inputs can have changed (this is called after
-        # every simulator datagram): the two wall-clock timeouts at most every
+        # every sensor datagram from the simulator): the two wall-clock timeouts at most every
         # _EVAL_INTERVAL_S of wall time, the depth limit when the control side published
         # new telemetry (once per control update), the sensor failsafe while samples are
         # being rejected or it is active.

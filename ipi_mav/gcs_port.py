@@ -1,7 +1,7 @@
 """The ground-station endpoints of the autopilot process: UDP around one :class:`GcsCore`.
 
 :class:`GcsPort` is an :class:`ipi_mav.autopilot_proc.SidePort`: the autopilot
-process shell calls :meth:`GcsPort.service` after every simulator datagram and
+process shell calls :meth:`GcsPort.service` after every simulator sensor datagram and
 at least every ``idle_poll_s`` of wall time, with the current **sim time**. It
 then
 
@@ -104,7 +104,7 @@ class GcsPort:
         :meth:`service` call; the rest wait for the next call (and, under a
         flood, the kernel drops what does not fit its buffer). This bounds the
         time a ground station can take from the control loop, which services
-        the port after every simulator datagram. The default, 200, drains
+        the port after every simulator sensor datagram. The default, 200, drains
         20 000 datagrams/s at a 100 Hz exchange: twice the 10 000/s flood the
         reliability test sends, so the kernel never has to drop the genuine
         ground station's heartbeats among the flood's (with 50 it drained only

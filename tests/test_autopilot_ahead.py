@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav import hil
 from ipi_mav.autopilot import AutopilotConfig, AutopilotCore
@@ -20,6 +21,7 @@ from ipi_mav.autopilot_proc import AutopilotProcConfig, AutopilotProcess
 from ipi_mav.codec import MavCodec
 from ipi_mav.endpoint import parse_endpoint
 from ipi_mav.errors import LocalProtocolError
+from ipi_mav.pressure import depth_to_pressure_hpa
 from ipi_mav.schedule import parse_depth_steps
 from sim.core import SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
@@ -94,3 +96,45 @@ def test_a_held_command_reuses_its_controls_list() -> None:
     assert a.controls[hil.CONTROL_STERN] == pytest.approx(0.1 / math.radians(20.0))
     with pytest.raises(LocalProtocolError):
         hil.actuator_command_to_msg(hil.HilCommand(stern_rad=math.nan), time_usec=1)
+
+
+def _sensor(t_us: int, depth_m: float = 20.0) -> mavlink2.MAVLink_message:
+    return mavlink2.MAVLink_hil_sensor_message(
+        t_us, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.45, depth_to_pressure_hpa(depth_m),
+        0.0, 0.0, 10.0, 0x1FFF, 0)
+
+
+def test_the_core_answers_with_the_message_it_promised_only_while_it_holds() -> None:
+    core = AutopilotCore(AutopilotConfig(), schedule=parse_depth_steps("0:20"))
+    assert core.answer_ahead(10_000) is None  # nothing flown yet: an update is due
+    (first,) = core.handle(_sensor(0))  # control update at t = 0 (10 Hz: next at 0.1 s)
+    promised = core.answer_ahead(10_000)
+    assert promised is not None and promised.time_usec == 10_000
+    (answer,) = core.handle(_sensor(10_000))
+    assert answer is promised  # held output: the very object (the shell's frame packed ahead)
+    assert answer.controls is first.controls and answer.flags == first.flags
+    # promised for another time: a fresh message, with the right time
+    core.answer_ahead(25_000)
+    (other,) = core.handle(_sensor(20_000))
+    assert other.time_usec == 20_000 and other is not promised
+    # disarmed in between: the promise is not kept (the mode field changes)
+    promised = core.answer_ahead(30_000)
+    core.state.armed = False
+    (disarmed,) = core.handle(_sensor(30_000))
+    assert disarmed is not promised and disarmed.mode == 0 and promised.mode != 0
+    core.state.armed = True
+    # a control update is due at 0.1 s: no promise, and the answer there is a new command
+    assert core.answer_ahead(100_000) is None
+    (update,) = core.handle(_sensor(100_000))
+    assert core.stats.control_updates == 2 and update.time_usec == 100_000
+    # the simulator-link failsafe neutralises the command, and the next sensor message (one
+    # period on: lockstep, nothing happened) restores the very command held: promise kept
+    promised = core.answer_ahead(110_000)
+    core.set_sim_link_lost(True)
+    assert core.command.stern_rad == 0.0
+    (back,) = core.handle(_sensor(110_000))
+    assert back is promised and back.controls is update.controls
+    # a restarted simulator (time back to 0): a new run, a new command, a fresh message
+    promised = core.answer_ahead(120_000)
+    (restart,) = core.handle(_sensor(0))
+    assert restart is not promised and restart.time_usec == 0 and core.stats.sim_resets == 1
