@@ -514,10 +514,12 @@ def msg_to_sensor(msg: mavlink2.MAVLink_hil_sensor_message) -> HilSensorReading:
 # -- ground truth --------------------------------------------------------------
 
 def _int_clip(x: float, limit: int) -> int:
-    if not math.isfinite(x):
+    """``x`` rounded to an int and clipped to ±``limit``; 0 if ``x`` is not finite."""
+    try:
+        v = round(x)  # an int (x is a float)
+    except (ValueError, OverflowError):  # NaN, ±inf
         return 0
-    v = round(x)
-    return -limit if v < -limit else (limit if v > limit else int(v))
+    return -limit if v < -limit else (limit if v > limit else v)
 
 
 def truth_to_msg(*, time_usec: int, quaternion: Quat, rates_body_rad_s: Vec3,

@@ -80,6 +80,7 @@ __all__ = [
 ]
 
 Vec3 = tuple[float, float, float]
+_Five = tuple[float, float, float, float, float]  # actuator values, model input order
 Vehicle = Literal["npsauv", "ipdt"]
 SurgeMode = Literal["hold", "free"]
 
@@ -423,6 +424,8 @@ class SimCore:
             if prop_trim is not None and cfg.prop_rpm is None:
                 prop0 = prop_trim
         self._command = ActuatorCommand(stern_rad=stern0, prop_rpm=prop0)
+        # the last command advanced under and its saturation (a command holds for many steps)
+        self._saturated: tuple[ActuatorCommand, _Five] | None = None
         self._actuators = Actuators(cfg.actuators, initial=self._command)
         self._sensors = Sensors(cfg.sensors, seed=cfg.seed)
         self._sample: SensorSample | None = None
@@ -537,8 +540,11 @@ class SimCore:
         advance_to = act.advance_to
         h, h_us = self._h_s, self._h_us
         t_us = self._t_us
-        # (the command is validated when built; saturation once per call)
-        target = act.saturate(self._command)
+        # (the command is validated when built; saturated once per command object)
+        cmd, sat = self._command, self._saturated
+        if sat is None or sat[0] is not cmd:
+            sat = self._saturated = (cmd, act.saturate(cmd))
+        target = sat[1]
         dist_us = self._dist_start_us
         plant, model = self._plant, self._model
         for _ in range(n):
