@@ -656,11 +656,12 @@ class AutopilotCore:
 
     def _on_state(self, msg: Any) -> None:
         self.stats.state_messages += 1
-        q = tuple(float(v) for v in msg.attitude_quaternion)
-        norm = math.sqrt(sum(v * v for v in q))
+        qw, qx, qy, qz = msg.attitude_quaternion
+        qw, qx, qy, qz = float(qw), float(qx), float(qy), float(qz)
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if not math.isfinite(norm) or norm < 1e-6:
             return
-        quat = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        quat = (qw / norm, qx / norm, qy / norm, qz / norm)
         v_ned = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
         tr = self._truth
         tr.quat = quat

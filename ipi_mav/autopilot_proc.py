@@ -366,6 +366,7 @@ class AutopilotProcess:
         recv, feed, send = transport.recv, codec.feed, transport.send
         handle, encode = core.handle, codec.encode
         tlog_write = tlog.write if tlog is not None else None
+        tlog_frames = tlog.write_frames if tlog is not None else None
         processing, cycle = st.processing_s.append, st.cycle_s.append
         while self._stop is None:
             got = recv(idle_poll_s)
@@ -404,10 +405,8 @@ class AutopilotProcess:
                         answer: Sequence[bytes] = [encode(r) for r in replies] if replies else ()
                         for data in answer:
                             send(data)
-                        if tlog_write is not None:
-                            tlog_write(t_log, packer.pack(msg))
-                            for data in answer:
-                                tlog_write(t_log, data)
+                        if tlog_frames is not None:
+                            tlog_frames(t_log, [packer.pack(msg), *answer])
                         continue
                     sensed = True
                     t_msg: int = msg.time_usec
@@ -440,11 +439,8 @@ class AutopilotProcess:
                     t_out = clock()  # datagram in -> answer out: the critical path
                     # log after sending (same frames, same order: received, then
                     # answers): the re-pack is off the lockstep critical path
-                    if tlog_write is not None:
-                        t_log = max(0, t_msg)
-                        tlog_write(t_log, packer.pack(msg))
-                        for data in answer:
-                            tlog_write(t_log, data)
+                    if tlog_frames is not None:
+                        tlog_frames(max(0, t_msg), [packer.pack(msg), *answer])
                     last_answer = answer
                     if last_sensor_us is not None and t_msg > last_sensor_us:
                         # off the critical path: the next answer, if the core holds its

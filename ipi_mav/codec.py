@@ -246,16 +246,18 @@ class MavCodec:
         of each message, so the bytes on the wire do not depend on the shortcut.
         """
         mav = self.mav
-        if mav.seq != ahead.seq or len(msgs) != len(ahead.msgs):
+        packed = ahead.msgs
+        n = len(packed)
+        if mav.seq != ahead.seq or len(msgs) != n:
             return None
-        for a, b in zip(msgs, ahead.msgs, strict=True):
-            if a is not b:
+        for i in range(n):
+            if msgs[i] is not packed[i]:
                 return None
         frames = ahead.frames
-        mav.seq = (ahead.seq + len(frames)) & 0xFF
+        mav.seq = (ahead.seq + n) & 0xFF
         stats = self.stats
-        stats.messages_out += len(frames)
-        stats.bytes_out += sum(len(f) for f in frames)
+        stats.messages_out += n
+        stats.bytes_out += len(frames[0]) if n == 1 else sum(map(len, frames))
         return frames
 
     def expect(self, msg: mavlink2.MAVLink_message, *, seq: int, src_system: int,

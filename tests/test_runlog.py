@@ -127,3 +127,25 @@ def test_tlog_round_trip_and_truncated_tail(tmp_path: Path) -> None:
                                                                         30_000, 40_000]
     path.write_bytes(raw[:-5])  # killed mid-record
     assert len(list(read_tlog(path))) == 4
+
+
+def test_tlog_write_frames_is_write_of_each(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    from ipi_mav.codec import MavCodec
+    from ipi_mav.outputs import TlogWriter, read_tlog
+
+    codec = MavCodec(system_id=1, component_id=1)
+    frames = [codec.encode(mavlink2.MAVLink_heartbeat_message(12, 3, 0, 0, 3, 3)),
+              codec.encode(mavlink2.MAVLink_hil_actuator_controls_message(
+                  20_000, [0.25] * 16, 129, 1))]
+    with TlogWriter(tmp_path / "one.tlog") as one, TlogWriter(tmp_path / "many.tlog") as many:
+        for f in frames:
+            one.write(20_000, f)
+        many.write_frames(20_000, frames)
+        many.write_frames(30_000, [])  # nothing to log: no record
+        assert one.records == many.records == 2
+    assert (tmp_path / "one.tlog").read_bytes() == (tmp_path / "many.tlog").read_bytes()
+    got = list(read_tlog(tmp_path / "many.tlog"))
+    assert [(t, m.get_type()) for t, m in got] == [(20_000, "HEARTBEAT"),
+                                                    (20_000, "HIL_ACTUATOR_CONTROLS")]
