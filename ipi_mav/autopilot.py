@@ -76,7 +76,6 @@ ALT_HOLD does).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -614,8 +613,8 @@ class AutopilotCore:
         self._cmd = hil.HilCommand(prop_rpm=self._cmd.prop_rpm)
         self._controls = hil.controls_from_command(self._cmd)
         tel = self.state.telemetry
-        self.state.telemetry = dataclasses.replace(
-            tel, sim_link_ok=False, stern_plane_rad=0.0, bow_plane_rad=0.0, rudder_rad=0.0,
+        self.state.telemetry = tel._replace(
+            sim_link_ok=False, stern_plane_rad=0.0, bow_plane_rad=0.0, rudder_rad=0.0,
             controls=tuple(self._controls), output=0.0)
 
     # ------------------------------------------------------------------ internals

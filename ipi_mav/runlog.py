@@ -41,9 +41,9 @@ from __future__ import annotations
 import io
 import math
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,9 +54,12 @@ from ipi_mav.fileio import StreamingFile, atomic_write_text
 __all__ = ["RUNLOG_COLUMNS", "CsvLogWriter", "LogRecord", "RunLog", "RunLogRecorder"]
 
 
-@dataclass(frozen=True)
-class LogRecord:
-    """One control update, as the autopilot core records it (see the module table for units)."""
+class LogRecord(NamedTuple):
+    """One control update, as the autopilot core records it (see the module table for units).
+
+    Immutable (a named tuple: built once per control update, about 3x faster than a
+    frozen dataclass of 19 fields).
+    """
 
     time_s: float
     setpoint_m: float
@@ -79,13 +82,12 @@ class LogRecord:
     engaged_flag: float
 
     def as_tuple(self) -> tuple[float, ...]:
-        """The values in :data:`RUNLOG_COLUMNS` order."""
-        # field by field: ``dataclasses.astuple`` deep-copies every value (~25x slower)
-        return tuple([float(getattr(self, name)) for name in RUNLOG_COLUMNS])
+        """The values in :data:`RUNLOG_COLUMNS` order, as floats."""
+        return tuple(map(float, self))
 
 
 #: CSV header, in column order (each name ends in its unit).
-RUNLOG_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(LogRecord))
+RUNLOG_COLUMNS: tuple[str, ...] = LogRecord._fields
 
 Array = NDArray[np.float64]
 

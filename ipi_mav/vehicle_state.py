@@ -11,7 +11,7 @@ Two sans-IO cores live in the autopilot process and share **one** mutable
 * :class:`ipi_mav.autopilot.AutopilotCore` (the control side: depth from
   pressure, the I + PI depth loop, actuator messages to the simulator)
   **reads** the commanded fields and **writes** ``telemetry``: after every
-  control step it assigns a fresh frozen :class:`Telemetry` snapshot
+  control step it assigns a fresh immutable :class:`Telemetry` snapshot
   (``state.telemetry = Telemetry(...)``). It may append to ``status_events``
   (e.g. a failsafe message) and add/remove entries of ``failsafes``; the
   GcsCore turns both into STATUSTEXT / SYS_STATUS / HEARTBEAT.system_status.
@@ -69,6 +69,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 from ipi_mav.modes import MODE_SPECS, Mode
 
@@ -140,9 +141,12 @@ class ManualInputs:
                             stale_after_s=self.stale_after_s)
 
 
-@dataclass(frozen=True)
-class Telemetry:
+class Telemetry(NamedTuple):
     """One snapshot of what the control side knows, written after each control step.
+
+    Immutable (a named tuple: the control side builds one per control update, about
+    3x faster than a frozen dataclass of 33 fields; ``tel._replace(...)`` for a copy
+    with some fields changed).
 
     Frame conventions: NED, z positive down, depth positive down; attitude as
     ZYX Euler angles (Fossen 2021, eq. 2.18); body rates p, q, r about the
