@@ -240,6 +240,7 @@ class _Flight:
     def _ap_receive(self, data: bytes) -> None:
         """What ``ipi_mav.autopilot_proc.AutopilotProcess`` does with one datagram."""
         core, encode, tlog = self.core, self.ap_codec.encode, self.tlog
+        sensor_seen = False
         for msg in self.ap_codec.feed(data):
             t_msg = int(getattr(msg, "time_usec", core.sim_time_us or 0))
             is_sensor = msg.get_msgId() == _ID_SENSOR and getattr(msg, "id", 0) == 0
@@ -258,6 +259,7 @@ class _Flight:
             for frame in answer:
                 tlog.write(t_log, frame)
             if is_sensor:
+                sensor_seen = True
                 self._last_answer = answer
                 self._last_sensor_us = t_msg
                 self.ap_sim_time_s = t_msg / 1e6
@@ -265,9 +267,10 @@ class _Flight:
                     self.ap_done = True
         for rec in core.drain_records():
             self.csv.write(rec)
-        sim_s, wall_s = core.sim_time_s, self._clock()
-        for port in self.side_ports:
-            port.service(sim_time_s=sim_s, wall_s=wall_s)
+        if sensor_seen:  # as the shell: after each sensor datagram (the rest change nothing)
+            sim_s, wall_s = core.sim_time_s, self._clock()
+            for port in self.side_ports:
+                port.service(sim_time_s=sim_s, wall_s=wall_s)
 
     # ------------------------------------------------------------------ the loop
     def fly(self) -> None:
