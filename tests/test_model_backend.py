@@ -189,6 +189,17 @@ print(core.model_backend, h.hexdigest())
 """
 
 
+def _child_flight_in_python() -> str:
+    """The digest _CHILD prints, flown here with the Python backend."""
+    core = SimCore(SimConfig(seed=2, model_backend="python"))
+    h = hashlib.sha256()
+    for _ in range(300):
+        h.update(repr(core.sensors()).encode())
+        core.set_command(ActuatorCommand(stern_rad=0.1, rudder_rad=0.05, prop_rpm=700.0))
+        core.advance(0.01)
+    return h.hexdigest()
+
+
 @numba_only
 def test_concurrent_cold_compiles_share_the_cache_safely(tmp_path: Path) -> None:
     """Two processes compile into one empty numba cache at the same time, a third loads
@@ -207,13 +218,7 @@ def test_concurrent_cold_compiles_share_the_cache_safely(tmp_path: Path) -> None
     assert list((tmp_path / "numba-cache").rglob("*.nbi")), "nothing was cached"
     warm = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120, check=True)
     outs.append(warm.stdout.split())
-    core = SimCore(SimConfig(seed=2, model_backend="python"))
-    h = hashlib.sha256()
-    for _ in range(300):
-        h.update(repr(core.sensors()).encode())
-        core.set_command(ActuatorCommand(stern_rad=0.1, rudder_rad=0.05, prop_rpm=700.0))
-        core.advance(0.01)
-    assert outs == [["numba", h.hexdigest()]] * 3
+    assert outs == [["numba", _child_flight_in_python()]] * 3
 
 
 _STALE_CHILD = """
@@ -237,13 +242,7 @@ def test_a_changed_deriv_is_compiled_without_the_cache(tmp_path: Path) -> None:
     assert "compiling the RK4 step without numba's cache" in out.stderr
     cached = sorted(p.name for p in (tmp_path / "numba-cache").rglob("*.nbi"))
     assert cached and all("deriv" in name for name in cached), cached  # no _rk4 file
-    core = SimCore(SimConfig(seed=2, model_backend="python"))
-    h = hashlib.sha256()
-    for _ in range(300):
-        h.update(repr(core.sensors()).encode())
-        core.set_command(ActuatorCommand(stern_rad=0.1, rudder_rad=0.05, prop_rpm=700.0))
-        core.advance(0.01)
-    assert out.stdout.split() == ["numba", h.hexdigest()]
+    assert out.stdout.split() == ["numba", _child_flight_in_python()]
 
 
 # ---------------------------------------------------------------- selection
