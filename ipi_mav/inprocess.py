@@ -146,7 +146,7 @@ class _Flight:
         from ipi_mav.outputs import TlogWriter
         from ipi_mav.runlog import CsvLogWriter
         from sim.core import SimCore
-        from sim.sitl import _TruthCsv  # the sim process's own writer: the same bytes
+        from sim.sitl import TruthCsvWriter  # the sim process's own writer: the same bytes
         from sim.sitl_core import SitlCore
 
         assert spec.duration_s is not None
@@ -161,7 +161,7 @@ class _Flight:
         self.plant = SimCore(sim_cfg)
         self.sitl = SitlCore(self.plant, sitl_cfg)
         self.sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
-        self.truth_csv = _TruthCsv(work / "truth.csv")
+        self.truth_csv = TruthCsvWriter(work / "truth.csv")
         # --- the autopilot process
         core = build_core(ap_args)
         self.core = core

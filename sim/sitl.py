@@ -47,6 +47,7 @@ __all__ = [
     "SimSummary",
     "SpeculationChooser",
     "SpinWindow",
+    "TruthCsvWriter",
     "write_ready_file",
 ]
 
@@ -254,8 +255,11 @@ def write_ready_file(path: Path, *, host: str, port: int) -> None:
     atomic_write_text(path, json.dumps(payload) + "\n")
 
 
-class _TruthCsv:
-    """Ground-truth rows written to a temp file, moved into place on close."""
+class TruthCsvWriter:
+    """The sim's ground-truth CSV (:data:`TRUTH_CSV_COLUMNS`, SI units, NED, full ``repr``
+    precision): rows written to a temp file beside ``path``, moved into place on close
+    (``keep=False`` discards them). Also used by :mod:`ipi_mav.inprocess`, which must
+    write the sim process's bytes."""
 
     def __init__(self, path: Path) -> None:
         self._path = Path(path)
@@ -523,7 +527,7 @@ class SimProcess:
         """
         cfg = self.config
         core, codec, tr, clock = self.core, self.codec, self._transport, self._clock
-        truth_csv = _TruthCsv(cfg.truth_csv) if cfg.truth_csv is not None else None
+        truth_csv = TruthCsvWriter(cfg.truth_csv) if cfg.truth_csv is not None else None
         sent_at = self._sent_at
         rtts = self._rtt_s
         realtime = cfg.sitl.mode == "realtime"
