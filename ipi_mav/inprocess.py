@@ -154,6 +154,7 @@ class _Flight:
         sim_args = _parse(sim_argv(spec, ready_path=work / "sim.ready",
                                    summary_path=work / "sim.json",
                                    truth_path=work / "truth.csv", duration_s=spec.duration_s))
+        # (the ports below only fill the command lines: no socket is ever opened)
         ap_args = _parse(autopilot_argv(spec, sim_port=1, work=work,
                                         duration_s=spec.duration_s))
         # --- the sim process
