@@ -20,9 +20,10 @@ one CPU busy instead of about one and a half, so two workers on two cores run tw
 many. It is not a substitute for the programs when the point of the run is the
 transport (real time, a ground station, your own autopilot): use :func:`run_sitl`.
 
-Time: one clock (``time.perf_counter``) measures the wall time; the cores get sim time
-from the messages, and ``now_s=0.0`` where a shell would pass its wall clock (no
-lockstep timeout can fire: every answer is there at once).
+Time: one clock (``time.perf_counter``) measures the wall time and is the wall clock
+the side ports (failsafe monitor, headless ground-station core) are serviced with; the
+cores get sim time from the messages, and ``now_s=0.0`` where the sim shell would pass
+its wall clock (no lockstep timeout can fire: every answer is there at once).
 """
 
 from __future__ import annotations
@@ -193,7 +194,7 @@ class _Flight:
                                   initial=link_args.lockstep_initial)
         self.to_sim: deque[bytes] = deque()
         self.to_ap: deque[bytes] = deque()
-        self._clock: Callable[[], float] = time.monotonic
+        self._clock: Callable[[], float] = time.perf_counter  # the module's one clock
 
     # ------------------------------------------------------------------ transport
     def _from_ap(self, data: bytes) -> None:
