@@ -43,8 +43,8 @@ from sim.environment import Environment
 from sim.kinematics import COS_THETA_MIN
 from sim.params import NpsAuvParams
 
-__all__ = ["FastNpsAuv", "KernelConstants", "deriv", "environment_tuple", "kernel_constants",
-           "singular_error"]
+__all__ = ["FastNpsAuv", "KernelConstants", "KernelInputs", "deriv", "environment_tuple",
+           "kernel_constants", "singular_error"]
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -534,7 +534,7 @@ class FastNpsAuv:
     arithmetic as :func:`sim.integrate.rk4_step_list`).
     """
 
-    __slots__ = ("_calm", "_consts", "_last_env", "_last_prep", "params")
+    __slots__ = ("_prepare", "params")
 
     #: Which implementation this is (:mod:`sim.model_backend`).
     backend = "python"
@@ -543,23 +543,7 @@ class FastNpsAuv:
         if not isinstance(params, NpsAuvParams):
             raise ConfigError(f"FastNpsAuv needs NpsAuvParams, got {type(params).__name__}")
         self.params = params
-        self._consts: dict[float, KernelConstants] = {}
-        self._calm = Environment()
-        self._last_env: Environment | None = None
-        self._last_prep: _Prepared | None = None
-
-    def _prepare(self, env: Environment | None) -> _Prepared:
-        e = self._calm if env is None else env
-        if e is self._last_env and self._last_prep is not None:
-            return self._last_prep
-        rho = self.params.rho_kg_m3 if e.rho_kg_m3 is None else float(e.rho_kg_m3)
-        consts = self._consts.get(rho)
-        if consts is None:
-            consts = kernel_constants(self.params, rho)
-            self._consts[rho] = consts
-        prep = (tuple(consts[:-1]), environment_tuple(e), consts.stations)
-        self._last_env, self._last_prep = e, prep
-        return prep
+        self._prepare = KernelInputs(params)
 
     def rhs(self, t_s: float, x: Sequence[float], u: Sequence[float],
             env: Environment | None = None) -> list[float]:
@@ -594,6 +578,39 @@ class FastNpsAuv:
         if bad == bad:
             raise singular_error(bad)
         return _rk4_combine(x, h / 6.0, k1, k2, k3, k4)
+
+
+class KernelInputs:
+    """:func:`deriv`'s ``k``, ``env`` and ``stations`` for one vehicle, by environment.
+
+    ``inputs(env)`` (``None``: calm water at the parameters' density) returns the
+    three tuples; the constants are built once per water density and the last
+    environment's tuples are kept, so a run in one environment builds them once. Both
+    backends take their inputs from here (:mod:`sim.dynamics_jit` lays them out as
+    one float64 array).
+    """
+
+    __slots__ = ("_calm", "_consts", "_last_env", "_last_prep", "params")
+
+    def __init__(self, params: NpsAuvParams) -> None:
+        self.params = params
+        self._consts: dict[float, KernelConstants] = {}
+        self._calm = Environment()
+        self._last_env: Environment | None = None
+        self._last_prep: _Prepared | None = None
+
+    def __call__(self, env: Environment | None) -> _Prepared:
+        e = self._calm if env is None else env
+        if e is self._last_env and self._last_prep is not None:
+            return self._last_prep
+        rho = self.params.rho_kg_m3 if e.rho_kg_m3 is None else float(e.rho_kg_m3)
+        consts = self._consts.get(rho)
+        if consts is None:
+            consts = kernel_constants(self.params, rho)
+            self._consts[rho] = consts
+        prep = (tuple(consts[:-1]), environment_tuple(e), consts.stations)
+        self._last_env, self._last_prep = e, prep
+        return prep
 
 
 def environment_tuple(env: Environment) -> tuple[float, ...]:

@@ -53,13 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ipi_mav.errors import ConfigError
-from sim.dynamics_fast import (
-    KernelConstants,
-    deriv,
-    environment_tuple,
-    kernel_constants,
-    singular_error,
-)
+from sim.dynamics_fast import KernelInputs, deriv, singular_error
 from sim.environment import Environment
 from sim.params import NpsAuvParams
 
@@ -212,16 +206,16 @@ def _compiled_fn(name: str) -> Callable[..., tuple[float, ...]]:
     return fn
 
 
-def coefficient_array(consts: KernelConstants, env: Environment) -> NDArray[np.float64]:
-    """The compiled step's float64 input: :func:`sim.dynamics_fast.deriv`'s k, env, stations."""
-    values = [float(v) for v in consts[:-1]]
-    if len(values) != _N_CONST:
+def coefficient_array(k: Sequence[float], env: Sequence[float],
+                      stations: Sequence[float]) -> NDArray[np.float64]:
+    """The compiled step's float64 input: :func:`sim.dynamics_fast.deriv`'s k, env and
+    stations (:class:`sim.dynamics_fast.KernelInputs`) end to end."""
+    if len(k) != _N_CONST:
         raise ConfigError(
-            f"sim.dynamics_fast.KernelConstants has {len(values)} constants before "
+            f"sim.dynamics_fast.KernelConstants has {len(k)} constants before "
             f"'stations', sim/dynamics_jit.py's coefficient layout {_N_CONST}: update _N_CONST"
         )
-    values += environment_tuple(env)
-    values += [float(v) for v in consts.stations]
+    values = [float(v) for v in (*k, *env, *stations)]
     return np.ascontiguousarray(values, dtype=np.float64)
 
 
@@ -243,7 +237,7 @@ class JitNpsAuv:
     converted to float64 (ints and numpy scalars are accepted).
     """
 
-    __slots__ = ("_consts", "_last_coef", "_last_env", "_rk4", "params")
+    __slots__ = ("_inputs", "_last_coef", "_last_prep", "_rk4", "params")
 
     #: Which implementation this is (:mod:`sim.model_backend`).
     backend = "numba"
@@ -252,22 +246,17 @@ class JitNpsAuv:
         if not isinstance(params, NpsAuvParams):
             raise ConfigError(f"JitNpsAuv needs NpsAuvParams, got {type(params).__name__}")
         self.params = params
-        self._consts: dict[float, KernelConstants] = {}
-        self._last_env: Environment | None = None
+        self._inputs = KernelInputs(params)
+        self._last_prep: tuple[tuple[float, ...], ...] | None = None
         self._last_coef: NDArray[np.float64] | None = None
         self._rk4 = _compiled_fn("rk4")
 
     def _coef(self, env: Environment | None) -> NDArray[np.float64]:
-        e = _CALM if env is None else env
-        if e is self._last_env and self._last_coef is not None:
+        prep = self._inputs(env)
+        if prep is self._last_prep and self._last_coef is not None:
             return self._last_coef
-        rho = self.params.rho_kg_m3 if e.rho_kg_m3 is None else float(e.rho_kg_m3)
-        consts = self._consts.get(rho)
-        if consts is None:
-            consts = kernel_constants(self.params, rho)
-            self._consts[rho] = consts
-        coef = coefficient_array(consts, e)
-        self._last_env, self._last_coef = e, coef
+        coef = coefficient_array(*prep)
+        self._last_prep, self._last_coef = prep, coef
         return coef
 
     def rhs(self, t_s: float, x: Sequence[float], u: Sequence[float],
@@ -291,6 +280,3 @@ class JitNpsAuv:
         if bad == bad:
             raise singular_error(bad)
         return list(out[:12])
-
-
-_CALM = Environment()
