@@ -29,6 +29,7 @@ its wall clock (no lockstep timeout can fire: every answer is there at once).
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 import os
@@ -62,14 +63,21 @@ _ID_TRUTH = 115  # HIL_STATE_QUATERNION
 _MAX_DATAGRAMS_PER_SIM_S = 100_000
 
 
-def _parse(argv: list[str]) -> Any:
-    """The parsed options of one program's command line (as :mod:`ipi_mav.runner` gives it)."""
+@functools.cache
+def _parser() -> Any:
+    """The ``ipi-mav`` command-line parser, built once per process (a sweep worker flies
+    many points, each parsing three command lines)."""
     from ipi_mav.cli import build_parser
 
+    return build_parser()
+
+
+def _parse(argv: list[str]) -> Any:
+    """The parsed options of one program's command line (as :mod:`ipi_mav.runner` gives it)."""
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            return build_parser().parse_args(argv[len(_cli()):])
+            return _parser().parse_args(argv[len(_cli()):])
     except SystemExit as exc:  # a bad RunSpec.sim_args / autopilot_args entry
         raise ConfigError(f"in-process run: {err.getvalue().strip() or exc}") from None
 
