@@ -8,7 +8,6 @@ the tool's output, quoted in ``docs/link.md``.
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 from typing import Any
 
@@ -20,12 +19,9 @@ pytestmark = pytest.mark.bench
 
 
 def _tool() -> Any:
-    path = Path(__file__).resolve().parents[1] / "tools" / "link_accuracy.py"
-    spec = importlib.util.spec_from_file_location("link_accuracy_variants", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from ipi_mav.bench import _load_link_accuracy  # the loader the bench itself uses
+
+    return _load_link_accuracy()
 
 
 def _kernel_here() -> bool:

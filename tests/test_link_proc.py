@@ -10,7 +10,6 @@ bound; accuracy figures are ``tools/link_accuracy.py``'s job.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import signal
@@ -334,11 +333,9 @@ def test_bad_arguments_one_line_exit_2_no_output(extra: list[str], word: str, tm
 
 @pytest.mark.bench
 def test_accuracy_benchmark_runs() -> None:
-    path = Path(__file__).resolve().parents[1] / "tools" / "link_accuracy.py"
-    spec = importlib.util.spec_from_file_location("link_accuracy", path)
-    assert spec is not None and spec.loader is not None
-    link_accuracy = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(link_accuracy)
+    from ipi_mav.bench import _load_link_accuracy  # the loader the bench itself uses
+
+    link_accuracy = _load_link_accuracy()
     result = link_accuracy.run_benchmark(delays_ms=[2.0], count=30, interval_s=0.003,
                                          spin_us=500.0)
     row = result["delays"][0]
