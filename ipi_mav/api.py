@@ -12,7 +12,7 @@
             master = mavutil.mavlink_connection(s.gcs_url)
 
 :class:`Sitl` starts ``ipi-mav sim`` and ``ipi-mav autopilot`` as separate
-processes (through :class:`ipi_mav.runner.SitlProcesses`), real time by default
+processes (through :class:`ipi_mav.experiments.runner.SitlProcesses`), real time by default
 (``speedup`` sim seconds per wall second) or lockstep, the vehicle starting in
 ALT_HOLD, armed, holding its initial depth unless a ``depth_steps`` schedule is
 given. Stopping (``stop()`` or leaving the ``with``) ends both by PID.
@@ -21,7 +21,7 @@ Reading what happens
 --------------------
 * :meth:`Sitl.runlog` reads the autopilot's streaming CSV (flushed at least once
   per wall second): every control update so far, as a
-  :class:`~ipi_mav.runlog.RunLog`;
+  :class:`~ipi_mav.autopilot.runlog.RunLog`;
 * :meth:`Sitl.wait_for_sim_time` waits (bounded) until the log reaches a sim time;
 * :attr:`Sitl.tlog_path` is the sim link's ``.tlog`` (sim-time stamps).
 
@@ -31,7 +31,7 @@ Ground station
 ``mavutil.mavlink_connection(...)``: the autopilot sends to a free UDP port on
 127.0.0.1 (``--gcs udpout:127.0.0.1:P``) and the client listens there
 (``udpin:127.0.0.1:P``). It is ``None`` when this build has no ground-station
-side (``ipi_mav.gcs.build_gcs_ports``) or when ``gcs=False``.
+side (``ipi_mav.gcs.core.build_gcs_ports``) or when ``gcs=False``.
 """
 
 from __future__ import annotations
@@ -47,21 +47,21 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-from ipi_mav.autopilot import DepthLoopConfig
+from ipi_mav.autopilot.core import DepthLoopConfig
+from ipi_mav.autopilot.runlog import RunLog
+from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.errors import ConfigError, LinkTimeout, SimulationError
-from ipi_mav.runlog import RunLog
-from ipi_mav.schedule import parse_depth_steps
 
 if TYPE_CHECKING:
-    from ipi_mav.runner import LinkSpec
+    from ipi_mav.experiments.runner import LinkSpec
 
 __all__ = ["Sitl", "gcs_available", "sitl"]
 
 
 def gcs_available() -> bool:
-    """True if this build has the ground-station side (``ipi_mav.gcs.build_gcs_ports``)."""
+    """True if this build has the ground-station side (``ipi_mav.gcs.core.build_gcs_ports``)."""
     try:
-        mod = importlib.import_module("ipi_mav.gcs")
+        mod = importlib.import_module("ipi_mav.gcs.core")
     except ImportError:
         return False
     return callable(getattr(mod, "build_gcs_ports", None))
@@ -97,7 +97,7 @@ class Sitl:
         Extra command-line arguments for the two processes.
     link
         The link emulator between the autopilot and the simulator
-        (:class:`ipi_mav.runner.LinkSpec`: delay, jitter, loss, reordering in sim
+        (:class:`ipi_mav.experiments.runner.LinkSpec`: delay, jitter, loss, reordering in sim
         time; a third process), or None (default) for a direct link.
     """
 
@@ -108,7 +108,7 @@ class Sitl:
                  gcs: bool | Sequence[str] = True, work_dir: str | Path | None = None,
                  ready_timeout_s: float = 30.0, sim_args: Sequence[str] = (),
                  autopilot_args: Sequence[str] = (), link: LinkSpec | None = None) -> None:
-        from ipi_mav.runner import RunSpec
+        from ipi_mav.experiments.runner import RunSpec
 
         schedule = parse_depth_steps(depth_steps) if depth_steps else None
         self._own_dir = work_dir is None
@@ -118,13 +118,13 @@ class Sitl:
         self.gcs_url: str | None = None
         if gcs is True:
             if gcs_available():
-                from ipi_mav.transport import free_udp_port
+                from ipi_mav.mavlink.transport import free_udp_port
 
                 port = free_udp_port()
                 self.gcs_endpoints = [f"udpout:127.0.0.1:{port}"]
                 self.gcs_url = f"udpin:127.0.0.1:{port}"
         elif gcs is not False:
-            from ipi_mav.endpoint import parse_endpoint
+            from ipi_mav.mavlink.endpoint import parse_endpoint
 
             eps = [parse_endpoint(e) for e in gcs]
             self.gcs_endpoints = [str(e) for e in eps]
@@ -143,7 +143,7 @@ class Sitl:
     # -- lifetime ----------------------------------------------------------------
     def start(self) -> Sitl:
         """Start both processes and wait until they are ready (bounded)."""
-        from ipi_mav.runner import SitlProcesses
+        from ipi_mav.experiments.runner import SitlProcesses
 
         if self._procs is not None:
             raise ConfigError("this Sitl is already started")

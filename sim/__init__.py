@@ -11,7 +11,13 @@ from __future__ import annotations
 
 from sim.actuators import ActuatorCommand, ActuatorConfig, Actuators
 from sim.core import LoadDisturbance, SimConfig, SimCore, TruthState
-from sim.dynamics import (
+from sim.environment import Environment
+from sim.identify import IdentifyConfig, IdentifyResult, IpdtFit, fit_ipdt, identify_ipdt
+from sim.integrate import rk4_step, rk4_step_list
+from sim.kinematics import J, Rzyx, Smtrx, Tzyx
+from sim.sensors import SensorConfig, Sensors, SensorSample
+from sim.vehicles.ipdt import IpdtPlant
+from sim.vehicles.npsauv.dynamics import (
     INPUT_NAMES,
     STATE_NAMES,
     initial_state,
@@ -20,15 +26,9 @@ from sim.dynamics import (
     rpm_for_speed,
     speed_for_rpm,
 )
-from sim.dynamics_fast import FastNpsAuv
-from sim.environment import Environment
-from sim.identify import IdentifyConfig, IdentifyResult, IpdtFit, fit_ipdt, identify_ipdt
-from sim.integrate import rk4_step, rk4_step_list
-from sim.ipdt_plant import IpdtPlant
-from sim.kinematics import J, Rzyx, Smtrx, Tzyx
-from sim.params import HydroCoefficients, NpsAuvParams
-from sim.sensors import SensorConfig, Sensors, SensorSample
-from sim.trim import (
+from sim.vehicles.npsauv.dynamics_fast import FastNpsAuv
+from sim.vehicles.npsauv.params import HydroCoefficients, NpsAuvParams
+from sim.vehicles.npsauv.trim import (
     LinearModel,
     SteadyDive,
     TrimPoint,

@@ -2,7 +2,7 @@
 
 A sans-IO model with its own state, separate from the vehicle's right-hand side
 (style anchor P3: step commands are unphysical). Five channels, in the order of the
-model's input vector (``sim.dynamics``)::
+model's input vector (``sim.vehicles.npsauv.dynamics``)::
 
     index  channel                     command field     unit  limit
     0      rudder δr                   rudder_rad        rad   ±deflection_limit_rad (20°)

@@ -23,11 +23,14 @@ Inside :meth:`~SimCore.advance` the interval is cut into fixed physics steps of
 2. adds the load disturbance once its start time is reached (a stern-plane offset and/or
    a body force/moment in :class:`sim.environment.Environment`);
 3. integrates the vehicle: the NPS AUV II by one classical RK4 step of the fast
-   right-hand side (:meth:`sim.dynamics_fast.FastNpsAuv.rk4_step`, tested against the
-   reference :func:`sim.dynamics.rhs` to round-off, or the same kernel compiled by numba,
-   :class:`sim.dynamics_jit.JitNpsAuv`, bit-identical; :attr:`SimConfig.model_backend`
-   and :mod:`sim.model_backend` choose), or the pure IPDT plant exactly
-   (:class:`sim.ipdt_plant.IpdtPlant`).
+   right-hand side (:meth:`sim.vehicles.npsauv.dynamics_fast.FastNpsAuv.rk4_step`, tested against
+   the
+   reference :func:`sim.vehicles.npsauv.dynamics.rhs` to round-off, or the same kernel compiled by
+   numba,
+   :class:`sim.vehicles.npsauv.dynamics_jit.JitNpsAuv`, bit-identical;
+   :attr:`SimConfig.model_backend`
+   and :mod:`sim.vehicles.npsauv.model_backend` choose), or the pure IPDT plant exactly
+   (:class:`sim.vehicles.ipdt.IpdtPlant`).
 
 The state is kept as a list of Python floats (no numpy arrays per step: the lockstep
 loop's per-call overhead matters).
@@ -38,13 +41,13 @@ drifts; ``advance`` therefore takes whole multiples of the physics step.
 Vehicles
 --------
 ``"npsauv"``
-    The NPS AUV II 6-DOF model (:mod:`sim.dynamics`), from level straight flight at
+    The NPS AUV II 6-DOF model (:mod:`sim.vehicles.npsauv.dynamics`), from level straight flight at
     :attr:`SimConfig.initial_depth_m` (an exact equilibrium at neutral buoyancy with the
     planes at zero). Surge either held at ``u_m_s`` (``surge="hold"``, the paper's
     constant-speed assumption) or free, driven by the propeller command
     (``surge="free"``; :func:`rpm_for_speed` gives the cruise rpm).
 ``"ipdt"``
-    ``depth' = Kp · δs(t − d)`` (:mod:`sim.ipdt_plant`) with the stern-plane actuator
+    ``depth' = Kp · δs(t − d)`` (:mod:`sim.vehicles.ipdt`) with the stern-plane actuator
     position as input; position, attitude and rates stay zero/level, the body heave
     velocity is the depth rate.
 """
@@ -61,14 +64,14 @@ from numpy.typing import NDArray
 
 from ipi_mav.errors import ConfigError, SimulationError
 from sim.actuators import ActuatorCommand, ActuatorConfig, Actuators
-from sim.dynamics import initial_state
-from sim.dynamics import rpm_for_speed as _rpm_for_speed
 from sim.environment import Environment
-from sim.ipdt_plant import IpdtPlant
-from sim.model_backend import MODEL_BACKENDS, ModelBackend, VehicleModel, make_model
-from sim.params import NpsAuvParams
 from sim.sensors import SensorConfig, Sensors, SensorSample, euler_to_quaternion, ned_to_body
-from sim.trim import trim_level
+from sim.vehicles.ipdt import IpdtPlant
+from sim.vehicles.npsauv.dynamics import initial_state
+from sim.vehicles.npsauv.dynamics import rpm_for_speed as _rpm_for_speed
+from sim.vehicles.npsauv.model_backend import MODEL_BACKENDS, ModelBackend, VehicleModel, make_model
+from sim.vehicles.npsauv.params import NpsAuvParams
+from sim.vehicles.npsauv.trim import trim_level
 
 __all__ = [
     "ActuatorCommand",
@@ -96,7 +99,7 @@ def rpm_for_speed(u_m_s: float) -> float:
 
     Thrust balances axial drag at ``u = 0.012 · n`` with n in rad/s (reference notes
     §2.2), i.e. ``n_rpm = u / 0.012 · 60 / (2π) ≈ 795.8 · u``: 636.6 rpm at 0.8 m/s.
-    Uses the default :class:`~sim.params.NpsAuvParams` propeller constant.
+    Uses the default :class:`~sim.vehicles.npsauv.params.NpsAuvParams` propeller constant.
     """
     return _rpm_for_speed(u_m_s)
 
@@ -188,7 +191,8 @@ class SimConfig:
     seed
         Seed of the sensor-noise generator.
     trim
-        NPS AUV II only: start from the straight level trim of :func:`sim.trim.trim_level`
+        NPS AUV II only: start from the straight level trim of
+        :func:`sim.vehicles.npsauv.trim.trim_level`
         (pitch, heave, stern plane, and in free surge the propeller) when the vehicle is not
         trivially in equilibrium with the planes at zero (weight ≠ buoyancy, G or B off the
         vertical through the origin, an external load, or a density override). The stern
@@ -197,7 +201,8 @@ class SimConfig:
     model_backend
         NPS AUV II only: which implementation steps the model, ``"python"``, ``"numba"``
         or ``"auto"`` (default: the environment variable ``IPI_MAV_MODEL``, else numba
-        when installed, else Python; :mod:`sim.model_backend`). Both give bit-identical
+        when installed, else Python; :mod:`sim.vehicles.npsauv.model_backend`). Both give
+        bit-identical
         states; numba steps about 10x faster after about 0.5 s of start-up per process.
     """
 

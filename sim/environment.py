@@ -1,7 +1,7 @@
 """The water around the vehicle: ocean current, density, external load.
 
 An :class:`Environment` is an immutable value passed to the right-hand side
-(:func:`sim.dynamics.rhs`) on every call, so a disturbance that switches on at
+(:func:`sim.vehicles.npsauv.dynamics.rhs`) on every call, so a disturbance that switches on at
 a time is simply a different ``Environment`` from that time on (the stepping
 shell chooses which one to pass).
 """

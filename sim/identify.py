@@ -37,8 +37,8 @@ from numpy.typing import ArrayLike, NDArray
 from ipi_mav.errors import ConfigError, SimulationError
 from sim.actuators import ActuatorCommand, ActuatorConfig
 from sim.core import SimConfig, SimCore
-from sim.params import NpsAuvParams
 from sim.sensors import SensorConfig
+from sim.vehicles.npsauv.params import NpsAuvParams
 
 __all__ = [
     "IdentifyConfig",
@@ -358,7 +358,8 @@ def identify_ipdt(config: IdentifyConfig | None = None) -> IdentifyResult:
 
     The vehicle starts in level straight flight at ``initial_depth_m`` with the planes at
     zero (an exact equilibrium at neutral buoyancy; otherwise at the level trim of
-    :func:`sim.trim.trim_level`), surge held at ``speed_m_s``; the stern-plane command steps
+    :func:`sim.vehicles.npsauv.trim.trim_level`), surge held at ``speed_m_s``; the stern-plane
+    command steps
     by ``step_rad`` from its trim at ``pre_step_s`` through the actuator model; noise-free
     true depth is recorded every ``record_dt_s``.
     """
@@ -371,7 +372,8 @@ def identify_ipdt(config: IdentifyConfig | None = None) -> IdentifyResult:
     n_pre = round(cfg.pre_step_s / cfg.record_dt_s)
     n_total = n_pre + round(cfg.duration_s / cfg.record_dt_s)
     cols = np.empty((6, n_total + 1), dtype=np.float64)
-    trim = core.command  # level trim: planes at zero at neutral buoyancy, else sim.trim's
+    # level trim: planes at zero at neutral buoyancy, else sim.vehicles.npsauv.trim's
+    trim = core.command
     step_cmd = ActuatorCommand(stern_rad=trim.stern_rad + cfg.step_rad, prop_rpm=trim.prop_rpm)
 
     def record(k: int) -> None:

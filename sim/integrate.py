@@ -8,9 +8,9 @@ step). Classical RK4 has global error O(dt^4) (Butcher 2016, §3.2).
 Two flavours with the same arithmetic:
 
 * :func:`rk4_step`: numpy arrays, for any ``f(t_s, x, u, *args) -> xdot``
-  (e.g. the reference :func:`sim.dynamics.rhs` with ``args=(params, env)``).
+  (e.g. the reference :func:`sim.vehicles.npsauv.dynamics.rhs` with ``args=(params, env)``).
 * :func:`rk4_step_list`: plain Python lists of floats, for the fast model
-  (:class:`sim.dynamics_fast.FastNpsAuv`), which avoids numpy's per-call
+  (:class:`sim.vehicles.npsauv.dynamics_fast.FastNpsAuv`), which avoids numpy's per-call
   overhead on 12-element vectors.
 """
 

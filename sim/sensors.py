@@ -6,7 +6,7 @@ clock: the caller passes sim time). The sample maps one-to-one onto PX4's
 convention, w first).
 
 * **Pressure** (``abs_pressure_hpa``): absolute pressure from depth by
-  :func:`ipi_mav.pressure.depth_to_pressure_hpa` (the autopilot inverts it with the same
+  :func:`ipi_mav.mavlink.pressure.depth_to_pressure_hpa` (the autopilot inverts it with the same
   constants), plus a bias, Gaussian noise, then quantization; out of the water
   (depth < 0) it reads the atmosphere. Defaults after Blue Robotics' Bar30
   (TE MS5837-30BA): about 0.2 mbar RMS noise at the highest oversampling and 0.1 mbar
@@ -38,7 +38,7 @@ from typing import Any, NamedTuple, cast
 import numpy as np
 
 from ipi_mav.errors import ConfigError
-from ipi_mav.pressure import (
+from ipi_mav.mavlink.pressure import (
     ATMOSPHERE_HPA,
     GRAVITY_M_S2,
     SEAWATER_DENSITY_KG_M3,
@@ -129,7 +129,7 @@ class SensorConfig:
     pressure_resolution_hpa
         Output quantum, hPa, >= 0 (0 = none). Default 0.1.
     atmosphere_hpa, water_density_kg_m3, gravity_m_s2
-        Constants of the depth-to-pressure conversion (:mod:`ipi_mav.pressure`).
+        Constants of the depth-to-pressure conversion (:mod:`ipi_mav.mavlink.pressure`).
     temperature_c
         Water temperature reported with the pressure, °C. Default 10.
     gyro_noise_std_rad_s, gyro_bias_rad_s
@@ -207,7 +207,7 @@ class SensorSample(NamedTuple):
     time_usec
         Sim time of the sample, µs (``HIL_SENSOR.time_usec``).
     abs_pressure_hpa
-        Absolute pressure, hPa (depth through :func:`ipi_mav.pressure.pressure_to_depth_m`).
+        Absolute pressure, hPa (depth through :func:`ipi_mav.mavlink.pressure.pressure_to_depth_m`).
     temperature_c
         Water temperature, °C.
     gyro_body_rad_s
@@ -283,7 +283,7 @@ class Sensors:
         self._rng = np.random.default_rng(seed)
         self._noiseless = cfg.is_noiseless
         # the constants were validated by SensorConfig; same arithmetic order as
-        # ipi_mav.pressure.depth_to_pressure_hpa, so a noiseless reading round-trips exactly
+        # ipi_mav.mavlink.pressure.depth_to_pressure_hpa, so a noiseless reading round-trips exactly
         self._rho_g = cfg.water_density_kg_m3 * cfg.gravity_m_s2
         # the configuration as plain floats/tuples (read once per sample)
         self._atm = float(cfg.atmosphere_hpa)

@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from ipi_mav import hil
-from ipi_mav.codec import EncodedAhead, ExpectedFrame, MavCodec, mavlink2
-from ipi_mav.endpoint import LOOPBACK
 from ipi_mav.errors import ConfigError, LinkTimeout
 from ipi_mav.fileio import atomic_write_text
-from ipi_mav.transport import Address, Transport, UdpTransport
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import EncodedAhead, ExpectedFrame, MavCodec, mavlink2
+from ipi_mav.mavlink.endpoint import LOOPBACK
+from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
 from sim.core import SimConfig, SimCore, TruthState
 from sim.sitl_core import SitlConfig, SitlCore
 
@@ -189,7 +189,7 @@ class SimSummary:
         (:class:`SpinWindow`; NaN in lockstep).
     predicted_answers : int
         Autopilot answers recognised by their bytes as predicted, not decoded
-        (:meth:`ipi_mav.codec.MavCodec.expect`).
+        (:meth:`ipi_mav.mavlink.codec.MavCodec.expect`).
     spin_preemptions : int
         Real time: steps that came late although the sim woke in time (it lost the CPU
         while busy-polling: other jobs wanted it).
@@ -258,7 +258,7 @@ def write_ready_file(path: Path, *, host: str, port: int) -> None:
 class TruthCsvWriter:
     """The sim's ground-truth CSV (:data:`TRUTH_CSV_COLUMNS`, SI units, NED, full ``repr``
     precision): rows written to a temp file beside ``path``, moved into place on close
-    (``keep=False`` discards them). Also used by :mod:`ipi_mav.inprocess`, which must
+    (``keep=False`` discards them). Also used by :mod:`ipi_mav.experiments.inprocess`, which must
     write the sim process's bytes."""
 
     def __init__(self, path: Path) -> None:

@@ -72,8 +72,8 @@ from typing import Literal, Protocol, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav import hil
 from ipi_mav.errors import ConfigError, SimulationError
+from ipi_mav.mavlink import hil
 from sim.actuators import ActuatorCommand
 from sim.core import TruthState
 from sim.sensors import SensorSample
@@ -167,7 +167,7 @@ class SitlConfig:
     max_catchup_steps
         Real time only: the most steps run back to back to catch up, in [1, 1000]. Default 10.
     scaling, origin
-        The sim-link mapping (:mod:`ipi_mav.hil`).
+        The sim-link mapping (:mod:`ipi_mav.mavlink.hil`).
     silence_action
         Real time only: what the vehicle does when no HIL_ACTUATOR_CONTROLS has
         arrived for ``lockstep_timeout_s`` of wall time (the autopilot died or the
@@ -259,7 +259,7 @@ class SitlStats:
     timeouts : int
         Waits longer than ``lockstep_timeout_s``.
     rejected_values, clipped_values : int
-        Non-finite / out-of-range controls (see :mod:`ipi_mav.hil`).
+        Non-finite / out-of-range controls (see :mod:`ipi_mav.mavlink.hil`).
     overruns : int
         Real time: skips ahead after falling behind.
     ignored_messages : int

@@ -21,7 +21,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink.transport import UdpTransport
 
 CLI = [sys.executable, "-m", "ipi_mav"]
 

@@ -12,10 +12,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.codec import MavCodec
-from ipi_mav.gcs import GcsConfig, GcsCore
-from ipi_mav.params import ParamStore
-from ipi_mav.vehicle_state import Telemetry, VehicleState
+from ipi_mav.autopilot.params import ParamStore
+from ipi_mav.autopilot.vehicle_state import Telemetry, VehicleState
+from ipi_mav.gcs.core import GcsConfig, GcsCore
+from ipi_mav.mavlink.codec import MavCodec
 
 M = mavlink2
 

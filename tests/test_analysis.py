@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from ipi_mav.analysis import (
+from ipi_mav.control.analysis import (
     critical_dead_time_s,
     delay_margin_s,
     gain_crossover_rad_s,
@@ -19,11 +19,11 @@ from ipi_mav.analysis import (
     max_stable_k,
     phase_margin_deg,
 )
+from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
+from ipi_mav.control.ipi import IpiConfig, IpiController
+from ipi_mav.control.loopsim import simulate_ipdt_loop
+from ipi_mav.control.tuning import IpiTuning, tune_ipi
 from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK, IpdtModel
-from ipi_mav.ipi import IpiConfig, IpiController
-from ipi_mav.loopsim import simulate_ipdt_loop
-from ipi_mav.tuning import IpiTuning, tune_ipi
 
 
 def _loop(model: IpdtModel, kc: float, ti_s: float, w: float) -> complex:

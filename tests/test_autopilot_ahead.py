@@ -2,7 +2,7 @@
 
 A scripted simulator (a real :class:`sim.sitl_core.SitlCore` on a
 :class:`sim.core.SimCore`, in process) drives a real
-:class:`ipi_mav.autopilot_proc.AutopilotProcess`; the same run with
+:class:`ipi_mav.autopilot.shell.AutopilotProcess`; the same run with
 ``MavCodec.encode_ahead`` switched off must send the same frames and write the
 same ``.tlog`` and CSV, byte for byte.
 """
@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav import hil
-from ipi_mav.autopilot import AutopilotConfig, AutopilotCore
-from ipi_mav.autopilot_proc import AutopilotProcConfig, AutopilotProcess
-from ipi_mav.codec import MavCodec
-from ipi_mav.endpoint import parse_endpoint
+from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.autopilot.shell import AutopilotProcConfig, AutopilotProcess
 from ipi_mav.errors import LocalProtocolError
-from ipi_mav.pressure import depth_to_pressure_hpa
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.endpoint import parse_endpoint
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 from sim.core import SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
 

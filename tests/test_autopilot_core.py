@@ -8,18 +8,18 @@ from collections import deque
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.autopilot import (
+from ipi_mav.autopilot.core import (
     PLANE_LIMIT_RAD,
     AutopilotConfig,
     AutopilotCore,
     DepthLoopConfig,
     HeadingLoopConfig,
 )
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.autopilot.vehicle_state import ManualInputs, VehicleState
 from ipi_mav.errors import ConfigError
-from ipi_mav.modes import Mode
-from ipi_mav.pressure import depth_to_pressure_hpa
-from ipi_mav.schedule import parse_depth_steps
-from ipi_mav.vehicle_state import ManualInputs, VehicleState
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
 
 def _sensor(t_us: int, depth_m: float, *, q: float = 0.0, r: float = 0.0,
@@ -246,7 +246,7 @@ def test_bad_config_raises(kwargs: dict[str, float], needle: str) -> None:
 
 def test_documented_npsauv_model_matches_a_fresh_identification() -> None:
     """The demo's Kp and d constants are what `ipi-mav identify` finds at 0.8 m/s (2° step)."""
-    from ipi_mav.autopilot import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
+    from ipi_mav.autopilot.core import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
     from sim.identify import IdentifyConfig, identify_ipdt
 
     result = identify_ipdt(IdentifyConfig(speed_m_s=0.8))

@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
-from ipi_mav.bench import REQUIRED_KEYS, BenchConfig
 from ipi_mav.errors import ConfigError
+from ipi_mav.experiments.bench import REQUIRED_KEYS, BenchConfig
 
 pytestmark = pytest.mark.bench
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from ipi_mav.cli import main
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink.transport import UdpTransport
 
 _BUSY = "{busy}"  # replaced by a port this test holds bound
 

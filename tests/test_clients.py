@@ -29,7 +29,7 @@ import pytest
 from gcs_emulator import Emulator, MavClient, free_ports
 from pymavlink import mavutil
 
-from ipi_mav.params import PARAM_SPECS
+from ipi_mav.autopilot.params import PARAM_SPECS
 
 pytestmark = pytest.mark.clients
 

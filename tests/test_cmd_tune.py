@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from ipi_mav.analysis import loop_margins, max_stable_k
 from ipi_mav.cli import main
-from ipi_mav.ipdt import PAPER_BENCHMARK
-from ipi_mav.tuning import tune_ipi
+from ipi_mav.control.analysis import loop_margins, max_stable_k
+from ipi_mav.control.ipdt import PAPER_BENCHMARK
+from ipi_mav.control.tuning import tune_ipi
 
 BASE = ["tune", "--kp", "0.0506", "--dead-time", "6", "--zeta", "0.7"]
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ipi_mav.codec import MavCodec, mavlink2
 from ipi_mav.errors import ConfigError
+from ipi_mav.mavlink.codec import MavCodec, mavlink2
 
 
 def _sensor(codec: MavCodec, time_usec: int = 1_234_567) -> mavlink2.MAVLink_message:
@@ -149,7 +149,7 @@ def test_bad_ids_raise_config_error(sysid: int, compid: int) -> None:
 
 
 def test_oversize_datagram_is_refused_unparsed_and_counted() -> None:
-    from ipi_mav.codec import MAX_DATAGRAM_BYTES
+    from ipi_mav.mavlink.codec import MAX_DATAGRAM_BYTES
 
     tx = MavCodec(system_id=1, component_id=1)
     rx = MavCodec(system_id=255, component_id=190)

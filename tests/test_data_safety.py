@@ -19,12 +19,12 @@ from pathlib import Path
 
 import pytest
 
+from ipi_mav.autopilot.params import ParamStore, load_param_file
+from ipi_mav.autopilot.runlog import RunLog
 from ipi_mav.errors import ConfigError
+from ipi_mav.experiments.outputs import read_tlog
 from ipi_mav.fileio import atomic_write_text
-from ipi_mav.outputs import read_tlog
-from ipi_mav.params import ParamStore, load_param_file
-from ipi_mav.runlog import RunLog
-from ipi_mav.transport import free_udp_port
+from ipi_mav.mavlink.transport import free_udp_port
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -102,7 +102,7 @@ def test_parameter_file_written_atomically(tmp_path: Path, monkeypatch: pytest.M
 def test_results_written_atomically(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import numpy as np
 
-    from ipi_mav.runlog import RUNLOG_COLUMNS
+    from ipi_mav.autopilot.runlog import RUNLOG_COLUMNS
 
     res = tmp_path / "summary.json"
     atomic_write_text(res, '{"ok": 1}\n')

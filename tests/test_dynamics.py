@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError
-from sim.dynamics import (
+from sim.environment import Environment
+from sim.vehicles.npsauv.dynamics import (
     initial_state,
     mass_matrix,
     rhs,
     rpm_for_speed,
     speed_for_rpm,
 )
-from sim.dynamics_fast import FastNpsAuv
-from sim.environment import Environment
-from sim.params import HydroCoefficients, NpsAuvParams
+from sim.vehicles.npsauv.dynamics_fast import FastNpsAuv
+from sim.vehicles.npsauv.params import HydroCoefficients, NpsAuvParams
 
 SEED = 3
 

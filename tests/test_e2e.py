@@ -1,6 +1,6 @@
 """End-to-end: the sim and the autopilot as two OS processes over real UDP on loopback.
 
-Every process is started on free ports by :mod:`ipi_mav.runner`, bounded in wall time,
+Every process is started on free ports by :mod:`ipi_mav.experiments.runner`, bounded in wall time,
 and stopped by its PID. Marked ``integration``.
 """
 
@@ -17,12 +17,12 @@ from pathlib import Path
 
 import pytest
 
-from ipi_mav.autopilot import DepthLoopConfig
+from ipi_mav.autopilot.core import DepthLoopConfig
+from ipi_mav.autopilot.runlog import RUNLOG_COLUMNS, RunLog
+from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.errors import ConfigError
-from ipi_mav.outputs import read_tlog
-from ipi_mav.runlog import RUNLOG_COLUMNS, RunLog
-from ipi_mav.runner import RunSpec, SitlProcesses, run_sitl
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.experiments.outputs import read_tlog
+from ipi_mav.experiments.runner import RunSpec, SitlProcesses, run_sitl
 
 pytestmark = pytest.mark.integration
 
@@ -198,7 +198,7 @@ def test_pytest_fixture_serves_a_ground_station(ipi_mav_sitl: object) -> None:
 
 
 def test_up_runs_until_sigint_and_stops_both_processes(tmp_path: Path) -> None:
-    from ipi_mav.transport import free_udp_port
+    from ipi_mav.mavlink.transport import free_udp_port
 
     gcs = f"udpout:127.0.0.1:{free_udp_port()}"
     with subprocess.Popen(
@@ -239,7 +239,7 @@ def test_up_runs_until_sigint_and_stops_both_processes(tmp_path: Path) -> None:
 
 def test_autopilot_speaks_first_again_to_a_restarted_simulator(tmp_path: Path) -> None:
     """kill -9 of the sim mid-run; a new sim on the same port is flown from its t = 0."""
-    from ipi_mav.transport import free_udp_port
+    from ipi_mav.mavlink.transport import free_udp_port
 
     port = free_udp_port()
     started: list[subprocess.Popen[bytes]] = []

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from ipi_mav.endpoint import Endpoint, parse_endpoint
 from ipi_mav.errors import ConfigError
+from ipi_mav.mavlink.endpoint import Endpoint, parse_endpoint
 
 
 @pytest.mark.parametrize(

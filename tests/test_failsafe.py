@@ -15,16 +15,16 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav import hil
-from ipi_mav.autopilot import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD, AutopilotCore
-from ipi_mav.codec import MavCodec
-from ipi_mav.failsafe import FailsafeMonitor, SensorGate
-from ipi_mav.gcs import GcsCore
-from ipi_mav.gcs_port import params_from_depth_loop
-from ipi_mav.modes import Mode
-from ipi_mav.params import ParamStore
-from ipi_mav.pressure import depth_to_pressure_hpa
-from ipi_mav.vehicle_state import VehicleState
+from ipi_mav.autopilot.core import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD, AutopilotCore
+from ipi_mav.autopilot.failsafe import FailsafeMonitor, SensorGate
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.params import ParamStore
+from ipi_mav.autopilot.vehicle_state import VehicleState
+from ipi_mav.gcs.core import GcsCore
+from ipi_mav.gcs.port import params_from_depth_loop
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
 M = mavlink2
 DT_S = 0.05

@@ -29,14 +29,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav import hil
-from ipi_mav.autopilot import AutopilotCore
-from ipi_mav.codec import MavCodec
-from ipi_mav.link import Direction, DirectionConfig, LinkConfig, make_core
-from ipi_mav.modes import Mode
-from ipi_mav.schedule import parse_depth_steps
-from ipi_mav.transport import UdpTransport, free_udp_port
-from ipi_mav.vehicle_state import VehicleState
+from ipi_mav.autopilot.core import AutopilotCore
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.autopilot.vehicle_state import VehicleState
+from ipi_mav.link.core import Direction, DirectionConfig, LinkConfig, make_core
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.transport import UdpTransport, free_udp_port
 
 _ROOT = Path(__file__).resolve().parents[1]
 M = mavlink2

@@ -7,10 +7,16 @@ from collections.abc import Iterator
 
 import pytest
 
-from ipi_mav.codec import MavCodec, mavlink2
 from ipi_mav.errors import ConfigError
-from ipi_mav.fuzz import FUZZ_KINDS, MAX_UDP_PAYLOAD, DatagramFuzzer, FuzzConfig, FuzzDatagram
-from ipi_mav.signing import MavSigning, SigningConfig
+from ipi_mav.mavlink.codec import MavCodec, mavlink2
+from ipi_mav.mavlink.fuzz import (
+    FUZZ_KINDS,
+    MAX_UDP_PAYLOAD,
+    DatagramFuzzer,
+    FuzzConfig,
+    FuzzDatagram,
+)
+from ipi_mav.mavlink.signing import MavSigning, SigningConfig
 
 N_FUZZ = 100_000
 GENUINE_EVERY = 16  # one genuine frame after every 16 hostile datagrams

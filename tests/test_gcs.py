@@ -11,10 +11,10 @@ import pytest
 from gcs_harness import GcsLink, M, acks, of_type, ready_link, texts
 from pymavlink import mavutil
 
-from ipi_mav.codec import MavCodec
-from ipi_mav.gcs import DEFAULT_RATES_HZ, GcsConfig
-from ipi_mav.modes import Mode
-from ipi_mav.vehicle_state import ControlKind, Telemetry
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.vehicle_state import ControlKind, Telemetry
+from ipi_mav.gcs.core import DEFAULT_RATES_HZ, GcsConfig
+from ipi_mav.mavlink.codec import MavCodec
 
 ACC, DEN, UNS, FAIL = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED,
                        M.MAV_RESULT_FAILED)

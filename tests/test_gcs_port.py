@@ -9,14 +9,14 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.autopilot import AutopilotCore
-from ipi_mav.codec import MavCodec
-from ipi_mav.endpoint import parse_endpoint
+from ipi_mav.autopilot.core import AutopilotCore
+from ipi_mav.autopilot.vehicle_state import Telemetry, VehicleState
 from ipi_mav.errors import ConfigError
-from ipi_mav.gcs import GcsCore, build_gcs_ports
-from ipi_mav.gcs_port import GcsPort, params_from_depth_loop
-from ipi_mav.transport import UdpTransport, free_udp_port
-from ipi_mav.vehicle_state import Telemetry, VehicleState
+from ipi_mav.gcs.core import GcsCore, build_gcs_ports
+from ipi_mav.gcs.port import GcsPort, params_from_depth_loop
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.endpoint import parse_endpoint
+from ipi_mav.mavlink.transport import UdpTransport, free_udp_port
 
 M = mavlink2
 
@@ -145,7 +145,7 @@ def test_build_gcs_ports_seeds_the_tuning_from_the_core(tmp_path: Any) -> None:
 
 def test_signed_ground_station_link(state: VehicleState) -> None:
     """With a signing hook, a correctly signed client is served and an unsigned one refused."""
-    from ipi_mav.signing import MavSigning, SigningConfig
+    from ipi_mav.mavlink.signing import MavSigning, SigningConfig
 
     now = time.time()
     key = SigningConfig.from_passphrase("correct horse battery staple")
@@ -199,10 +199,10 @@ def test_headless_gcs_applies_failsafe_mode_requests_without_a_ground_station(
     """With no --gcs, a failsafe's mode request is still carried out, with GCS mode-entry rules."""
     import logging
 
-    from ipi_mav.codec import MavCodec
-    from ipi_mav.gcs_port import HeadlessGcs, headless_gcs
-    from ipi_mav.modes import Mode
-    from ipi_mav.pressure import depth_to_pressure_hpa
+    from ipi_mav.autopilot.modes import Mode
+    from ipi_mav.gcs.port import HeadlessGcs, headless_gcs
+    from ipi_mav.mavlink.codec import MavCodec
+    from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
     core = AutopilotCore()
     port = headless_gcs(core=core)
@@ -218,7 +218,7 @@ def test_headless_gcs_applies_failsafe_mode_requests_without_a_ground_station(
     port.service(sim_time_s=1.0, wall_s=0.0)  # nothing pending: nothing changes
     assert state.mode == mode_before
     state.request_mode(Mode.SURFACE, "depth limit")
-    with caplog.at_level(logging.WARNING, logger="ipi_mav.gcs_port"):
+    with caplog.at_level(logging.WARNING, logger="ipi_mav.gcs.port"):
         port.service(sim_time_s=2.0, wall_s=0.0)
     assert state.mode == Mode.SURFACE
     assert not state.mode_requests

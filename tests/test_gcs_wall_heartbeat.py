@@ -24,17 +24,17 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.autopilot import AutopilotCore
-from ipi_mav.codec import MavCodec
-from ipi_mav.endpoint import parse_endpoint
+from ipi_mav.autopilot.core import AutopilotCore
+from ipi_mav.autopilot.failsafe import FailsafeMonitor
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.vehicle_state import VehicleState
 from ipi_mav.errors import ConfigError
-from ipi_mav.failsafe import FailsafeMonitor
-from ipi_mav.gcs import GcsCore
-from ipi_mav.gcs_port import GcsPort
-from ipi_mav.modes import Mode
-from ipi_mav.pressure import depth_to_pressure_hpa
-from ipi_mav.transport import Address, UdpTransport
-from ipi_mav.vehicle_state import VehicleState
+from ipi_mav.gcs.core import GcsCore
+from ipi_mav.gcs.port import GcsPort
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.endpoint import parse_endpoint
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
+from ipi_mav.mavlink.transport import Address, UdpTransport
 
 M = mavlink2
 _ROOT = Path(__file__).resolve().parents[1]

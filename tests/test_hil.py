@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import pytest
 from pymavlink import mavutil
 
-from ipi_mav import hil
-from ipi_mav.codec import MavCodec
 from ipi_mav.errors import ConfigError, LocalProtocolError
-from ipi_mav.pressure import depth_to_pressure_hpa, pressure_to_depth_m
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa, pressure_to_depth_m
 
 
 def _wire(msg: object) -> object:

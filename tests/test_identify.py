@@ -13,8 +13,8 @@ import pytest
 from ipi_mav.cli import main
 from ipi_mav.errors import ConfigError
 from sim.identify import IdentifyConfig, IdentifyResult, fit_ipdt, identify_ipdt
-from sim.ipdt_plant import IpdtPlant
-from sim.params import NpsAuvParams
+from sim.vehicles.ipdt import IpdtPlant
+from sim.vehicles.npsauv.params import NpsAuvParams
 
 
 def hand_kp(u_m_s: float, params: NpsAuvParams | None = None) -> float:

@@ -1,7 +1,8 @@
 """The in-process lockstep runner flies the programs' flight byte for byte.
 
-:func:`ipi_mav.inprocess.run_inprocess` builds the sim, link and autopilot cores from the
-command lines :mod:`ipi_mav.runner` gives the programs and hands MAVLink datagrams
+:func:`ipi_mav.experiments.inprocess.run_inprocess` builds the sim, link and autopilot cores from
+the
+command lines :mod:`ipi_mav.experiments.runner` gives the programs and hands MAVLink datagrams
 between them; each test flies the same spec both ways (``run_sitl``: real processes
 over UDP loopback on kernel-chosen ports) and compares the files.
 """
@@ -13,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
+from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.errors import ConfigError
-from ipi_mav.inprocess import run_inprocess
-from ipi_mav.runner import LinkSpec, RunSpec, run_sitl
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.experiments.inprocess import run_inprocess
+from ipi_mav.experiments.runner import LinkSpec, RunSpec, run_sitl
 
 pytestmark = pytest.mark.integration
 

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from ipi_mav.ipdt import IpdtModel
-from ipi_mav.ipi import IpiConfig, IpiController
-from ipi_mav.pressure import pressure_to_depth_m
-from ipi_mav.tuning import IpiTuning, tune_ipi
+from ipi_mav.control.ipdt import IpdtModel
+from ipi_mav.control.ipi import IpiConfig, IpiController
+from ipi_mav.control.tuning import IpiTuning, tune_ipi
+from ipi_mav.mavlink.pressure import pressure_to_depth_m
 from sim.core import ActuatorCommand, SimConfig, SimCore
 from sim.identify import IdentifyConfig, identify_ipdt
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError
-from sim.dynamics import rhs
-from sim.dynamics_fast import FastNpsAuv
 from sim.environment import Environment
 from sim.integrate import rk4_step, rk4_step_list
-from sim.params import NpsAuvParams
+from sim.vehicles.npsauv.dynamics import rhs
+from sim.vehicles.npsauv.dynamics_fast import FastNpsAuv
+from sim.vehicles.npsauv.params import NpsAuvParams
 
 
 def _linear(t_s: float, x: np.ndarray, u: np.ndarray, lam: float) -> np.ndarray:

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
+from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
 from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK, IpdtModel
 
 
 def test_paper_benchmark_is_eq_14() -> None:
@@ -65,7 +65,7 @@ def test_with_dead_time_keeps_gain() -> None:
 
 def test_control_core_names_are_exported_lazily() -> None:
     import ipi_mav
-    from ipi_mav import analysis, ipi, loopsim, tuning
+    from ipi_mav.control import analysis, ipi, loopsim, tuning
 
     for name, module in [
         ("IpdtModel", IpdtModel.__module__),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError
-from sim.ipdt_plant import IpdtPlant
+from sim.vehicles.ipdt import IpdtPlant
 
 
 def _exact_integral(u: np.ndarray, h: float, d: float, t_end: float, u_before: float) -> float:

@@ -8,11 +8,11 @@ import pickle
 import numpy as np
 import pytest
 
+from ipi_mav.control.ipdt import PAPER_BENCHMARK
+from ipi_mav.control.ipi import IpiConfig, IpiController, IpiStep
+from ipi_mav.control.loopsim import Controller, simulate_ipdt_loop
+from ipi_mav.control.tuning import tune_ipi
 from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK
-from ipi_mav.ipi import IpiConfig, IpiController, IpiStep
-from ipi_mav.loopsim import Controller, simulate_ipdt_loop
-from ipi_mav.tuning import tune_ipi
 
 KC, TI = 1.5, 20.0
 KI = KC / TI

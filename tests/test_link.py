@@ -1,6 +1,6 @@
 """The link emulator's sans-IO core: the statistics it produces match what was asked.
 
-Every test drives :class:`ipi_mav.link.LinkCore` with a simulated clock (no
+Every test drives :class:`ipi_mav.link.core.LinkCore` with a simulated clock (no
 sockets, no sleeps) over a bounded, seeded run. Tolerances are stated next to
 each assertion; a seeded run is deterministic, so the bounds are generous
 enough (>= 4 sigma of the sampling error) to hold for any seed, not tuned to
@@ -18,9 +18,8 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from ipi_mav.codec import MavCodec
 from ipi_mav.errors import ConfigError
-from ipi_mav.link import (
+from ipi_mav.link.core import (
     Direction,
     DirectionConfig,
     LinkConfig,
@@ -28,6 +27,7 @@ from ipi_mav.link import (
     LockstepLinkCore,
     make_core,
 )
+from ipi_mav.mavlink.codec import MavCodec
 
 UP, DOWN = Direction.UP, Direction.DOWN
 _SEQ = struct.Struct("<I")

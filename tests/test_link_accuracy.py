@@ -13,13 +13,13 @@ from typing import Any
 
 import pytest
 
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink.transport import UdpTransport
 
 pytestmark = pytest.mark.bench
 
 
 def _tool() -> Any:
-    from ipi_mav.bench import _load_link_accuracy  # the loader the bench itself uses
+    from ipi_mav.experiments.bench import _load_link_accuracy  # the loader the bench itself uses
 
     return _load_link_accuracy()
 

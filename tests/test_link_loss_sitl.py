@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ipi_mav.autopilot.runlog import RunLog
+from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.cli import main
-from ipi_mav.runlog import RunLog
-from ipi_mav.runner import LinkSpec, RunSpec, link_argv
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.experiments.runner import LinkSpec, RunSpec, link_argv
 
 _STEP = ("--depth-steps", "0:20,5:25", "--duration-s", "170", "--sim-rate-hz", "20",
          "--no-plot")
@@ -190,8 +190,8 @@ def test_a_reordered_sample_in_the_first_second_is_dropped_and_a_restart_is_not(
     nothing is reordered, a step back in the first second is a restart."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from ipi_mav.autopilot import AutopilotConfig, AutopilotCore
-    from ipi_mav.pressure import depth_to_pressure_hpa
+    from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore
+    from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
     def sensor(t_s: float) -> Any:
         return mavlink2.MAVLink_hil_sensor_message(

@@ -1,7 +1,7 @@
 """The two sans-IO cores as an in-memory pair: AutopilotCore <-> SitlCore through codec bytes.
 
 No sockets, no sleeps: the "wall clock" handed to the SITL core is a counter, and every
-message crosses as bytes through two :class:`ipi_mav.codec.MavCodec` instances, exactly as
+message crosses as bytes through two :class:`ipi_mav.mavlink.codec.MavCodec` instances, exactly as
 it would over UDP.
 """
 
@@ -12,11 +12,11 @@ import math
 
 import pytest
 
-from ipi_mav.autopilot import PLANE_LIMIT_RAD, AutopilotConfig, AutopilotCore, DepthLoopConfig
-from ipi_mav.codec import MavCodec
-from ipi_mav.metrics import step_metrics
-from ipi_mav.runlog import RunLog
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.autopilot.core import PLANE_LIMIT_RAD, AutopilotConfig, AutopilotCore, DepthLoopConfig
+from ipi_mav.autopilot.runlog import RunLog
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.control.metrics import step_metrics
+from ipi_mav.mavlink.codec import MavCodec
 from sim.core import SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
 
@@ -103,7 +103,7 @@ def test_in_memory_pair_is_bit_reproducible_for_a_seed() -> None:
 
 
 def _free_surge(*, loop: bool) -> RunLog:
-    from ipi_mav.autopilot import SurgeLoopConfig
+    from ipi_mav.autopilot.core import SurgeLoopConfig
 
     sitl = SitlCore(SimCore(SimConfig(surge="free", u_m_s=0.8)), SitlConfig(duration_s=80.0))
     ap = AutopilotCore(AutopilotConfig(surge=SurgeLoopConfig(enabled=loop)),
@@ -125,8 +125,8 @@ def test_surge_loop_holds_speed_through_a_dive_in_free_surge() -> None:
 
 def test_heading_loop_turns_the_6dof_model_to_a_new_heading() -> None:
     """The rudder sign is right on the real model: a 10° heading change converges."""
-    from ipi_mav.modes import Mode
-    from ipi_mav.vehicle_state import VehicleState
+    from ipi_mav.autopilot.modes import Mode
+    from ipi_mav.autopilot.vehicle_state import VehicleState
 
     sitl = SitlCore(SimCore(SimConfig()), SitlConfig(duration_s=60.0))
     state = VehicleState(mode=Mode.ALT_HOLD, armed=True, heading_target_rad=math.radians(10.0))

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ipi_mav.codec import MavCodec
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.transport import UdpTransport
 
 pytestmark = pytest.mark.integration
 
@@ -333,7 +333,7 @@ def test_bad_arguments_one_line_exit_2_no_output(extra: list[str], word: str, tm
 
 @pytest.mark.bench
 def test_accuracy_benchmark_runs() -> None:
-    from ipi_mav.bench import _load_link_accuracy  # the loader the bench itself uses
+    from ipi_mav.experiments.bench import _load_link_accuracy  # the loader the bench itself uses
 
     link_accuracy = _load_link_accuracy()
     result = link_accuracy.run_benchmark(delays_ms=[2.0], count=30, interval_s=0.003,

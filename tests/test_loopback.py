@@ -14,9 +14,9 @@ import logging
 import pytest
 
 from ipi_mav.cli import build_parser
-from ipi_mav.endpoint import LOOPBACK, parse_endpoint
 from ipi_mav.errors import IpiMavError
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink.endpoint import LOOPBACK, parse_endpoint
+from ipi_mav.mavlink.transport import UdpTransport
 
 
 def test_transport_binds_loopback_by_default() -> None:
@@ -56,7 +56,7 @@ def test_no_cli_default_binds_beyond_loopback() -> None:
 
 
 def test_a_non_loopback_bind_is_warned_about(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="ipi_mav.transport")
+    caplog.set_level(logging.WARNING, logger="ipi_mav.mavlink.transport")
     with pytest.raises(IpiMavError):  # 192.0.2.1 is not ours: the bind itself fails
         UdpTransport(host="192.0.2.1", port=0)
     warned = [r for r in caplog.records if r.levelno == logging.WARNING]

@@ -13,11 +13,11 @@ import pytest
 from numpy.typing import NDArray
 from scipy import signal
 
+from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
+from ipi_mav.control.ipi import IpiConfig, IpiController
+from ipi_mav.control.loopsim import LoopResult, simulate_ipdt_loop
+from ipi_mav.control.tuning import tune_ipi
 from ipi_mav.errors import ConfigError, SimulationError
-from ipi_mav.ipdt import PAPER_BENCHMARK, IpdtModel
-from ipi_mav.ipi import IpiConfig, IpiController
-from ipi_mav.loopsim import LoopResult, simulate_ipdt_loop
-from ipi_mav.tuning import tune_ipi
 
 
 @dataclass(frozen=True)

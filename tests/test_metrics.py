@@ -7,8 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from ipi_mav.control.metrics import (
+    DisturbanceMetrics,
+    StepMetrics,
+    disturbance_metrics,
+    step_metrics,
+)
 from ipi_mav.errors import ConfigError
-from ipi_mav.metrics import DisturbanceMetrics, StepMetrics, disturbance_metrics, step_metrics
 
 
 def test_ramp_rise_time_is_exact_by_interpolation() -> None:

@@ -8,14 +8,14 @@ from typing import Any
 import pytest
 from gcs_harness import M, of_type
 
-from ipi_mav.codec import MavCodec
-from ipi_mav.mission import (
+from ipi_mav.autopilot.mission import (
     MissionItem,
     MissionProtocol,
     MissionRunner,
     check_item,
     item_depth_m,
 )
+from ipi_mav.mavlink.codec import MavCodec
 
 GCS = MavCodec(system_id=255, component_id=190)
 OTHER = MavCodec(system_id=254, component_id=1)

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError, SimulationError
-from sim import model_backend
 from sim.core import ActuatorCommand, LoadDisturbance, SimConfig, SimCore
-from sim.dynamics import initial_state, rhs
-from sim.dynamics_fast import FastNpsAuv, KernelConstants
 from sim.environment import Environment
-from sim.model_backend import make_model, resolve_model_backend
-from sim.params import NpsAuvParams
+from sim.vehicles.npsauv import model_backend
+from sim.vehicles.npsauv.dynamics import initial_state, rhs
+from sim.vehicles.npsauv.dynamics_fast import FastNpsAuv, KernelConstants
+from sim.vehicles.npsauv.model_backend import make_model, resolve_model_backend
+from sim.vehicles.npsauv.params import NpsAuvParams
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -51,7 +51,7 @@ def _random_cases(rng: np.random.Generator, n: int) -> list[tuple[list[float], l
 
 
 def _jit(params: NpsAuvParams) -> model_backend.VehicleModel:
-    from sim.dynamics_jit import JitNpsAuv
+    from sim.vehicles.npsauv.dynamics_jit import JitNpsAuv
 
     return JitNpsAuv(params)
 
@@ -61,7 +61,7 @@ def _jit(params: NpsAuvParams) -> model_backend.VehicleModel:
 @pytest.mark.parametrize("hold_u", [True, False])
 def test_numba_step_and_rhs_match_the_python_kernel(convention: str, hold_u: bool) -> None:
     """Same arithmetic, so the same result to round-off per step (in practice bit for bit);
-    and both are the reference model (numpy sim.dynamics.rhs) to 1e-11."""
+    and both are the reference model (numpy sim.vehicles.npsauv.dynamics.rhs) to 1e-11."""
     params = NpsAuvParams(hold_u=hold_u, convention=convention)  # type: ignore[arg-type]
     py, nb = FastNpsAuv(params), _jit(params)
     rng = np.random.default_rng(8)
@@ -81,7 +81,8 @@ def test_numba_step_and_rhs_match_the_python_kernel(convention: str, hold_u: boo
 def test_numba_trajectory_is_bit_identical_to_python() -> None:
     """Over 20 s of an excited manoeuvre (turning, rolling, all planes, free surge, current
     and load) the two backends give the same floats. This is what lets a lockstep run's
-    outputs not depend on the backend (docs: sim.model_backend); if a platform's compiler
+    outputs not depend on the backend (docs: sim.vehicles.npsauv.model_backend); if a platform's
+    compiler
     or libm breaks it, that claim must become "to round-off"."""
     params = NpsAuvParams(hold_u=False)
     env = _ENVS[1]
@@ -130,7 +131,7 @@ def test_numba_raises_the_same_singularity_error() -> None:
 def test_the_coefficient_layout_fits_kernel_constants() -> None:
     """deriv unpacks its constants by position from a tuple (Python) or the head of the
     coefficient array (numba): the array layout must hold exactly KernelConstants' fields."""
-    from sim import dynamics_jit
+    from sim.vehicles.npsauv import dynamics_jit
 
     assert KernelConstants._fields[-1] == "stations"
     assert len(KernelConstants._fields) - 1 == dynamics_jit._N_CONST
@@ -138,13 +139,16 @@ def test_the_coefficient_layout_fits_kernel_constants() -> None:
 
 @numba_only
 def test_the_cached_step_is_pinned_to_the_deriv_source() -> None:
-    """numba keys _rk4's cache by sim/dynamics_jit.py alone, but _rk4 carries the code of
-    sim.dynamics_fast.deriv: after any edit of deriv, DERIV_SOURCE_SHA256 must be updated
+    """numba keys _rk4's cache by sim/vehicles/npsauv/dynamics_jit.py alone, but _rk4 carries the
+    code of
+    sim.vehicles.npsauv.dynamics_fast.deriv: after any edit of deriv, DERIV_SOURCE_SHA256 must be
+    updated
     (which also invalidates the stale cache file)."""
-    from sim import dynamics_jit
+    from sim.vehicles.npsauv import dynamics_jit
 
     assert dynamics_jit.deriv_source_sha256() == dynamics_jit.DERIV_SOURCE_SHA256, (
-        "sim.dynamics_fast.deriv changed: set DERIV_SOURCE_SHA256 in sim/dynamics_jit.py to "
+        "sim.vehicles.npsauv.dynamics_fast.deriv changed: set DERIV_SOURCE_SHA256 in "
+        "sim/vehicles/npsauv/dynamics_jit.py to "
         f"{dynamics_jit.deriv_source_sha256()!r}")
 
 
@@ -224,7 +228,7 @@ def test_concurrent_cold_compiles_share_the_cache_safely(tmp_path: Path) -> None
 _STALE_CHILD = """
 import hashlib, logging
 logging.basicConfig(level=logging.WARNING)
-from sim import dynamics_jit
+from sim.vehicles.npsauv import dynamics_jit
 dynamics_jit.DERIV_SOURCE_SHA256 = "0" * 64  # as if deriv had been edited since
 """ + _CHILD
 
@@ -292,8 +296,9 @@ def test_auto_falls_back_to_python_when_numba_breaks(monkeypatch: pytest.MonkeyP
     """An installed numba that fails to import must not stop an "auto" run; explicit
     "numba" must say what failed."""
     monkeypatch.setattr(model_backend, "numba_available", lambda: True)
-    monkeypatch.setitem(sys.modules, "sim.dynamics_jit", None)  # import raises ImportError
-    with caplog.at_level(logging.WARNING, logger="sim.model_backend"):
+    # import raises ImportError
+    monkeypatch.setitem(sys.modules, "sim.vehicles.npsauv.dynamics_jit", None)
+    with caplog.at_level(logging.WARNING, logger="sim.vehicles.npsauv.model_backend"):
         model = make_model(NpsAuvParams(), "auto", environ={})
     assert isinstance(model, FastNpsAuv)
     assert "using the pure-Python model" in caplog.text

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from ipi_mav.cli import main
-from sim.model_backend import MODEL_BACKEND_ENV, numba_available
+from sim.vehicles.npsauv.model_backend import MODEL_BACKEND_ENV, numba_available
 
 _RUN = ("run", "--depth-steps", "0:20,2:22", "--duration-s", "6", "--sim-rate-hz", "20",
         "--no-plot")

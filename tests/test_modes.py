@@ -1,4 +1,5 @@
-"""ArduSub mode table, mode-change and arming rules (ipi_mav.modes) and the seam's control kinds."""
+"""ArduSub mode table, mode-change and arming rules (ipi_mav.autopilot.modes) and the seam's
+control kinds."""
 
 from __future__ import annotations
 
@@ -7,8 +8,7 @@ import math
 import pytest
 from pymavlink import mavutil
 
-from ipi_mav.errors import ConfigError
-from ipi_mav.modes import (
+from ipi_mav.autopilot.modes import (
     MODE_SPECS,
     PREARM_CHECKS,
     Mode,
@@ -19,7 +19,13 @@ from ipi_mav.modes import (
     mode_from_name,
     prearm_failures,
 )
-from ipi_mav.vehicle_state import DEPTH_HOLD_MODES, ControlKind, ManualInputs, VehicleState
+from ipi_mav.autopilot.vehicle_state import (
+    DEPTH_HOLD_MODES,
+    ControlKind,
+    ManualInputs,
+    VehicleState,
+)
+from ipi_mav.errors import ConfigError
 
 ACCEPTED, DENIED, FAILED = 0, 2, 4
 

@@ -32,15 +32,15 @@ import pytest
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.autopilot import PLANE_LIMIT_RAD, AutopilotCore
-from ipi_mav.failsafe import FailsafeMonitor
-from ipi_mav.gcs import GcsCore
-from ipi_mav.gcs_port import params_from_depth_loop
-from ipi_mav.modes import Mode
-from ipi_mav.params import ParamStore
-from ipi_mav.pressure import depth_to_pressure_hpa
-from ipi_mav.runlog import LogRecord
-from ipi_mav.vehicle_state import VehicleState
+from ipi_mav.autopilot.core import PLANE_LIMIT_RAD, AutopilotCore
+from ipi_mav.autopilot.failsafe import FailsafeMonitor
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.params import ParamStore
+from ipi_mav.autopilot.runlog import LogRecord
+from ipi_mav.autopilot.vehicle_state import VehicleState
+from ipi_mav.gcs.core import GcsCore
+from ipi_mav.gcs.port import params_from_depth_loop
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 from sim.core import SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
 

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from ipi_mav.cli import main
+from ipi_mav.control.ipdt import PAPER_BENCHMARK
+from ipi_mav.control.metrics import step_metrics
 from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK
-from ipi_mav.metrics import step_metrics
-from ipi_mav.paper import FIGURE_FILES, PAPER_TABLE, run_paper
+from ipi_mav.experiments.paper import FIGURE_FILES, PAPER_TABLE, run_paper
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -71,9 +71,9 @@ def test_table_json_has_the_paper_values_and_ours(quick_out: tuple[Path, int, st
 
 def test_table_row_is_what_the_stated_tuning_gives(quick_out: tuple[Path, int, str]) -> None:
     """Re-simulate the reported zeta/k independently: the row must follow from them."""
-    from ipi_mav.ipi import IpiConfig, IpiController
-    from ipi_mav.loopsim import simulate_ipdt_loop
-    from ipi_mav.tuning import tune_ipi
+    from ipi_mav.control.ipi import IpiConfig, IpiController
+    from ipi_mav.control.loopsim import simulate_ipdt_loop
+    from ipi_mav.control.tuning import tune_ipi
 
     out, _, _ = quick_out
     table = json.loads((out / "table.json").read_text())

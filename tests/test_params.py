@@ -1,4 +1,4 @@
-"""Parameter table, store, persistence and the PARAM_* protocol (ipi_mav.params)."""
+"""Parameter table, store, persistence and the PARAM_* protocol (ipi_mav.autopilot.params)."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ from pathlib import Path
 import pytest
 from gcs_harness import GcsLink, M, of_type, texts
 
-from ipi_mav.errors import ConfigError
-from ipi_mav.params import (
+from ipi_mav.autopilot.params import (
     PARAM_SPECS,
     ParamSpec,
     ParamStore,
     load_param_file,
     tuning_error,
 )
+from ipi_mav.errors import ConfigError
 
 
 def f32(v: float) -> float:

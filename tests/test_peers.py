@@ -7,10 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK
-from ipi_mav.ipi import IpiConfig, IpiController
-from ipi_mav.peers import (
+from ipi_mav.control.ipdt import PAPER_BENCHMARK
+from ipi_mav.control.ipi import IpiConfig, IpiController
+from ipi_mav.control.peers import (
     PEER_METHODS,
     PeerFormulaNotFound,
     PeerMethod,
@@ -20,7 +19,8 @@ from ipi_mav.peers import (
     peer_settings,
     series_to_ideal,
 )
-from ipi_mav.tuning import tune_ipi
+from ipi_mav.control.tuning import tune_ipi
+from ipi_mav.errors import ConfigError
 
 
 def test_table_peers_are_recorded_in_order_and_none_is_invented() -> None:
@@ -163,7 +163,7 @@ def test_pid_is_stable_on_the_paper_plant_as_i_plus_pi() -> None:
 
 def test_pid_runs_in_the_loop_simulator_like_the_i_plus_pi() -> None:
     """PidController satisfies the loop simulator's Controller protocol; b = 0 gives the I + PI."""
-    from ipi_mav.loopsim import simulate_ipdt_loop
+    from ipi_mav.control.loopsim import simulate_ipdt_loop
 
     tuning = tune_ipi(PAPER_BENCHMARK, zeta=0.7, k=1.5)
     common = {"t_end_s": 200.0, "dt_s": 0.05, "disturbance": 0.2, "disturbance_time_s": 120.0}

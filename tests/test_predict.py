@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from ipi_mav.analysis import critical_dead_time_s
+from ipi_mav.control.analysis import critical_dead_time_s
+from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
+from ipi_mav.control.predict import classify_stability, predict_point
+from ipi_mav.control.tuning import tune_ipi
 from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK, IpdtModel
-from ipi_mav.predict import classify_stability, predict_point
-from ipi_mav.tuning import tune_ipi
 
 T = np.arange(0.0, 900.0, 0.1)
 R = np.ones_like(T)

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ipi_mav.autopilot.runlog import RUNLOG_COLUMNS, CsvLogWriter, LogRecord, RunLog, RunLogRecorder
 from ipi_mav.errors import ConfigError
-from ipi_mav.runlog import RUNLOG_COLUMNS, CsvLogWriter, LogRecord, RunLog, RunLogRecorder
 
 _UNIT_SUFFIXES = ("_s", "_m", "_rad", "_rad_s", "_m_s", "_rpm", "_flag")
 
@@ -93,8 +93,8 @@ def _synthetic_log() -> RunLog:
 
 
 def test_run_summary_measures_the_step(tmp_path: Path) -> None:
-    from ipi_mav.outputs import run_summary, write_summary_json
-    from ipi_mav.schedule import parse_depth_steps
+    from ipi_mav.autopilot.schedule import parse_depth_steps
+    from ipi_mav.experiments.outputs import run_summary, write_summary_json
 
     s = run_summary(_synthetic_log(), parse_depth_steps("0:20,10:30"), extra={"x": math.nan})
     assert len(s["steps"]) == 1  # the hold at 20 m is not a step
@@ -110,8 +110,8 @@ def test_run_summary_measures_the_step(tmp_path: Path) -> None:
 def test_tlog_round_trip_and_truncated_tail(tmp_path: Path) -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from ipi_mav.codec import MavCodec
-    from ipi_mav.outputs import TlogWriter, read_tlog
+    from ipi_mav.experiments.outputs import TlogWriter, read_tlog
+    from ipi_mav.mavlink.codec import MavCodec
 
     codec = MavCodec(system_id=1, component_id=1)
     path = tmp_path / "x.tlog"
@@ -132,8 +132,8 @@ def test_tlog_round_trip_and_truncated_tail(tmp_path: Path) -> None:
 def test_tlog_write_frames_is_write_of_each(tmp_path: Path) -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from ipi_mav.codec import MavCodec
-    from ipi_mav.outputs import TlogWriter, read_tlog
+    from ipi_mav.experiments.outputs import TlogWriter, read_tlog
+    from ipi_mav.mavlink.codec import MavCodec
 
     codec = MavCodec(system_id=1, component_id=1)
     frames = [codec.encode(mavlink2.MAVLink_heartbeat_message(12, 3, 0, 0, 3, 3)),

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
+from ipi_mav.autopilot.schedule import MAX_DEPTH_M, DepthSchedule, DepthStep, parse_depth_steps
 from ipi_mav.errors import ConfigError
-from ipi_mav.schedule import MAX_DEPTH_M, DepthSchedule, DepthStep, parse_depth_steps
 
 
 def test_parse_two_steps_and_lookup() -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError
-from ipi_mav.pressure import depth_to_pressure_hpa, pressure_to_depth_m
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa, pressure_to_depth_m
 from sim.sensors import (
     SensorConfig,
     Sensors,
@@ -23,7 +23,7 @@ LEVEL = (0.0, 0.0, 0.0)
 AT_REST = (0.0, 0.0, -G)
 
 
-# ---- ipi_mav.pressure -------------------------------------------------------------------
+# ---- ipi_mav.mavlink.pressure -------------------------------------------------------------------
 
 def test_pressure_is_hydrostatic() -> None:
     assert depth_to_pressure_hpa(0.0) == pytest.approx(1013.25)

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from ipi_mav.codec import MavCodec, mavlink2
 from ipi_mav.errors import ConfigError, LocalProtocolError
-from ipi_mav.signing import (
+from ipi_mav.mavlink.codec import MavCodec, mavlink2
+from ipi_mav.mavlink.signing import (
     ARDUPILOT_UNSIGNED_IDS,
     MAX_TIMESTAMP,
     STALE_TICKS,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError, SimulationError
-from ipi_mav.pressure import pressure_to_depth_m
+from ipi_mav.mavlink.pressure import pressure_to_depth_m
 from sim.actuators import ActuatorConfig
 from sim.core import ActuatorCommand, LoadDisturbance, SimConfig, SimCore, rpm_for_speed
 from sim.environment import Environment
@@ -232,7 +232,7 @@ def test_bad_disturbance_names_the_field() -> None:
 
 @pytest.mark.parametrize("surge", ["hold", "free"])
 def test_heavy_vehicle_starts_in_its_level_trim_and_holds_depth(surge: str) -> None:
-    from sim.params import NpsAuvParams
+    from sim.vehicles.npsauv.params import NpsAuvParams
 
     heavy = NpsAuvParams(weight_n=53400.0 + 200.0)  # 200 N heavy: needs nose-up trim
     core = SimCore(SimConfig(params=heavy, surge=surge, sensors=QUIET,  # type: ignore[arg-type]

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import pytest
 
-from ipi_mav import hil
 from ipi_mav.cli import main
-from ipi_mav.codec import MavCodec, mavlink2
-from ipi_mav.pressure import pressure_to_depth_m
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec, mavlink2
+from ipi_mav.mavlink.pressure import pressure_to_depth_m
+from ipi_mav.mavlink.transport import UdpTransport
 from sim.core import SimConfig
 from sim.sitl import TRUTH_CSV_COLUMNS, SimProcess, SimProcessConfig, SimSummary
 from sim.sitl_core import SitlConfig

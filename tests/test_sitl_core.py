@@ -7,11 +7,11 @@ import math
 
 import pytest
 
-from ipi_mav import hil
-from ipi_mav.codec import MavCodec, mavlink2
 from ipi_mav.errors import ConfigError
-from ipi_mav.pressure import pressure_to_depth_m
-from ipi_mav.transport import MemoryTransport
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec, mavlink2
+from ipi_mav.mavlink.pressure import pressure_to_depth_m
+from ipi_mav.mavlink.transport import MemoryTransport
 from sim.core import SimConfig, SimCore
 from sim.sensors import SensorConfig
 from sim.sitl_core import SitlConfig, SitlCore

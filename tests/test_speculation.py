@@ -14,10 +14,10 @@ from typing import Literal
 
 import pytest
 
-from ipi_mav import hil
-from ipi_mav.autopilot import AutopilotConfig, AutopilotCore
-from ipi_mav.codec import EncodedAhead, MavCodec, mavlink2
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import EncodedAhead, MavCodec, mavlink2
 from sim.core import ActuatorCommand, SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
 

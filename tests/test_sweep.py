@@ -3,7 +3,7 @@ atomic results, the stability boundary, the CLI; plus one real lockstep point th
 link emulator (integration).
 
 The injected executor (:func:`stepping_executor`) flies the I + PI against the
-simulator package's own stepping IPDT plant (``sim.ipdt_plant.IpdtPlant``: exact ZOH
+simulator package's own stepping IPDT plant (``sim.vehicles.ipdt.IpdtPlant``: exact ZOH
 delay line, stepped at 0.05 s, the controller every 2nd step), an
 implementation independent of the loop simulator the predictions use, so the
 measured-vs-predicted agreement it shows is a real check of both and of the
@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ipi_mav.autopilot import DepthLoopConfig
+from ipi_mav.autopilot.core import DepthLoopConfig
 from ipi_mav.cli import main
+from ipi_mav.control.ipi import IpiController
+from ipi_mav.control.metrics import step_metrics
 from ipi_mav.errors import ConfigError, SimulationError
-from ipi_mav.ipi import IpiController
-from ipi_mav.metrics import step_metrics
-from ipi_mav.sweep import (
+from ipi_mav.experiments.sweep import (
     AXES,
     CSV_COLUMNS,
     Measurement,
@@ -43,8 +43,8 @@ PHYSICS_DT_S = 0.05  # the plant steps twice per 10 Hz control period
 
 
 def stepping_executor(point: SweepPoint, work: Path) -> Measurement:
-    """Fly the point against ``sim.ipdt_plant.IpdtPlant`` with the total dead time."""
-    from sim.ipdt_plant import IpdtPlant
+    """Fly the point against ``sim.vehicles.ipdt.IpdtPlant`` with the total dead time."""
+    from sim.vehicles.ipdt import IpdtPlant
 
     p = point.resolved()
     assert p.step_m is not None and p.duration_s is not None
@@ -322,7 +322,7 @@ def test_real_lockstep_point_through_the_link(tmp_path: Path) -> None:
 
 
 def test_compare_at_dead_time_interpolates_the_reference() -> None:
-    from ipi_mav.sweep import compare_at_dead_time
+    from ipi_mav.experiments.sweep import compare_at_dead_time
 
     ref = [{"status": "ok", "dead_time_s": d, "iae": 10.0 + d, "overshoot_pct": None}
            for d in (6.0, 8.0, 10.0)]

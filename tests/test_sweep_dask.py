@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from ipi_mav.errors import LinkError
-from ipi_mav.sweep import parse_set, run_sweep
+from ipi_mav.experiments.sweep import parse_set, run_sweep
 
 distributed = pytest.importorskip("distributed")
 
@@ -47,7 +47,7 @@ def test_sweep_through_dask_equals_local(cluster: object, tmp_path: Path) -> Non
 
 
 def test_unreachable_scheduler_fails_cleanly(tmp_path: Path) -> None:
-    from ipi_mav.transport import free_udp_port
+    from ipi_mav.mavlink.transport import free_udp_port
 
     port = free_udp_port()  # nothing listens on TCP there (a fresh ephemeral port)
     with pytest.raises(LinkError, match="cannot connect"):

@@ -1,6 +1,6 @@
 """Parallel sweep points with the link emulator in the loop: real processes, no port race.
 
-With the programs executor (:func:`ipi_mav.sweep.run_point_sitl`) each point is
+With the programs executor (:func:`ipi_mav.experiments.sweep.run_point_sitl`) each point is
 ``ipi-mav sim`` + ``ipi-mav link`` + ``ipi-mav autopilot``; every
 port is the kernel's choice (port 0, reported in ready files), so points running
 side by side cannot collide. Worker i pins its lockstep points to CPU i % n.
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from ipi_mav.sweep import SweepPoint, run_point_sitl, run_sweep
+from ipi_mav.experiments.sweep import SweepPoint, run_point_sitl, run_sweep
 
 
 def _points(delays: tuple[float, ...]) -> list[SweepPoint]:
@@ -85,9 +85,9 @@ def test_the_default_executor_flies_lockstep_points_in_process_with_the_same_res
 def test_a_failed_start_leaves_no_prestarted_child(tmp_path: Path) -> None:
     """The autopilot and link are pre-started with the simulator; when the simulator fails
     at start-up they are ended (by PID) and the error names the simulator."""
+    from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.errors import SimulationError
-    from ipi_mav.runner import LinkSpec, RunSpec, SitlProcesses
-    from ipi_mav.schedule import parse_depth_steps
+    from ipi_mav.experiments.runner import LinkSpec, RunSpec, SitlProcesses
 
     spec = RunSpec(schedule=parse_depth_steps("0:20"), duration_s=5.0, vehicle="ipdt",
                    link=LinkSpec(loss=0.1), sim_args=("--truth-rate-hz", "-1"))

@@ -7,9 +7,9 @@ import threading
 
 import pytest
 
-from ipi_mav.endpoint import parse_endpoint
 from ipi_mav.errors import ConfigError, LinkError
-from ipi_mav.transport import MemoryTransport, UdpTransport, free_udp_port
+from ipi_mav.mavlink.endpoint import parse_endpoint
+from ipi_mav.mavlink.transport import MemoryTransport, UdpTransport, free_udp_port
 
 
 def test_udpin_learns_its_peer_and_replies() -> None:
@@ -71,7 +71,8 @@ def test_send_without_peer_explains_who_speaks_first() -> None:
 
 
 def test_non_loopback_bind_warns(caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="ipi_mav.transport"), UdpTransport(host="0.0.0.0"):
+    with caplog.at_level(logging.WARNING, logger="ipi_mav.mavlink.transport"), \
+            UdpTransport(host="0.0.0.0"):
         pass
     assert "not loopback" in caplog.text
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from ipi_mav.errors import ConfigError, SimulationError
-from sim.dynamics import mass_matrix, prime_scales, rhs
-from sim.dynamics_fast import FastNpsAuv
 from sim.environment import Environment
 from sim.integrate import rk4_step
-from sim.params import NpsAuvParams
-from sim.trim import dive_rate_gain, linearize, steady_dive, trim_level
+from sim.vehicles.npsauv.dynamics import mass_matrix, prime_scales, rhs
+from sim.vehicles.npsauv.dynamics_fast import FastNpsAuv
+from sim.vehicles.npsauv.params import NpsAuvParams
+from sim.vehicles.npsauv.trim import dive_rate_gain, linearize, steady_dive, trim_level
 
 STEP_RAD = 0.03491  # the paper's 2 deg stern-plane step
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
+from ipi_mav.control.tuning import IpiTuning, settling_time_spec_s, tune_ipi
 from ipi_mav.errors import ConfigError
-from ipi_mav.ipdt import PAPER_BENCHMARK, IpdtModel
-from ipi_mav.tuning import IpiTuning, settling_time_spec_s, tune_ipi
 
 
 def test_auv_settings_of_section_iii() -> None:

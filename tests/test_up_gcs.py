@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from gcs_emulator import MavClient, free_ports
 
-from ipi_mav.params import load_param_file
+from ipi_mav.autopilot.params import load_param_file
 
 pytestmark = pytest.mark.integration
 

@@ -1,6 +1,6 @@
 """Thin wrapper: ``python tools/bench.py [--json] [--quick]`` is ``ipi-mav bench``.
 
-See :mod:`ipi_mav.bench` for what is measured and how.
+See :mod:`ipi_mav.experiments.bench` for what is measured and how.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 A restructure must not change what the programs write. This flies a set of fixed
 lockstep cases, as the programs (``ipi-mav run``) and in one process
-(``ipi_mav.inprocess``), and either records their ``run.csv``, ``run.tlog`` and
+(``ipi_mav.experiments.inprocess``), and either records their ``run.csv``, ``run.tlog`` and
 ``truth.csv`` (``--record DIR``) or compares them with a recorded set
 (``--compare DIR``). Every in-process flight is also compared with the programs'.
 
@@ -60,7 +60,7 @@ def _run_inprocess(args: list[str], out: Path) -> None:
         "try:\n"
         "    from ipi_mav.experiments.inprocess import run_inprocess\n"
         "except ImportError:\n"
-        "    from ipi_mav.inprocess import run_inprocess\n"
+        "    from ipi_mav.experiments.inprocess import run_inprocess\n"
         "a = build_parser().parse_args(['run', '--lockstep', '--no-plot', "
         f"'--out', {str(out)!r}, *{args!r}])\n"
         f"run_inprocess(spec_from_args(a, depth_steps=a.depth_steps), {str(out)!r}, "

@@ -49,12 +49,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ipi_mav import hil
-from ipi_mav.codec import MavCodec, mavlink2
 from ipi_mav.errors import IpiMavError, LinkError
-from ipi_mav.fuzz import DatagramFuzzer, FuzzConfig
-from ipi_mav.hil import HilCommand, actuator_command_to_msg
-from ipi_mav.transport import UdpTransport, free_udp_port
+from ipi_mav.mavlink import hil
+from ipi_mav.mavlink.codec import MavCodec, mavlink2
+from ipi_mav.mavlink.fuzz import DatagramFuzzer, FuzzConfig
+from ipi_mav.mavlink.hil import HilCommand, actuator_command_to_msg
+from ipi_mav.mavlink.transport import UdpTransport, free_udp_port
 
 TARGETS = ("sim", "link", "autopilot-gcs")
 _LOOPBACK = "127.0.0.1"

@@ -12,7 +12,7 @@ depends on ``--receiver``:
 
 * ``kernel`` (default, and what ``measure_relay`` uses unless told): the
   kernel's receive timestamp of the datagram (``SO_TIMESTAMPNS``, converted to
-  ``perf_counter``; see ``ipi_mav/transport.py``); this process sleeps in
+  ``perf_counter``; see ``ipi_mav/mavlink/transport.py``); this process sleeps in
   ``select`` and its own wake-up is not in the figure, nor does it take a
   core from the relay. Falls back to ``spin`` where the kernel cannot stamp.
 * ``spin`` (the measurement before kernel timestamps): the receiver sleeps
@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from ipi_mav.transport import UdpTransport
+from ipi_mav.mavlink.transport import UdpTransport
 
 _PAYLOAD = struct.Struct("<Id")  # sequence number, send time [s]
 _PAD = bytes(40)  # about the size of a HIL_ACTUATOR_CONTROLS frame with the header

@@ -1,6 +1,6 @@
 """Profile the lockstep loop: ``ipi-mav sim`` and ``ipi-mav autopilot`` each under cProfile.
 
-Starts the two processes exactly as ``ipi-mav run`` does (:mod:`ipi_mav.runner`'s
+Starts the two processes exactly as ``ipi-mav run`` does (:mod:`ipi_mav.experiments.runner`'s
 command lines: NPS AUV II, lockstep, 100 Hz, truth CSV, tlog and CSV), but each
 one as ``python -m cProfile -o FILE -m ipi_mav ...``; both end by themselves at
 the duration and write their profiles. Prints, per process, the functions with
@@ -35,8 +35,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ipi_mav.runner import RunSpec, autopilot_argv, sim_argv
-from ipi_mav.schedule import parse_depth_steps
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.experiments.runner import RunSpec, autopilot_argv, sim_argv
 
 #: (area, substrings of "file:function") in matching order.
 AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (

@@ -19,7 +19,7 @@ __all__ = ["add_depth_loop_arguments", "add_parser", "build_core", "depth_loop_f
 
 def add_depth_loop_arguments(p: argparse.ArgumentParser) -> None:
     """The depth-loop tuning options shared by ``autopilot``, ``run``, ``demo`` and ``up``."""
-    from ipi_mav.autopilot import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
+    from ipi_mav.autopilot.core import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
 
     g = p.add_argument_group("depth loop (I + PI, Kadam's tuning)")
     g.add_argument("--rate-hz", type=float, default=10.0,
@@ -42,8 +42,8 @@ def add_depth_loop_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def depth_loop_from_args(args: argparse.Namespace) -> Any:
-    """A :class:`ipi_mav.autopilot.DepthLoopConfig` from the options above."""
-    from ipi_mav.autopilot import DepthLoopConfig
+    """A :class:`ipi_mav.autopilot.core.DepthLoopConfig` from the options above."""
+    from ipi_mav.autopilot.core import DepthLoopConfig
 
     wn = args.wn if args.wn is not None or args.k is not None else 0.03
     return DepthLoopConfig(
@@ -128,11 +128,11 @@ def add_parser(subparsers: Any) -> None:
 
 
 def build_core(args: argparse.Namespace) -> Any:
-    """The :class:`ipi_mav.autopilot.AutopilotCore` the options describe."""
-    from ipi_mav.autopilot import AutopilotConfig, AutopilotCore, SurgeLoopConfig
-    from ipi_mav.modes import mode_from_name
-    from ipi_mav.schedule import parse_depth_steps
-    from ipi_mav.vehicle_state import VehicleState
+    """The :class:`ipi_mav.autopilot.core.AutopilotCore` the options describe."""
+    from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore, SurgeLoopConfig
+    from ipi_mav.autopilot.modes import mode_from_name
+    from ipi_mav.autopilot.schedule import parse_depth_steps
+    from ipi_mav.autopilot.vehicle_state import VehicleState
 
     schedule = parse_depth_steps(args.depth_steps) if args.depth_steps else None
     config = AutopilotConfig(depth=depth_loop_from_args(args),
@@ -149,7 +149,7 @@ def _gcs_ports(args: argparse.Namespace, core: Any) -> list[Any]:
     if not args.gcs:
         # No ground station: a headless GcsCore still applies the mode changes
         # the failsafes request (surface on the depth limit, ...).
-        from ipi_mav.gcs_port import headless_gcs
+        from ipi_mav.gcs.port import headless_gcs
 
         return [headless_gcs(core=core, params_path=getattr(args, "params", None))]
     import importlib
@@ -157,13 +157,14 @@ def _gcs_ports(args: argparse.Namespace, core: Any) -> list[Any]:
     from ipi_mav.errors import ConfigError
 
     # The ground-station side (issue 5) provides ``build_gcs_ports(endpoints, *, core)``
-    # returning :class:`ipi_mav.autopilot_proc.SidePort` objects.
+    # returning :class:`ipi_mav.autopilot.shell.SidePort` objects.
     try:
-        factory = getattr(importlib.import_module("ipi_mav.gcs"), "build_gcs_ports", None)
+        factory = getattr(importlib.import_module("ipi_mav.gcs.core"), "build_gcs_ports", None)
     except ImportError:
         factory = None
     if factory is None:
-        raise ConfigError("--gcs is not available in this build (no ipi_mav.gcs.build_gcs_ports)")
+        raise ConfigError("--gcs is not available in this build "
+                          "(no ipi_mav.gcs.core.build_gcs_ports)")
     kwargs: dict[str, Any] = {}
     if getattr(args, "params", None) is not None:
         kwargs["params_path"] = args.params
@@ -173,9 +174,9 @@ def _gcs_ports(args: argparse.Namespace, core: Any) -> list[Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the autopilot until the duration, a signal, or a link timeout."""
-    from ipi_mav.autopilot_proc import AutopilotProcConfig, AutopilotProcess
-    from ipi_mav.endpoint import parse_endpoint
+    from ipi_mav.autopilot.shell import AutopilotProcConfig, AutopilotProcess
     from ipi_mav.errors import ConfigError
+    from ipi_mav.mavlink.endpoint import parse_endpoint
 
     for opt in ("csv", "tlog", "stats_json", "ready_file"):
         path = getattr(args, opt)

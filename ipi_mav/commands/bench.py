@@ -45,7 +45,13 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the table or JSON."""
     from dataclasses import replace
 
-    from ipi_mav.bench import BenchConfig, format_markdown, format_table, run_bench, to_json
+    from ipi_mav.experiments.bench import (
+        BenchConfig,
+        format_markdown,
+        format_table,
+        run_bench,
+        to_json,
+    )
     from ipi_mav.fileio import atomic_write_text
 
     cfg = BenchConfig.quick_config() if args.quick else BenchConfig()

@@ -38,10 +38,10 @@ def add_parser(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fly the demo and print its summary."""
-    from ipi_mav.autopilot import DepthLoopConfig
+    from ipi_mav.autopilot.core import DepthLoopConfig
+    from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.run import execute
-    from ipi_mav.runner import RunSpec
-    from ipi_mav.schedule import parse_depth_steps
+    from ipi_mav.experiments.runner import RunSpec
 
     spec = RunSpec(schedule=parse_depth_steps(DEMO_STEPS), duration_s=DEMO_DURATION_S,
                    vehicle="npsauv", lockstep=True, seed=args.seed,

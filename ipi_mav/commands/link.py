@@ -93,9 +93,9 @@ def add_parser(subparsers: Any) -> None:
 
 
 def build_link_config(args: argparse.Namespace) -> Any:
-    """The :class:`~ipi_mav.link.LinkConfig` the parsed options describe."""
+    """The :class:`~ipi_mav.link.core.LinkConfig` the parsed options describe."""
     from ipi_mav.errors import ConfigError
-    from ipi_mav.link import DirectionConfig, LinkConfig
+    from ipi_mav.link.core import DirectionConfig, LinkConfig
 
     def direction(prefix: str) -> DirectionConfig:
         kwargs: dict[str, Any] = {}
@@ -131,9 +131,9 @@ def _check_out(path: Path | None, option: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the link emulator until SIGTERM/SIGINT or ``--duration-s``; one line per direction."""
-    from ipi_mav.endpoint import parse_endpoint
     from ipi_mav.errors import ConfigError
-    from ipi_mav.link_proc import LinkProcessConfig, run_link
+    from ipi_mav.link.shell import LinkProcessConfig, run_link
+    from ipi_mav.mavlink.endpoint import parse_endpoint
 
     listen = parse_endpoint(args.listen)
     forward = parse_endpoint(args.forward)

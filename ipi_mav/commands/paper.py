@@ -6,7 +6,7 @@ Example::
 
 writes ``table.csv``, ``table.md``, ``table.json``, ``search.csv`` and five PNG
 figures into ``results/paper`` (created if missing) and prints a summary. See
-:mod:`ipi_mav.paper` and ``docs/paper.md`` for what is computed and how.
+:mod:`ipi_mav.experiments.paper` and ``docs/paper.md`` for what is computed and how.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``ipi-mav paper``; return the exit code (0)."""
-    from ipi_mav.paper import format_summary, run_paper
+    from ipi_mav.experiments.paper import format_summary, run_paper
 
     report = run_paper(
         args.out,

@@ -88,8 +88,9 @@ _LINK_OPTIONS = ("link_delay_ms", "link_jitter_ms", "link_loss", "link_reorder",
 
 
 def link_from_args(args: argparse.Namespace) -> Any:
-    """The :class:`ipi_mav.runner.LinkSpec` the ``--link-*`` options describe (None: no link)."""
-    from ipi_mav.runner import LinkSpec
+    """The :class:`ipi_mav.experiments.runner.LinkSpec` the ``--link-*`` options describe (None:
+    no link)."""
+    from ipi_mav.experiments.runner import LinkSpec
 
     if all(getattr(args, name, None) is None for name in _LINK_OPTIONS):
         return None
@@ -133,11 +134,11 @@ def add_parser(subparsers: Any) -> None:
 
 
 def spec_from_args(args: argparse.Namespace, *, depth_steps: str) -> Any:
-    """The :class:`ipi_mav.runner.RunSpec` the options describe."""
+    """The :class:`ipi_mav.experiments.runner.RunSpec` the options describe."""
+    from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
     from ipi_mav.errors import ConfigError
-    from ipi_mav.runner import RunSpec
-    from ipi_mav.schedule import parse_depth_steps
+    from ipi_mav.experiments.runner import RunSpec
 
     schedule = parse_depth_steps(depth_steps)
     duration = args.duration_s
@@ -209,7 +210,7 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
 
 def execute(spec: Any, args: argparse.Namespace, *, title: str | None = None) -> int:
     """Run ``spec`` into ``args.out`` and print the summary."""
-    from ipi_mav.runner import run_sitl
+    from ipi_mav.experiments.runner import run_sitl
 
     result = run_sitl(spec, args.out, plot=not args.no_plot, title=title)
     if args.json:

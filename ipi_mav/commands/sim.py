@@ -157,12 +157,12 @@ def _write_json(path: Path, payload: dict[str, Any]) -> None:
 
 def core_configs(args: argparse.Namespace) -> tuple[Any, Any]:
     """The ``(SimConfig, SitlConfig)`` of the options: the plant and its lockstep or
-    real-time exchange, as the sim process runs them (and :mod:`ipi_mav.inprocess`)."""
+    real-time exchange, as the sim process runs them (and :mod:`ipi_mav.experiments.inprocess`)."""
     from ipi_mav.errors import ConfigError
     from sim.core import SimConfig
-    from sim.model_backend import MODEL_BACKEND_ENV
     from sim.sensors import SensorConfig
     from sim.sitl_core import SitlConfig
+    from sim.vehicles.npsauv.model_backend import MODEL_BACKEND_ENV
 
     if not math.isfinite(args.heading_deg):
         raise ConfigError(f"--heading-deg {args.heading_deg} is invalid: must be finite")

@@ -91,7 +91,7 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the sweep and/or draw its plot; 0 if every point ran, 1 if some failed."""
     from ipi_mav.errors import ConfigError
-    from ipi_mav.sweep import (
+    from ipi_mav.experiments.sweep import (
         AXES,
         SweepGrid,
         load_grid_toml,
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
         if args.executor == "processes":
             import functools
 
-            from ipi_mav.sweep import run_point_sitl
+            from ipi_mav.experiments.sweep import run_point_sitl
 
             executor = functools.partial(run_point_sitl, plot=args.plots)
         result = run_sweep(grid, args.out, executor=executor, workers=args.workers,
@@ -154,13 +154,13 @@ def run(args: argparse.Namespace) -> int:
         if any(r.get("status") != "ok" for r in rows):
             code = 1
     if args.plot is not None:
-        from ipi_mav.sweep_plot import plot_results
+        from ipi_mav.experiments.sweep_plot import plot_results
 
         if len(args.plot) == 1:
             path = plot_results(args.plot[0])
         else:
-            from ipi_mav.sweep import SweepResult
-            from ipi_mav.sweep_plot import plot_sweep
+            from ipi_mav.experiments.sweep import SweepResult
+            from ipi_mav.experiments.sweep_plot import plot_sweep
 
             rows = [r for d in args.plot for r in SweepResult.load(d).rows.values()]
             if not rows:

@@ -59,12 +59,12 @@ def tune_report(
     Raises
     ------
     ConfigError
-        Any invalid input (see :func:`ipi_mav.tuning.tune_ipi`).
+        Any invalid input (see :func:`ipi_mav.control.tuning.tune_ipi`).
     """
-    from ipi_mav.analysis import loop_margins, max_stable_k
+    from ipi_mav.control.analysis import loop_margins, max_stable_k
+    from ipi_mav.control.ipdt import IpdtModel
+    from ipi_mav.control.tuning import tune_ipi
     from ipi_mav.errors import ConfigError
-    from ipi_mav.ipdt import IpdtModel
-    from ipi_mav.tuning import tune_ipi
 
     model = IpdtModel(kp=kp, dead_time_s=dead_time_s)
     tuning = tune_ipi(model, zeta=zeta, wn_rad_s=wn_rad_s, k=k)

@@ -55,11 +55,11 @@ def run(args: argparse.Namespace) -> int:
     import tempfile
 
     from ipi_mav.api import gcs_available
+    from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
-    from ipi_mav.endpoint import parse_endpoint
     from ipi_mav.errors import SimulationError
-    from ipi_mav.runner import RunSpec, SitlProcesses
-    from ipi_mav.schedule import parse_depth_steps
+    from ipi_mav.experiments.runner import RunSpec, SitlProcesses
+    from ipi_mav.mavlink.endpoint import parse_endpoint
 
     has_gcs = gcs_available()
     endpoints = [str(parse_endpoint(e)) for e in (args.gcs or [DEFAULT_GCS])]

@@ -1,0 +1,2 @@
+"""The autopilot program: its control core, intent (modes, arming, targets), failsafes,
+parameters, missions, logs and process shell."""

@@ -1,0 +1,507 @@
+"""The autopilot's failsafes, sans-IO (issue 7; ``mavlink-conventions.md`` §6.1, §6.2).
+
+Two pieces, both free of sockets and clocks (times are arguments):
+
+:class:`SensorGate`
+    The plausibility check of the depth sensor, run by
+    :class:`ipi_mav.autopilot.core.AutopilotCore` on every pressure sample: a
+    non-finite or negative pressure, or a depth that would imply a depth
+    rate above ``FS_DRATE_MAX`` [m/s] since the last *accepted* sample, is
+    **rejected** (the controller keeps the last good depth) and counted.
+    Because the rate is measured against the last accepted sample, a true
+    depth change is accepted again as soon as the elapsed time makes it
+    plausible; a single spike is dropped. A cross-check with the INS
+    vertical velocity (``FS_PRESS_XTOL``) catches a sensor stuck while the
+    vehicle moves.
+
+:class:`FailsafeMonitor`
+    Watches the shared :class:`~ipi_mav.autopilot.vehicle_state.VehicleState` and acts.
+    It has the :class:`ipi_mav.autopilot.shell.SidePort` shape
+    (``service(sim_time_s=, wall_s=)``), so the autopilot process shell
+    services it after every simulator datagram with a sensor message and at least
+    every ``idle_poll_s`` of wall time, whether or not the simulator talks.
+
+Every failsafe is a parameter-configured action, a STATUSTEXT (through
+``state.post_status``) and an entry in ``state.failsafes`` (which the GcsCore
+turns into ``HEARTBEAT.system_status = MAV_STATE_CRITICAL`` and SYS_STATUS
+health bits), and it clears (STATUSTEXT "... cleared", entry removed) when
+its cause goes away:
+
+``sim_link`` -- simulator link lost (``FS_SIM_ENABLE``, ``FS_SIM_TIMEOUT``)
+    No sensor message for ``FS_SIM_TIMEOUT`` seconds of **wall** time. It
+    has to be wall time: the simulator is the time master, so when it falls
+    silent the autopilot's sim time stops too and a sim-time timeout could
+    never expire. False triggers at high speed-up cannot happen: at speed-up
+    S the sensor messages come S times *more* often in wall time, so a wall
+    silence of ``FS_SIM_TIMEOUT`` is a real silence at any S; a lockstep run
+    slower than real time still exchanges a message per step (well under a
+    second of wall time per step). Action (``FS_SIM_ENABLE`` = 1): the core's
+    command goes to neutral planes (propeller held) and the depth controller
+    is frozen (disabled: no integration while blind, so no wind-up); see
+    :meth:`ipi_mav.autopilot.core.AutopilotCore.set_sim_link_lost` for the
+    bumpless, lockstep-deterministic re-engage. The vehicle itself gets the
+    neutral from the simulator's own actuator watchdog
+    (:class:`sim.sitl_core.SitlConfig` ``silence_action``), since an
+    autopilot that hears nothing has no sim time to stamp commands with.
+``gcs`` -- ground-station heartbeat lost (``FS_GCS_ENABLE``, ``FS_GCS_TIMEOUT``)
+    ArduSub's rule (``ArduSub/failsafe.cpp``): only once a HEARTBEAT from the
+    ground station ``SYSID_MYGCS`` has been seen, and only while armed;
+    action 0 off, 1 warn, 2 disarm, 3 depth hold (ALT_HOLD), 4 SURFACE;
+    "GCS Failsafe Cleared" when heartbeats return. The timeout is evaluated
+    in **wall** time: ground stations send heartbeats at 1 Hz of wall time,
+    so at speed-up S the sim-time gap between two of them is S s, and a
+    sim-time timeout of 5 s would fire falsely at any S > 5 (ArduSub's advice
+    is to scale the GCS heartbeat rate with the speed-up, which real clients
+    do not do). The monitor *consumes* ``state.gcs_heartbeat_s`` (written by
+    the GcsCore per heartbeat) and stamps each arrival with the wall time,
+    so a paused simulator (sim time frozen) does not look like a lost GCS.
+``depth_limit`` -- depth deeper than ``FS_DEPTH_MAX`` (``FS_DEPTH_ENABLE``)
+    Evaluated in sim time on the telemetry; 1 warn, 2 SURFACE; clears when
+    the depth is back above 98 % of the limit.
+``depth_sensor`` -- implausible sensor (``FS_BAD_SAMPLES``, ``FS_PRESS_ACTION``)
+    ``FS_BAD_SAMPLES`` consecutive rejected samples: "Depth sensor error!" and
+    the :class:`SensorGate` is latched (:meth:`SensorGate.latch`). The action:
+
+    0 -- warning only (the depth loop flies on the last good depth);
+    1 -- as ArduSub: the depth-holding modes are left for MANUAL; with no pilot
+         input the planes go neutral and the propeller stops, and a positively
+         buoyant vehicle rises (ArduSub autotest ``SurfaceSensorless``). A
+         neutrally buoyant NPS AUV II does not;
+    2 -- (default) **open-loop surfacing**: ``state.open_loop_surface`` is set
+         and the mode set to SURFACE directly (a pilot's SURFACE needs a depth
+         sensor); the control side holds ``FS_SURF_PITCH`` nose up from the
+         attitude at cruise speed until a climb budget estimated from the last
+         good depth is spent, then goes neutral
+         (:meth:`ipi_mav.autopilot.core.AutopilotCore._open_loop_surface`); the
+         GcsCore reports ``MAV_STATE_EMERGENCY``.
+
+    Not armed: warning only. Clears after :data:`SENSOR_RECOVERY_S` (2 s) of
+    accepted samples in a row ("Depth sensor plausible again"); after option
+    2 the mode stays SURFACE, now closed loop (the I + PI to SURFACE_DEPTH);
+    after option 1 it stays MANUAL until the pilot changes it.
+
+Mode changes go through ``state.request_mode`` (the GcsCore applies them with
+their entry actions and a STATUSTEXT); disarm sets ``state.armed = False``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.vehicle_state import VehicleState
+
+__all__ = ["SENSOR_RECOVERY_S", "FailsafeMonitor", "FailsafeStats", "SensorGate", "param_value"]
+
+_DEFAULTS: dict[str, float] = {}
+
+#: MAV_SEVERITY values.
+_EMERGENCY = 0
+_CRITICAL = 2
+_WARNING = 4
+_INFO = 6
+
+#: The depth-sensor failsafe clears after this long [sim s] of plausible samples in a row
+#: (a single good sample between bad ones must not flap the vehicle between open and
+#: closed loop).
+SENSOR_RECOVERY_S = 2.0
+
+#: How often the monitor evaluates its timeouts [wall s] (cheap fast path in between).
+_EVAL_INTERVAL_S = 0.02
+
+
+def param_value(state: VehicleState, name: str) -> float:
+    """Parameter ``name`` from ``state.params``, or its table default
+    (:mod:`ipi_mav.autopilot.params`).
+
+    A scripted run (no ground-station side) has no parameter store; the
+    defaults then apply.
+    """
+    return _param(state, name)
+
+
+def _param(state: VehicleState, name: str) -> float:
+    value = state.params.get(name)
+    if value is not None:
+        return float(value)
+    # lazily: ipi_mav.autopilot.params imports ipi_mav.autopilot.core, which imports us
+    if not _DEFAULTS:
+        from ipi_mav.autopilot.params import PARAM_SPECS
+        _DEFAULTS.update({s.name: float(s.default) for s in PARAM_SPECS})
+    return _DEFAULTS[name]
+
+
+class SensorGate:
+    """Accepts or rejects depth samples (see the module docstring).
+
+    Three checks, each on sim time (the samples' own stamps):
+
+    1. the depth must be finite (a non-finite or negative pressure arrives as NaN);
+    2. **rate**: ``|depth - last accepted| <= max_rate_m_s * dt + noise_allowance_m``
+       (the allowance, 5 cm by default, keeps sensor noise -- about 2 mm RMS
+       for the simulated MS5837 -- from ever tripping it at 100 Hz);
+    3. **cross-check** with the INS vertical velocity ``vd_m_s`` (NED, down
+       positive; from ``HIL_STATE_QUATERNION``, independent of the pressure
+       sensor), when given and ``xtol_m > 0``: a prediction integrates
+       ``vd`` from sample to sample and is pulled towards every sample that
+       passed the rate check with the time constant ``xcheck_tau_s`` (20 s),
+       so ``depth - prediction`` is the sensor's depth change over the last
+       ~20 s minus what the INS says happened (a high-pass residual: a DVL
+       bias or a long gap decays instead of locking the sensor out). A
+       **stuck** sensor on a moving vehicle makes it grow towards
+       ``|vd| * tau``; above ``xtol_m`` the sample is implausible (with the
+       defaults: a vertical speed above 0.05 m/s is needed, 0.2 m/s is
+       caught in about 6 s). A stuck sensor on a vehicle at rest is
+       undetectable (and then harmless). Samples rejected for being non-finite
+       or too fast do not correct the prediction (it dead-reckons on the INS
+       alone), so a sensor back from a dropout is accepted at once; one back
+       from being stuck must first agree with the INS over the window (the
+       residual decays with ``tau``: about a minute after a 20 m climb). The
+       prediction restarts when the gap between samples exceeds ``max_gap_s``
+       (1 s) or ``vd`` is unknown.
+
+    Attributes
+    ----------
+    rejected : int
+        Samples rejected in total.
+    consecutive : int
+        Samples rejected since the last accepted one.
+    good_since_s : float or None
+        Sim time [s] of the first sample of the current run of accepted
+        samples (None while the last one was rejected).
+    last_time_s : float
+        Sim time [s] of the last sample seen.
+    last_reason : str
+        Why the last rejected sample was rejected: ``"non-finite"``,
+        ``"rate"``, ``"cross-check"`` or ``"dead reckoning"`` (see :meth:`latch`).
+    latched : bool
+        True between :meth:`latch` and :meth:`unlatch` (the failsafe is active).
+    """
+
+    def __init__(self, *, noise_allowance_m: float = 0.05, xcheck_tau_s: float = 20.0,
+                 max_gap_s: float = 1.0) -> None:
+        self.noise_allowance_m = noise_allowance_m
+        self.xcheck_tau_s = xcheck_tau_s
+        self.max_gap_s = max_gap_s
+        self.rejected = 0
+        self.consecutive = 0
+        self.good_since_s: float | None = None
+        self.last_time_s = math.nan
+        self.last_reason = ""
+        self._depth_m: float | None = None
+        self._time_s = 0.0
+        self._pred_m: float | None = None
+        self._dr_m: float | None = None
+        self.latched = False
+        self._latched_dr_m: float | None = None
+        self._latched_travel_m = 0.0
+
+    def reset(self) -> None:
+        """Forget the last accepted sample (the simulator restarted)."""
+        self._depth_m = None
+        self._pred_m = None
+        self._dr_m = None
+        self._latched_dr_m = None
+        self.latched = False
+        self.consecutive = 0
+        self.good_since_s = None
+        self.last_time_s = math.nan
+
+    def latch(self) -> None:
+        """The failsafe tripped: until :meth:`unlatch`, also demand agreement with dead reckoning.
+
+        From now on the depth dead-reckoned from the last accepted sample by
+        the INS vertical velocity is carried on (not reset by accepted
+        samples), and a sample is plausible only within
+        ``2 xtol + 5 % of the vertical distance travelled`` of it. Without it
+        a stuck sensor would pass every check again once the vehicle is at
+        rest (after the open-loop climb, say) and clear the failsafe with a
+        reading 30 m too deep. Needs the cross-check on (``xtol_m > 0``) and a
+        vertical velocity: across a gap between samples the velocity is held;
+        without one the dead reckoning is dropped (then only the other checks
+        apply).
+        """
+        self.latched = True
+        dr = self.dead_reckoned_depth_m
+        self._latched_dr_m = dr if math.isfinite(dr) else None
+        self._latched_travel_m = 0.0
+
+    def unlatch(self) -> None:
+        """The failsafe cleared: back to the three checks alone."""
+        self.latched = False
+        self._latched_dr_m = None
+
+    @property
+    def last_good_depth_m(self) -> float:
+        """Depth of the last accepted sample [m, down]; NaN if none."""
+        return math.nan if self._depth_m is None else self._depth_m
+
+    @property
+    def dead_reckoned_depth_m(self) -> float:
+        """The last accepted depth carried on by the INS vertical velocity [m]; NaN if none.
+
+        Equal to :attr:`last_good_depth_m` when no vertical velocity was given.
+        """
+        if self._dr_m is not None:
+            return self._dr_m
+        return self.last_good_depth_m
+
+    def accept(self, *, now_s: float, depth_m: float, max_rate_m_s: float,
+               vd_m_s: float = math.nan, xtol_m: float = 0.0) -> bool:
+        """True if the sample at sim time ``now_s`` [s] with ``depth_m`` [m, down] is plausible.
+
+        ``vd_m_s`` is the INS vertical velocity [m/s, down positive] (NaN, or
+        faster than ``max_rate_m_s``: unknown, no cross-check); ``xtol_m`` the
+        cross-check tolerance [m] (0: off). See the class docstring for the
+        three checks.
+        """
+        last_t = self.last_time_s
+        gap = now_s - last_t if last_t == last_t else math.inf  # (NaN: first sample)
+        self.last_time_s = now_s
+        # a vertical velocity beyond the plausible depth rate is no reference either
+        vd_known = vd_m_s == vd_m_s and abs(vd_m_s) <= max_rate_m_s
+        vd_ok = vd_known and 0.0 <= gap <= self.max_gap_s
+        pred = self._pred_m
+        dr = self._dr_m
+        if vd_ok:
+            if pred is not None:
+                pred += vd_m_s * gap
+            if dr is not None:
+                dr += vd_m_s * gap
+        else:
+            pred = dr = None
+        ldr = self._latched_dr_m
+        if ldr is not None:
+            if vd_known and 0.0 <= gap < math.inf:
+                # across a gap too (the vertical velocity held): a failed sensor must not
+                # be trusted again just because the link dropped a few samples
+                ldr += vd_m_s * gap
+                self._latched_travel_m += abs(vd_m_s) * gap
+            else:
+                ldr = None
+            self._latched_dr_m = ldr
+        reason = ""
+        if not math.isfinite(depth_m):
+            reason = "non-finite"
+        else:
+            last = self._depth_m
+            if last is not None and abs(depth_m - last) > (
+                    max_rate_m_s * max(now_s - self._time_s, 0.0) + self.noise_allowance_m):
+                reason = "rate"
+            else:
+                if vd_ok:
+                    if pred is None:
+                        pred = depth_m
+                    else:
+                        resid = depth_m - pred
+                        if abs(resid) > xtol_m > 0.0:
+                            reason = "cross-check"
+                        pred += resid * min(1.0, gap / self.xcheck_tau_s)
+                if (not reason and ldr is not None and xtol_m > 0.0 and abs(depth_m - ldr)
+                        > 2.0 * xtol_m + 0.05 * self._latched_travel_m):
+                    reason = "dead reckoning"
+        self._pred_m = pred
+        if reason:
+            self._dr_m = dr
+            self.rejected += 1
+            self.consecutive += 1
+            self.good_since_s = None
+            self.last_reason = reason
+            return False
+        self._dr_m = depth_m if vd_ok else None
+        self._depth_m = depth_m
+        self._time_s = now_s
+        self.consecutive = 0
+        if self.good_since_s is None:
+            self.good_since_s = now_s
+        return True
+
+
+@dataclass
+class FailsafeStats:
+    """Counts of failsafe triggers (mutable; read them)."""
+
+    sim_link_losses: int = 0
+    gcs_losses: int = 0
+    depth_limit_trips: int = 0
+    sensor_trips: int = 0
+
+
+class FailsafeMonitor:
+    """The autopilot failsafes (see the module docstring); a SidePort for the process shell.
+
+    Parameters
+    ----------
+    state
+        The shared vehicle state (parameters, arming, failsafes, status outbox).
+    sensor_count
+        Returns a counter that grows with every sensor message the control side
+        processed (``lambda: core.stats.sensor_messages``); a change = the
+        simulator link is alive.
+    gate
+        The control side's :class:`SensorGate` (for the implausible-sensor
+        failsafe); None: that failsafe is off.
+    on_sim_link
+        Called with True when the simulator link is declared lost and with
+        False when it is back (``core.set_sim_link_lost``).
+    """
+
+    def __init__(self, state: VehicleState, *, sensor_count: Callable[[], int],
+                 gate: SensorGate | None = None,
+                 on_sim_link: Callable[[bool], None] | None = None) -> None:
+        self.state = state
+        self.stats = FailsafeStats()
+        self._sensor_count = sensor_count
+        self._gate = gate
+        self._on_sim_link = on_sim_link
+        self._count = sensor_count()
+        self._sensor_wall_s: float | None = None
+        self._gcs_wall_s: float | None = None
+        self._next_eval_s = -math.inf
+        self._seen_telemetry: object = None
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        """Names of the active failsafes."""
+        return tuple(self.state.failsafes)
+
+    def service(self, *, sim_time_s: float, wall_s: float) -> None:
+        """Evaluate the failsafes at sim time ``sim_time_s`` [s] and wall time ``wall_s`` [s]."""
+        count = self._sensor_count()
+        if count != self._count:
+            self._count = count
+            self._sensor_wall_s = wall_s
+            if "sim_link" in self.state.failsafes:
+                self._clear("sim_link", "Simulator link restored")
+                if self._on_sim_link is not None:
+                    self._on_sim_link(False)
+        hb = self.state.gcs_heartbeat_s
+        if hb:
+            mygcs = int(_param(self.state, "SYSID_MYGCS"))
+            if hb.pop(mygcs, None) is not None:
+                self._gcs_wall_s = wall_s
+                if "gcs" in self.state.failsafes:
+                    self._clear("gcs", "GCS Failsafe Cleared")
+        # Each check runs only when its inputs can have changed (this is called after
+        # every sensor datagram from the simulator): the two wall-clock timeouts at most every
+        # _EVAL_INTERVAL_S of wall time, the depth limit when the control side published
+        # new telemetry (once per control update), the sensor failsafe while samples are
+        # being rejected or it is active.
+        if wall_s >= self._next_eval_s:
+            self._next_eval_s = wall_s + _EVAL_INTERVAL_S
+            self._check_sim_link(wall_s)
+            self._check_gcs(wall_s)
+        st = self.state
+        tel = st.telemetry
+        if tel is not self._seen_telemetry:
+            self._seen_telemetry = tel
+            self._check_depth()
+        gate = self._gate
+        if gate is not None and (gate.consecutive or "depth_sensor" in st.failsafes):
+            self._check_sensor()
+
+    def close(self) -> None:
+        """Nothing to release (SidePort protocol)."""
+
+    # ------------------------------------------------------------------ the checks
+    def _check_sim_link(self, wall_s: float) -> None:
+        st = self.state
+        if self._sensor_wall_s is None or "sim_link" in st.failsafes:
+            return
+        if int(_param(st, "FS_SIM_ENABLE")) == 0:
+            return
+        timeout = _param(st, "FS_SIM_TIMEOUT")
+        if wall_s - self._sensor_wall_s > timeout:
+            self.stats.sim_link_losses += 1
+            self._trigger("sim_link", f"Simulator link lost ({timeout:g} s): planes neutral, "
+                          "depth control frozen", _CRITICAL)
+            if self._on_sim_link is not None:
+                self._on_sim_link(True)
+
+    def _check_gcs(self, wall_s: float) -> None:
+        st = self.state
+        if self._gcs_wall_s is None or "gcs" in st.failsafes or not st.armed:
+            return
+        action = int(_param(st, "FS_GCS_ENABLE"))
+        timeout = _param(st, "FS_GCS_TIMEOUT")
+        if action == 0 or wall_s - self._gcs_wall_s <= timeout:
+            return
+        self.stats.gcs_losses += 1
+        what = {1: "warning only", 2: "disarming", 3: "holding depth",
+                4: "surfacing"}.get(action, "warning only")
+        self._trigger("gcs", f"GCS Failsafe: no heartbeat for {timeout:g} s, {what}", _CRITICAL)
+        if action == 2:
+            st.armed = False
+        elif action == 3:
+            st.request_mode(Mode.ALT_HOLD, "GCS failsafe")
+        elif action == 4:
+            st.request_mode(Mode.SURFACE, "GCS failsafe")
+
+    def _check_depth(self) -> None:
+        st = self.state
+        tel = st.telemetry
+        if not tel.valid or not math.isfinite(tel.depth_m):
+            return
+        limit = _param(st, "FS_DEPTH_MAX")
+        active = "depth_limit" in st.failsafes
+        if not active and tel.depth_m > limit:
+            action = int(_param(st, "FS_DEPTH_ENABLE"))
+            if action == 0:
+                return
+            self.stats.depth_limit_trips += 1
+            self._trigger("depth_limit", f"Depth limit: {tel.depth_m:.1f} m > FS_DEPTH_MAX "
+                          f"{limit:g} m" + (", surfacing" if action == 2 else ""), _CRITICAL)
+            if action == 2 and st.armed:
+                st.request_mode(Mode.SURFACE, "depth limit")
+        elif active and tel.depth_m < 0.98 * limit:
+            self._clear("depth_limit", "Depth limit failsafe cleared")
+
+    def _check_sensor(self) -> None:
+        gate = self._gate
+        if gate is None:
+            return
+        st = self.state
+        active = "depth_sensor" in st.failsafes
+        if not active and gate.consecutive >= int(_param(st, "FS_BAD_SAMPLES")):
+            self.stats.sensor_trips += 1
+            gate.latch()
+            action = int(_param(st, "FS_PRESS_ACTION"))
+            why = (f"Depth sensor error! {gate.consecutive} implausible samples "
+                   f"({gate.last_reason}; {gate.rejected} in all)")
+            if not st.armed or action == 0:
+                self._trigger("depth_sensor", why + ", warning only", _CRITICAL)
+            elif action == 1:
+                self._trigger("depth_sensor", why + ", MANUAL: planes neutral, propeller off",
+                              _CRITICAL)
+                if st.mode not in (Mode.MANUAL, Mode.ACRO):
+                    st.request_mode(Mode.MANUAL, "depth sensor failsafe")
+            else:
+                pitch = _param(st, "FS_SURF_PITCH")
+                self._trigger("depth_sensor", why + f", surfacing open loop at {pitch:g} deg "
+                              "nose up", _EMERGENCY)
+                # SURFACE needs a depth sensor when a pilot asks for it; the failsafe sets it
+                # directly (the GcsCore announces it and applies its entry actions), and the
+                # control side flies it open loop while ``open_loop_surface`` is set.
+                st.open_loop_surface = True
+                st.mode = Mode.SURFACE
+                st.depth_target_m = max(0.0, -_param(st, "SURFACE_DEPTH") / 100.0)
+        elif (active and gate.consecutive == 0 and gate.good_since_s is not None
+              and gate.last_time_s - gate.good_since_s >= SENSOR_RECOVERY_S):
+            if st.open_loop_surface:
+                st.open_loop_surface = False
+                text = "Depth sensor plausible again" + (
+                    ": SURFACE closed loop" if st.mode == Mode.SURFACE else "")
+            else:
+                text = "Depth sensor plausible again"
+            gate.unlatch()
+            self._clear("depth_sensor", text)
+
+    def _trigger(self, name: str, text: str, severity: int) -> None:
+        self.state.failsafes[name] = text
+        self.state.post_status(severity, text)
+
+    def _clear(self, name: str, text: str) -> None:
+        self.state.failsafes.pop(name, None)
+        self.state.post_status(_INFO, text)

@@ -1,0 +1,1 @@
+"""The link emulator: its sans-IO impairment cores and its process shell."""

@@ -1,0 +1,1 @@
+"""The simulated vehicles: each a pure right-hand side and a profile."""
