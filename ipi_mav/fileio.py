@@ -12,6 +12,8 @@ permissions the umask gives any file (as ``open(path, "w")`` would).
 from __future__ import annotations
 
 import itertools
+import json
+import math
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,7 +21,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Self
 
-__all__ = ["StreamingFile", "atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = [
+    "StreamingFile", "atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_text",
+    "json_clean",
+]
 
 _counter = itertools.count()
 
@@ -62,6 +67,28 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8, newlines as given) to ``path`` atomically."""
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
         fh.write(text)
+
+
+def json_clean(obj: Any) -> Any:
+    """``obj`` as valid JSON data: NaN and infinities as None, numpy scalars and arrays as
+    Python numbers and lists, tuples as lists, mapping keys as strings."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_clean(v) for v in obj]
+    item = getattr(obj, "tolist", None)  # numpy scalars and arrays, without importing numpy
+    if item is not None and callable(item):
+        return json_clean(item())
+    return obj
+
+
+def atomic_write_json(path: str | os.PathLike[str], data: Any, *, indent: int | None = 2,
+                      sort_keys: bool = False) -> None:
+    """Write ``data`` as JSON (cleaned by :func:`json_clean`, a trailing newline), atomically."""
+    text = json.dumps(json_clean(data), indent=indent, sort_keys=sort_keys, allow_nan=False)
+    atomic_write_text(path, text + "\n")
 
 
 class StreamingFile:

@@ -19,9 +19,9 @@ pytestmark = pytest.mark.bench
 
 
 def _tool() -> Any:
-    from ipi_mav.experiments.bench import _load_link_accuracy  # the loader the bench itself uses
+    from ipi_mav.link import accuracy  # the module the bench itself uses
 
-    return _load_link_accuracy()
+    return accuracy
 
 
 def _kernel_here() -> bool:

@@ -333,9 +333,9 @@ def test_bad_arguments_one_line_exit_2_no_output(extra: list[str], word: str, tm
 
 @pytest.mark.bench
 def test_accuracy_benchmark_runs() -> None:
-    from ipi_mav.experiments.bench import _load_link_accuracy  # the loader the bench itself uses
+    from ipi_mav.link import accuracy  # the module the bench itself uses
 
-    link_accuracy = _load_link_accuracy()
+    link_accuracy = accuracy
     result = link_accuracy.run_benchmark(delays_ms=[2.0], count=30, interval_s=0.003,
                                          spin_us=500.0)
     row = result["delays"][0]

@@ -50,7 +50,7 @@ What is measured
     schedule anchored at the earliest arrival. Both include one loopback hop.
 ``link_delay_error_us``
     ``ipi-mav link`` at D = 1, 10, 100 ms: helper E's measurement
-    (``tools/link_accuracy.py``, ``measure_relay``: error = arrival − send − D,
+    (:mod:`ipi_mav.link.accuracy`, ``measure_relay``: error = arrival − send − D,
     two loopback hops included).
 ``sweep_per_min``
     :func:`ipi_mav.experiments.sweep.run_sweep` of short lockstep IPDT points (one
@@ -66,7 +66,6 @@ What is measured
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import itertools
 import json
 import math
@@ -643,19 +642,9 @@ def _realtime(work: Path, duration_s: float, rss: _RssTracker,
 # ----------------------------------------------------------------------------- link, sweep
 
 
-def _load_link_accuracy() -> Any:
-    path = Path(__file__).resolve().parent.parent / "tools" / "link_accuracy.py"
-    if not path.exists():
-        raise SimulationError(f"{path} is missing: the link-delay figures reuse its code")
-    spec = importlib.util.spec_from_file_location("_ipi_mav_link_accuracy", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _link(work: Path, count: int) -> dict[str, Any]:
-    acc = _load_link_accuracy()
+    from ipi_mav.link import accuracy as acc
+
     out: dict[str, Any] = {}
     for d_ms in (1.0, 10.0, 100.0):
         row = acc.measure_relay(d_ms * 1e-3, count=count, interval_s=0.004, spin_us=1000.0,
