@@ -14,7 +14,7 @@ import numbers
 
 from ipi_mav.errors import ConfigError
 
-__all__ = ["finite", "in_range", "nonnegative", "positive", "probability"]
+__all__ = ["finite", "finite_tuple", "in_range", "nonnegative", "positive", "probability"]
 
 
 def finite(name: str, value: object, unit: str = "") -> float:
@@ -36,7 +36,7 @@ def positive(name: str, value: object, unit: str = "") -> float:
     """``value`` as a finite float > 0, or :class:`ConfigError`."""
     out = finite(name, value, unit)
     if out <= 0.0:
-        raise ConfigError(f"{name} must be > 0 (finite){_in(unit)}, got {out!r}")
+        raise ConfigError(f"{name} must be > 0{_unit(unit)} (finite), got {out!r}")
     return out
 
 
@@ -44,7 +44,7 @@ def nonnegative(name: str, value: object, unit: str = "") -> float:
     """``value`` as a finite float >= 0, or :class:`ConfigError`."""
     out = finite(name, value, unit)
     if out < 0.0:
-        raise ConfigError(f"{name} must be >= 0 (finite){_in(unit)}, got {out!r}")
+        raise ConfigError(f"{name} must be >= 0{_unit(unit)} (finite), got {out!r}")
     return out
 
 
@@ -60,6 +60,22 @@ def in_range(name: str, value: object, lo: float, hi: float, unit: str = "") -> 
 def probability(name: str, value: object) -> float:
     """``value`` as a probability in ``[0, 1]``, or :class:`ConfigError`."""
     return in_range(name, value, 0.0, 1.0)
+
+
+def finite_tuple(name: str, value: object, n: int, unit: str = "") -> tuple[float, ...]:
+    """``value`` as a tuple of ``n`` finite floats, or :class:`ConfigError`.
+
+    ``value`` must be a tuple (configs are frozen and hashable); the message names the
+    bad component as ``name[i]``.
+    """
+    if not isinstance(value, tuple) or len(value) != n:
+        raise ConfigError(f"{name} must be a tuple of {n} finite numbers{_in(unit)}, "
+                          f"got {value!r}")
+    return tuple(finite(f"{name}[{i}]", c, unit) for i, c in enumerate(value))
+
+
+def _unit(unit: str) -> str:
+    return f" {unit}" if unit else ""
 
 
 def _in(unit: str) -> str:

@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite, nonnegative, positive
 
 __all__ = [
     "DEFAULT_DEFLECTION_LIMIT_RAD",
@@ -58,11 +59,6 @@ DEFAULT_PROP_LIMIT_RPM = 1500.0
 DEFAULT_TIME_CONSTANT_S = 0.1
 #: Plane/rudder slew limit, 10 °/s (see the module docstring), rad/s.
 DEFAULT_SURFACE_RATE_LIMIT_RAD_S = math.radians(10.0)
-
-
-def _finite(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ConfigError(f"{name}={value!r} is invalid: must be a finite number")
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,11 +95,11 @@ class ActuatorCommand:
         if (type(a) is float and type(b) is float and type(c) is float and type(d) is float
                 and type(e) is float and math.isfinite(a + b + c + d + e)):
             return
-        _finite("rudder_rad", self.rudder_rad)
-        _finite("stern_rad", self.stern_rad)
-        _finite("bow_port_rad", self.bow_port_rad)
-        _finite("bow_stbd_rad", self.bow_stbd_rad)
-        _finite("prop_rpm", self.prop_rpm)
+        finite("rudder_rad", self.rudder_rad)
+        finite("stern_rad", self.stern_rad)
+        finite("bow_port_rad", self.bow_port_rad)
+        finite("bow_stbd_rad", self.bow_stbd_rad)
+        finite("prop_rpm", self.prop_rpm)
 
     def as_tuple(self) -> tuple[float, float, float, float, float]:
         """The five values in model input order ``(δr, δs, δbp, δbs, n_rpm)``."""
@@ -149,30 +145,21 @@ class ActuatorConfig:
     prop_rate_limit_rpm_s: float | None = None
 
     def __post_init__(self) -> None:
-        _finite("deflection_limit_rad", self.deflection_limit_rad)
+        finite("deflection_limit_rad", self.deflection_limit_rad, "rad")
         if not 0.0 < self.deflection_limit_rad <= math.pi / 2:
             raise ConfigError(
                 f"deflection_limit_rad={self.deflection_limit_rad!r} is out of range: "
                 f"must be in (0, {math.pi / 2:.4f}] rad (0..90°)"
             )
-        _finite("prop_limit_rpm", self.prop_limit_rpm)
-        if self.prop_limit_rpm <= 0.0:
-            raise ConfigError(
-                f"prop_limit_rpm={self.prop_limit_rpm!r} is out of range: must be > 0 rpm"
-            )
+        positive("prop_limit_rpm", self.prop_limit_rpm, "rpm")
         for name in ("surface_time_constant_s", "prop_time_constant_s"):
             value = getattr(self, name)
-            _finite(name, value)
-            if value < 0.0:
-                raise ConfigError(f"{name}={value!r} is out of range: must be >= 0 s (0 = no lag)")
+            nonnegative(name, value, "s")  # 0 = no lag
         for name in ("surface_rate_limit_rad_s", "prop_rate_limit_rpm_s"):
             value = getattr(self, name)
             if value is None:
                 continue
-            _finite(name, value)
-            if value <= 0.0:
-                raise ConfigError(f"{name}={value!r} is out of range: must be > 0, or None for "
-                                  "no rate limit")
+            positive(name, value)  # or None for no rate limit
 
     @classmethod
     def ideal(

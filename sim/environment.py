@@ -8,24 +8,11 @@ shell chooses which one to pass).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite_tuple, positive
 
 __all__ = ["Environment"]
-
-
-def _check_tuple(name: str, value: object, n: int, unit: str) -> None:
-    if not isinstance(value, tuple) or len(value) != n:
-        raise ConfigError(
-            f"Environment.{name} must be a tuple of {n} floats ({unit}), got {value!r}"
-        )
-    for i, c in enumerate(value):
-        if isinstance(c, bool) or not isinstance(c, int | float) or not math.isfinite(c):
-            raise ConfigError(
-                f"Environment.{name}[{i}] must be a finite real number ({unit}), got {c!r}"
-            )
 
 
 @dataclass(frozen=True)
@@ -59,16 +46,10 @@ class Environment:
     rho_kg_m3: float | None = None
 
     def __post_init__(self) -> None:
-        _check_tuple("current_ned_m_s", self.current_ned_m_s, 3, "m/s")
-        _check_tuple("tau_ext_body", self.tau_ext_body, 6, "N, N m")
-        if self.rho_kg_m3 is not None:
-            rho = self.rho_kg_m3
-            if (isinstance(rho, bool) or not isinstance(rho, int | float)
-                    or not math.isfinite(rho) or not rho > 0.0):
-                raise ConfigError(
-                    f"Environment.rho_kg_m3 must be None or a finite density > 0 kg/m^3, "
-                    f"got {rho!r}"
-                )
+        finite_tuple("Environment.current_ned_m_s", self.current_ned_m_s, 3, "m/s")
+        finite_tuple("Environment.tau_ext_body", self.tau_ext_body, 6, "N, N m")
+        if self.rho_kg_m3 is not None:  # None: the params' density
+            positive("Environment.rho_kg_m3", self.rho_kg_m3, "kg/m^3")
 
 
 #: The default environment: still water, no load, the params' density.

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ipi_mav.errors import ConfigError, SimulationError
+from ipi_mav.validate import finite, nonnegative, positive
 from sim.actuators import ActuatorCommand, ActuatorConfig
 from sim.core import SimConfig, SimCore
 from sim.sensors import SensorConfig
@@ -55,12 +56,6 @@ FloatArray = NDArray[np.float64]
 PAPER_STEP_RAD = 0.03491
 #: The paper's held surge speed, m/s.
 PAPER_SPEED_M_S = 0.8
-
-
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name}={value!r} is invalid: must be a finite number")
-    return float(value)
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,27 +101,22 @@ class IdentifyConfig:
     actuators: ActuatorConfig = field(default_factory=ActuatorConfig)
 
     def __post_init__(self) -> None:
-        u = _finite("speed_m_s", self.speed_m_s)
+        u = finite("speed_m_s", self.speed_m_s, "m/s")
         if not 0.0 < u <= 2.5:
             raise ConfigError(f"speed_m_s={u!r} is out of range: must be in (0, 2.5] m/s")
-        step = _finite("step_rad", self.step_rad)
+        step = finite("step_rad", self.step_rad, "rad")
         if step == 0.0 or abs(step) > math.radians(20.0):
             raise ConfigError(f"step_rad={step!r} is out of range: must be non-zero and "
                               f"within ±{math.radians(20.0):.4f} rad (±20°)")
-        win = _finite("steady_window_s", self.steady_window_s)
-        if win <= 0.0:
-            raise ConfigError(f"steady_window_s={win!r} is invalid: must be > 0 s")
-        dur = _finite("duration_s", self.duration_s)
+        win = positive("steady_window_s", self.steady_window_s, "s")
+        dur = finite("duration_s", self.duration_s, "s")
         if not 2.0 * win < dur <= 5000.0:
             raise ConfigError(f"duration_s={dur!r} is out of range: must be in "
                               f"(2·steady_window_s = {2 * win:g}, 5000] s")
-        if _finite("pre_step_s", self.pre_step_s) < 0.0:
-            raise ConfigError(f"pre_step_s={self.pre_step_s!r} is invalid: must be >= 0 s")
-        _finite("initial_depth_m", self.initial_depth_m)
-        dt = _finite("physics_dt_s", self.physics_dt_s)
-        rec = _finite("record_dt_s", self.record_dt_s)
-        if dt <= 0.0 or rec <= 0.0:
-            raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
+        nonnegative("pre_step_s", self.pre_step_s, "s")
+        finite("initial_depth_m", self.initial_depth_m, "m")
+        dt = positive("physics_dt_s", self.physics_dt_s, "s")
+        rec = positive("record_dt_s", self.record_dt_s, "s")
         ratio = rec / dt
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ConfigError(f"record_dt_s={rec!r} is invalid: must be a whole multiple of "

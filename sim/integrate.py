@@ -16,21 +16,15 @@ Two flavours with the same arithmetic:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ipi_mav.errors import ConfigError
+from ipi_mav.validate import positive
 
 __all__ = ["rk4_step", "rk4_step_list"]
-
-
-def _check_dt(dt_s: float) -> None:
-    if not (math.isfinite(dt_s) and dt_s > 0.0):
-        raise ConfigError(f"dt_s must be a finite step > 0 s, got {dt_s!r}")
 
 
 def rk4_step(
@@ -64,7 +58,7 @@ def rk4_step(
     ndarray
         State at ``t_s + dt_s`` (a new array).
     """
-    _check_dt(dt_s)
+    positive("dt_s", dt_s, "s")
     x0 = np.asarray(x, dtype=np.float64)
     h = dt_s
     k1 = np.asarray(f(t_s, x0, u, *args), dtype=np.float64)

@@ -1,4 +1,4 @@
-"""Euler-angle kinematics in Fossen's notation (pure functions, new arrays).
+"""Euler-angle kinematics in Fossen's notation (pure functions, new arrays or tuples).
 
 Frames: NED earth frame {n} (z positive down) and body frame {b} (x forward,
 y starboard, z down). Attitude by the zyx convention (roll phi, pitch theta,
@@ -6,6 +6,11 @@ yaw psi), theta > 0 nose up. References: Fossen (2021), *Handbook of Marine
 Craft Hydrodynamics and Motion Control*, 2nd ed., Ch. 2 (R_zyx, T_zyx, J)
 and Ch. 3 (S); MSS ``Rzyx.m``, ``Tzyx.m``, ``eulerang.m``,
 ``Smtrx.m``.
+
+The matrix forms (:func:`Rzyx`, :func:`Tzyx`, :func:`J`, :func:`Smtrx`) serve the
+reference right-hand side; :func:`euler_to_quaternion`, :func:`quaternion_to_euler`,
+:func:`ned_to_body` and :func:`gravity_body_m_s2` do the same rotations on plain floats
+for the sensor models (:mod:`sim.sensors`, which re-exports them).
 """
 
 from __future__ import annotations
@@ -15,9 +20,24 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ipi_mav.errors import SimulationError
+from ipi_mav.errors import ConfigError, SimulationError
 
-__all__ = ["COS_THETA_MIN", "J", "Rzyx", "Smtrx", "Tzyx"]
+__all__ = [
+    "COS_THETA_MIN",
+    "J",
+    "Quat",
+    "Rzyx",
+    "Smtrx",
+    "Tzyx",
+    "Vec3",
+    "euler_to_quaternion",
+    "gravity_body_m_s2",
+    "ned_to_body",
+    "quaternion_to_euler",
+]
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
 
 #: Below this |cos(theta)| the Euler-angle rate transform is treated as
 #: singular (theta within ~1e-9 rad of +-90 deg): :func:`Tzyx` raises.
@@ -89,3 +109,58 @@ def J(eta: ArrayLike) -> NDArray[np.float64]:
     out[:3, :3] = Rzyx(float(e[3]), float(e[4]), float(e[5]))
     out[3:, 3:] = Tzyx(float(e[3]), float(e[4]))
     return out
+
+
+# ---- the same rotations on plain floats (the sensor models' hot path) ----------------
+
+
+def euler_to_quaternion(phi_rad: float, theta_rad: float, psi_rad: float) -> Quat:
+    """Unit quaternion (w, x, y, z) of the zyx Euler angles (roll φ, pitch θ, yaw ψ).
+
+    The quaternion rotates body vectors into NED (Fossen 2021, eq. 2.69); w >= 0 is not
+    enforced (it follows the half-angle formulas, w > 0 for |angles| < π/2).
+    """
+    cr, sr = math.cos(0.5 * phi_rad), math.sin(0.5 * phi_rad)
+    cp, sp = math.cos(0.5 * theta_rad), math.sin(0.5 * theta_rad)
+    cy, sy = math.cos(0.5 * psi_rad), math.sin(0.5 * psi_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def quaternion_to_euler(q: Quat) -> Vec3:
+    """zyx Euler angles (φ, θ, ψ) in rad of a quaternion (w, x, y, z); normalises first."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n > 0.0):
+        raise ConfigError(f"quaternion {q!r} is invalid: must be finite and non-zero")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return (phi, theta, psi)
+
+
+def ned_to_body(vec_ned: Vec3, phi_rad: float, theta_rad: float, psi_rad: float) -> Vec3:
+    """Express an NED vector in body axes: ``R_zyx(φ, θ, ψ)ᵀ · v`` (Fossen 2021, eq. 2.18)."""
+    cphi, sphi = math.cos(phi_rad), math.sin(phi_rad)
+    cth, sth = math.cos(theta_rad), math.sin(theta_rad)
+    cpsi, spsi = math.cos(psi_rad), math.sin(psi_rad)
+    n, e, d = vec_ned
+    # rows of R^T = columns of R_zyx
+    x = cpsi * cth * n + spsi * cth * e - sth * d
+    y = ((cpsi * sth * sphi - spsi * cphi) * n + (spsi * sth * sphi + cpsi * cphi) * e
+         + cth * sphi * d)
+    z = ((cpsi * sth * cphi + spsi * sphi) * n + (spsi * sth * cphi - cpsi * sphi) * e
+         + cth * cphi * d)
+    return (x, y, z)
+
+
+def gravity_body_m_s2(phi_rad: float, theta_rad: float, gravity_m_s2: float) -> Vec3:
+    """Gravity (0, 0, g) NED in body axes: ``g·(−sin θ, cos θ sin φ, cos θ cos φ)``."""
+    cth = math.cos(theta_rad)
+    return (-gravity_m_s2 * math.sin(theta_rad), gravity_m_s2 * cth * math.sin(phi_rad),
+            gravity_m_s2 * cth * math.cos(phi_rad))

@@ -44,6 +44,15 @@ from ipi_mav.mavlink.pressure import (
     SEAWATER_DENSITY_KG_M3,
     depth_to_pressure_hpa,
 )
+from ipi_mav.validate import finite, finite_tuple, in_range, nonnegative
+from sim.kinematics import (
+    Quat,
+    Vec3,
+    euler_to_quaternion,
+    gravity_body_m_s2,
+    ned_to_body,
+    quaternion_to_euler,
+)
 
 __all__ = [
     "SensorConfig",
@@ -54,67 +63,6 @@ __all__ = [
     "ned_to_body",
     "quaternion_to_euler",
 ]
-
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
-
-
-def euler_to_quaternion(phi_rad: float, theta_rad: float, psi_rad: float) -> Quat:
-    """Unit quaternion (w, x, y, z) of the zyx Euler angles (roll φ, pitch θ, yaw ψ).
-
-    The quaternion rotates body vectors into NED (Fossen 2021, eq. 2.69); w >= 0 is not
-    enforced (it follows the half-angle formulas, w > 0 for |angles| < π/2).
-    """
-    cr, sr = math.cos(0.5 * phi_rad), math.sin(0.5 * phi_rad)
-    cp, sp = math.cos(0.5 * theta_rad), math.sin(0.5 * theta_rad)
-    cy, sy = math.cos(0.5 * psi_rad), math.sin(0.5 * psi_rad)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def quaternion_to_euler(q: Quat) -> Vec3:
-    """zyx Euler angles (φ, θ, ψ) in rad of a quaternion (w, x, y, z); normalises first."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not (math.isfinite(n) and n > 0.0):
-        raise ConfigError(f"quaternion {q!r} is invalid: must be finite and non-zero")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return (phi, theta, psi)
-
-
-def ned_to_body(vec_ned: Vec3, phi_rad: float, theta_rad: float, psi_rad: float) -> Vec3:
-    """Express an NED vector in body axes: ``R_zyx(φ, θ, ψ)ᵀ · v`` (Fossen 2021, eq. 2.18)."""
-    cphi, sphi = math.cos(phi_rad), math.sin(phi_rad)
-    cth, sth = math.cos(theta_rad), math.sin(theta_rad)
-    cpsi, spsi = math.cos(psi_rad), math.sin(psi_rad)
-    n, e, d = vec_ned
-    # rows of R^T = columns of R_zyx
-    x = cpsi * cth * n + spsi * cth * e - sth * d
-    y = ((cpsi * sth * sphi - spsi * cphi) * n + (spsi * sth * sphi + cpsi * cphi) * e
-         + cth * sphi * d)
-    z = ((cpsi * sth * cphi + spsi * sphi) * n + (spsi * sth * cphi - cpsi * sphi) * e
-         + cth * cphi * d)
-    return (x, y, z)
-
-
-def gravity_body_m_s2(phi_rad: float, theta_rad: float, gravity_m_s2: float) -> Vec3:
-    """Gravity (0, 0, g) NED in body axes: ``g·(−sin θ, cos θ sin φ, cos θ cos φ)``."""
-    cth = math.cos(theta_rad)
-    return (-gravity_m_s2 * math.sin(theta_rad), gravity_m_s2 * cth * math.sin(phi_rad),
-            gravity_m_s2 * cth * math.cos(phi_rad))
-
-
-def _vec3(name: str, value: tuple[float, ...]) -> None:
-    if len(value) != 3 or not all(math.isfinite(v) for v in value):
-        raise ConfigError(f"{name}={value!r} is invalid: must be 3 finite numbers")
-
 
 @dataclass(frozen=True, slots=True)
 class SensorConfig:
@@ -162,20 +110,13 @@ class SensorConfig:
     def __post_init__(self) -> None:
         for name in ("pressure_noise_std_hpa", "pressure_resolution_hpa", "gyro_noise_std_rad_s",
                      "accel_noise_std_m_s2", "mag_noise_std_gauss", "attitude_noise_std_rad"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
-                raise ConfigError(f"{name}={value!r} is invalid: must be finite and >= 0")
-        for name in ("pressure_bias_hpa", "temperature_c"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ConfigError(f"{name}={value!r} is invalid: must be finite")
-        if not -2.0 <= self.temperature_c <= 40.0:
-            raise ConfigError(f"temperature_c={self.temperature_c!r} is out of range: "
-                              "water is -2..40 °C")
-        _vec3("gyro_bias_rad_s", self.gyro_bias_rad_s)
-        _vec3("accel_bias_m_s2", self.accel_bias_m_s2)
+            nonnegative(name, getattr(self, name))
+        finite("pressure_bias_hpa", self.pressure_bias_hpa, "hPa")
+        in_range("temperature_c", self.temperature_c, -2.0, 40.0, "°C (liquid water)")
+        finite_tuple("gyro_bias_rad_s", self.gyro_bias_rad_s, 3, "rad/s")
+        finite_tuple("accel_bias_m_s2", self.accel_bias_m_s2, 3, "m/s²")
         if self.mag_field_ned_gauss is not None:
-            _vec3("mag_field_ned_gauss", self.mag_field_ned_gauss)
+            finite_tuple("mag_field_ned_gauss", self.mag_field_ned_gauss, 3, "gauss")
         # range checks of the three physical constants, with their own messages
         depth_to_pressure_hpa(0.0, atmosphere_hpa=self.atmosphere_hpa,
                               density_kg_m3=self.water_density_kg_m3,

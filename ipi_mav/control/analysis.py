@@ -34,9 +34,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ipi_mav.control.ipdt import IpdtModel, _finite, _positive
+from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.tuning import IpiTuning, tune_ipi
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite, positive
 
 __all__ = [
     "LoopMargins",
@@ -82,8 +83,8 @@ class LoopMargins:
 def _loop_gain(model: IpdtModel, kc: float, ti_s: float) -> tuple[float, float]:
     if not isinstance(model, IpdtModel):
         raise ConfigError(f"model must be an IpdtModel, got {type(model).__name__}")
-    kc_f = _finite("kc", kc)
-    ti = _positive("ti_s", ti_s)
+    kc_f = finite("kc", kc)
+    ti = positive("ti_s", ti_s)
     loop = kc_f * model.kp
     if not loop > 0.0:
         raise ConfigError(
@@ -216,7 +217,7 @@ def max_stable_k(model: IpdtModel, *, zeta: float) -> float:
         ``zeta`` not finite or <= 0, or ``Ts + d <= 0`` (see
         :func:`ipi_mav.control.tuning.tune_ipi`).
     """
-    z = _positive("zeta", zeta)
+    z = positive("zeta", zeta)
     d = model.dead_time_s
     if d == 0.0:
         return math.inf

@@ -19,36 +19,12 @@ seconds. The paper's benchmark process is ``IpdtModel(kp=0.0506, dead_time_s=6.0
 from __future__ import annotations
 
 import cmath
-import math
-import numbers
 from dataclasses import dataclass
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite, nonnegative
 
 __all__ = ["PAPER_BENCHMARK", "IpdtModel"]
-
-
-def _finite(name: str, value: object) -> float:
-    """Return ``value`` as a finite float or raise :class:`ConfigError` naming ``name``.
-
-    Accepts any real number (int, float, numpy scalars), not bool.
-    """
-    if type(value) is float and math.isfinite(value):  # the hot path of a controller step
-        return value
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ConfigError(f"{name} must be a finite number, got {out!r}")
-    return out
-
-
-def _positive(name: str, value: object) -> float:
-    """Return ``value`` as a finite float > 0 or raise :class:`ConfigError`."""
-    out = _finite(name, value)
-    if out <= 0.0:
-        raise ConfigError(f"{name} must be > 0 (finite), got {out!r}")
-    return out
 
 
 @dataclass(frozen=True)
@@ -74,12 +50,10 @@ class IpdtModel:
     dead_time_s: float
 
     def __post_init__(self) -> None:
-        kp = _finite("kp", self.kp)
+        kp = finite("kp", self.kp)
         if kp == 0.0:
             raise ConfigError("kp must be non-zero (an IPDT process needs a gain), got 0.0")
-        d = _finite("dead_time_s", self.dead_time_s)
-        if d < 0.0:
-            raise ConfigError(f"dead_time_s must be >= 0 s, got {d!r}")
+        d = nonnegative("dead_time_s", self.dead_time_s, "s")
         object.__setattr__(self, "kp", kp)
         object.__setattr__(self, "dead_time_s", d)
 

@@ -60,9 +60,10 @@ import numbers
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from ipi_mav.control.ipdt import _finite, _positive
 from ipi_mav.control.tuning import IpiTuning
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite as _finite
+from ipi_mav.validate import positive as _positive
 
 __all__ = ["Controller", "ControllerStep", "IpiConfig", "IpiController", "IpiState", "IpiStep"]
 

@@ -37,10 +37,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ipi_mav.control.ipdt import IpdtModel, _finite, _positive
+from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.ipi import Controller, ControllerStep
 from ipi_mav.errors import ConfigError, SimulationError
 from ipi_mav.fileio import atomic_path
+from ipi_mav.validate import finite, positive
 
 __all__ = ["Controller", "ControllerStep", "LoopResult", "simulate_ipdt_loop"]
 
@@ -137,7 +138,7 @@ class LoopResult:
 def _signal(name: str, value: Signal) -> Callable[[float], float]:
     if callable(value):
         return value
-    const = _finite(name, value)
+    const = finite(name, value)
     return lambda _t: const
 
 
@@ -203,8 +204,8 @@ def simulate_ipdt_loop(
     """
     if not isinstance(plant, IpdtModel):
         raise ConfigError(f"plant must be an IpdtModel, got {type(plant).__name__}")
-    dt = _positive("dt_s", dt_s)
-    t_end = _positive("t_end_s", t_end_s)
+    dt = positive("dt_s", dt_s)
+    t_end = positive("t_end_s", t_end_s)
     n_steps = round(t_end / dt)
     if n_steps < 1 or n_steps > MAX_STEPS:
         raise ConfigError(
@@ -213,14 +214,14 @@ def simulate_ipdt_loop(
         )
     if real_dead_time_s is not None:
         plant = plant.with_dead_time(real_dead_time_s)
-    y = _finite("y0", y0)
-    u_before = _finite("u0", u0)
+    y = finite("y0", y0)
+    u_before = finite("u0", u0)
     r_of_t = _signal("setpoint", setpoint)
     if callable(disturbance):
         d_of_t = disturbance
     else:
-        d_amp = _finite("disturbance", disturbance)
-        t_dist = _finite("disturbance_time_s", disturbance_time_s)
+        d_amp = finite("disturbance", disturbance)
+        t_dist = finite("disturbance_time_s", disturbance_time_s)
         # Compare on the sample grid so a step at an exact multiple of dt starts there.
         n_dist = math.ceil(t_dist / dt - 1e-9)
 

@@ -68,6 +68,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite
 
 __all__ = [
     "DisturbanceMetrics",
@@ -193,13 +194,6 @@ def _as_arrays(time_s: npt.ArrayLike, y: npt.ArrayLike) -> tuple[FloatArray, Flo
     return t, yy
 
 
-def _check_finite(name: str, value: float) -> float:
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 def _first_crossing(t: FloatArray, y: FloatArray, level: float, sign: float) -> float:
     """Time of the first crossing of ``level`` in direction ``sign``, by interpolation."""
     reached = np.nonzero(sign * (y - level) >= 0.0)[0]
@@ -274,7 +268,7 @@ def step_metrics(
         Bad arrays, parameters out of range, or a zero reference amplitude.
     """
     t, yy = _as_arrays(time_s, y)
-    r = _check_finite("setpoint", setpoint)
+    r = finite("setpoint", setpoint)
     if not 0.0 < band < 1.0:
         raise ConfigError(f"band must be in (0, 1), got {band!r}")
     lo, hi = (float(rise_limits[0]), float(rise_limits[1]))
@@ -282,14 +276,14 @@ def step_metrics(
         raise ConfigError(f"rise_limits must satisfy 0 <= lo < hi <= 1, got {rise_limits!r}")
     if reference not in ("target", "final"):
         raise ConfigError(f"reference must be 'target' or 'final', got {reference!r}")
-    t_step = float(t[0]) if step_time_s is None else _check_finite("step_time_s", step_time_s)
+    t_step = float(t[0]) if step_time_s is None else finite("step_time_s", step_time_s)
     keep = t >= t_step
     if np.count_nonzero(keep) < 2:
         raise ConfigError(
             f"step_time_s={t_step!r} leaves fewer than 2 samples (record ends at {t[-1]!r})"
         )
     tk, yk = t[keep], yy[keep]
-    y0 = float(yk[0]) if initial_value is None else _check_finite("initial_value", initial_value)
+    y0 = float(yk[0]) if initial_value is None else finite("initial_value", initial_value)
     y_final = float(yk[-1])
     amplitude = (r - y0) if reference == "target" else (y_final - y0)
     if amplitude == 0.0:
@@ -365,8 +359,8 @@ def disturbance_metrics(
         Bad arrays or parameters, or no deviation at all after the disturbance.
     """
     t, yy = _as_arrays(time_s, y)
-    r = _check_finite("setpoint", setpoint)
-    t_d = _check_finite("disturbance_time_s", disturbance_time_s)
+    r = finite("setpoint", setpoint)
+    t_d = finite("disturbance_time_s", disturbance_time_s)
     if not 0.0 < band < 1.0:
         raise ConfigError(f"band must be in (0, 1), got {band!r}")
     keep = t >= t_d
@@ -382,7 +376,7 @@ def disturbance_metrics(
     if tolerance is None:
         tol = band * abs(peak)
     else:
-        tol = _check_finite("tolerance", tolerance)
+        tol = finite("tolerance", tolerance)
         if tol <= 0.0:
             raise ConfigError(f"tolerance must be > 0 (output units), got {tolerance!r}")
     after = tk[i_peak:]

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite, nonnegative, positive
 
 __all__ = [
     "PEER_METHODS",
@@ -56,15 +57,6 @@ __all__ = [
     "peer_settings",
     "series_to_ideal",
 ]
-
-
-def _num(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ConfigError(f"{name} must be a finite number, got {out!r}")
-    return out
 
 
 @dataclass(frozen=True)
@@ -105,7 +97,7 @@ class PidSettings:
     c: float = 1.0
 
     def __post_init__(self) -> None:
-        kc = _num("kc", self.kc)
+        kc = finite("kc", self.kc)
         if kc == 0.0:
             raise ConfigError("kc must be finite and non-zero, got 0.0")
         if isinstance(self.ti_s, bool) or not isinstance(self.ti_s, int | float):
@@ -113,9 +105,7 @@ class PidSettings:
         ti = float(self.ti_s)
         if math.isnan(ti) or ti <= 0.0:
             raise ConfigError(f"ti_s must be > 0 s or inf, got {ti!r}")
-        td = _num("td_s", self.td_s)
-        if td < 0.0:
-            raise ConfigError(f"td_s must be >= 0 s, got {td!r}")
+        td = nonnegative("td_s", self.td_s, "s")
         if isinstance(self.n_filter, bool) or not isinstance(self.n_filter, int | float):
             raise ConfigError(f"n_filter must be > 0 or inf, got {self.n_filter!r}")
         n = float(self.n_filter)
@@ -125,8 +115,8 @@ class PidSettings:
         object.__setattr__(self, "ti_s", ti)
         object.__setattr__(self, "td_s", td)
         object.__setattr__(self, "n_filter", n)
-        object.__setattr__(self, "b", _num("b", self.b))
-        object.__setattr__(self, "c", _num("c", self.c))
+        object.__setattr__(self, "b", finite("b", self.b))
+        object.__setattr__(self, "c", finite("c", self.c))
 
     @classmethod
     def from_parallel(
@@ -145,9 +135,9 @@ class PidSettings:
 
         ``ki_per_s = 0`` gives ``Ti = inf`` (no integral action).
         """
-        kc = _num("kp", kp)
-        ki = _num("ki_per_s", ki_per_s)
-        kd = _num("kd_s", kd_s)
+        kc = finite("kp", kp)
+        ki = finite("ki_per_s", ki_per_s)
+        kd = finite("kd_s", kd_s)
         if kc == 0.0:
             raise ConfigError("kp must be non-zero to convert to the ideal form")
         ti = math.inf if ki == 0.0 else kc / ki
@@ -166,13 +156,9 @@ def series_to_ideal(kc_series: float, ti_series_s: float, td_series_s: float) ->
     ConfigError
         ``ti_series_s`` <= 0 or ``td_series_s`` < 0 or a non-finite argument.
     """
-    kc_s = _num("kc_series", kc_series)
-    ti_s = _num("ti_series_s", ti_series_s)
-    td_s = _num("td_series_s", td_series_s)
-    if ti_s <= 0.0:
-        raise ConfigError(f"ti_series_s must be > 0 s, got {ti_s!r}")
-    if td_s < 0.0:
-        raise ConfigError(f"td_series_s must be >= 0 s, got {td_s!r}")
+    kc_s = finite("kc_series", kc_series)
+    ti_s = positive("ti_series_s", ti_series_s, "s")
+    td_s = nonnegative("td_series_s", td_series_s, "s")
     return PidSettings(
         kc=kc_s * (1.0 + td_s / ti_s),
         ti_s=ti_s + td_s,
@@ -271,8 +257,8 @@ class PidController:
         ConfigError
             A non-finite argument (state unchanged).
         """
-        u0 = _num("output", output)
-        y0 = _num("measurement", measurement)
+        u0 = finite("output", output)
+        y0 = finite("measurement", measurement)
         u0 = min(max(u0, self._u_min), self._u_max)
         self._i = u0 - self._s.kc * (self._s.b - 1.0) * y0
         self._d = 0.0
@@ -300,11 +286,9 @@ class PidController:
         ConfigError
             Non-finite input or ``dt_s <= 0`` (state unchanged).
         """
-        dt = _num("dt_s", dt_s)
-        if dt <= 0.0:
-            raise ConfigError(f"dt_s must be > 0 s, got {dt!r}")
-        y = _num("measurement", measurement)
-        r = _num("setpoint", setpoint)
+        dt = positive("dt_s", dt_s, "s")
+        y = finite("measurement", measurement)
+        r = finite("setpoint", setpoint)
         s = self._s
         p = s.kc * (s.b * r - y)
         v = s.c * r - y

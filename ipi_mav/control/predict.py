@@ -64,12 +64,13 @@ import numpy as np
 import numpy.typing as npt
 
 from ipi_mav.control.analysis import loop_margins
-from ipi_mav.control.ipdt import IpdtModel, _finite, _positive
+from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.ipi import IpiConfig, IpiController
 from ipi_mav.control.loopsim import simulate_ipdt_loop
 from ipi_mav.control.metrics import step_metrics
 from ipi_mav.control.tuning import IpiTuning
 from ipi_mav.errors import ConfigError, SimulationError
+from ipi_mav.validate import finite, nonnegative, positive
 
 __all__ = ["Prediction", "StabilityVerdict", "classify_stability", "predict_point"]
 
@@ -144,7 +145,7 @@ def classify_stability(
             f"time_s, y and setpoint must be 1-D of one length, got {t.shape}, {yy.shape}, "
             f"{rr.shape}"
         )
-    a = _finite("step", step)
+    a = finite("step", step)
     if a == 0.0:
         raise ConfigError("step must be non-zero (the size of the setpoint step)")
     if not 0.0 < band < 1.0:
@@ -153,7 +154,7 @@ def classify_stability(
         raise ConfigError(f"ratio_threshold={ratio_threshold!r} is out of range: use (0, 1]")
     if not bound_factor > 1.0:
         raise ConfigError(f"bound_factor={bound_factor!r} is out of range: use > 1")
-    t_step = _finite("step_time_s", step_time_s)
+    t_step = finite("step_time_s", step_time_s)
     keep = t >= t_step
     if np.count_nonzero(keep) < 6:
         raise ConfigError(
@@ -270,14 +271,12 @@ def predict_point(
     -------
     Prediction
     """
-    d_tot = _finite("dead_time_s", dead_time_s)
-    if d_tot < 0.0:
-        raise ConfigError(f"dead_time_s={d_tot!r} is invalid: must be >= 0 s")
-    a = _finite("step", step)
+    d_tot = nonnegative("dead_time_s", dead_time_s, "s")
+    a = finite("step", step)
     if a == 0.0:
         raise ConfigError("step must be non-zero (the size of the setpoint step)")
-    dur = _positive("duration_s", duration_s)
-    rate = _positive("rate_hz", rate_hz)
+    dur = positive("duration_s", duration_s)
+    rate = positive("rate_hz", rate_hz)
     dt = 1.0 / rate
     half = 0.5 * dt
     margins = loop_margins(model, kc=tuning.kc, ti_s=tuning.ti_s)

@@ -29,8 +29,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ipi_mav.control.ipdt import IpdtModel, _positive
+from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import positive
 
 __all__ = ["IpiTuning", "settling_time_spec_s", "tune_ipi"]
 
@@ -138,7 +139,7 @@ def tune_ipi(
     """
     if not isinstance(model, IpdtModel):
         raise ConfigError(f"model must be an IpdtModel, got {type(model).__name__}")
-    z = _positive("zeta", zeta)
+    z = positive("zeta", zeta)
     if (wn_rad_s is None) == (k is None):
         raise ConfigError(
             "give exactly one of wn_rad_s (natural frequency, rad/s) and k (eq. (11) factor), "
@@ -147,9 +148,9 @@ def tune_ipi(
     ts_s: float | None = None
     k_used: float | None = None
     if wn_rad_s is not None:
-        wn = _positive("wn_rad_s", wn_rad_s)
+        wn = positive("wn_rad_s", wn_rad_s)
     else:
-        k_used = _positive("k", k)
+        k_used = positive("k", k)
         ts_s = settling_time_spec_s(model)
         horizon = ts_s + model.dead_time_s
         if not horizon > 0.0:

@@ -19,9 +19,8 @@ Depth is positive down (NED z). Pure functions; bad input raises
 
 from __future__ import annotations
 
-import math
-
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite, nonnegative, positive
 
 __all__ = [
     "ATMOSPHERE_HPA",
@@ -40,18 +39,9 @@ GRAVITY_M_S2 = 9.80665
 
 
 def _check_constants(atmosphere_hpa: float, density_kg_m3: float, gravity_m_s2: float) -> None:
-    if not (math.isfinite(atmosphere_hpa) and atmosphere_hpa >= 0.0):
-        raise ConfigError(
-            f"atmosphere_hpa={atmosphere_hpa!r} is invalid: must be finite and >= 0 hPa"
-        )
-    if not (math.isfinite(density_kg_m3) and density_kg_m3 > 0.0):
-        raise ConfigError(
-            f"density_kg_m3={density_kg_m3!r} is invalid: must be finite and > 0 kg/m³"
-        )
-    if not (math.isfinite(gravity_m_s2) and gravity_m_s2 > 0.0):
-        raise ConfigError(
-            f"gravity_m_s2={gravity_m_s2!r} is invalid: must be finite and > 0 m/s²"
-        )
+    nonnegative("atmosphere_hpa", atmosphere_hpa, "hPa")
+    positive("density_kg_m3", density_kg_m3, "kg/m³")
+    positive("gravity_m_s2", gravity_m_s2, "m/s²")
 
 
 def depth_to_pressure_hpa(
@@ -84,8 +74,7 @@ def depth_to_pressure_hpa(
         would be a negative absolute pressure.
     """
     _check_constants(atmosphere_hpa, density_kg_m3, gravity_m_s2)
-    if not math.isfinite(depth_m):
-        raise ConfigError(f"depth_m={depth_m!r} is invalid: must be a finite depth in metres")
+    finite("depth_m", depth_m, "m")
     pressure_hpa = atmosphere_hpa + density_kg_m3 * gravity_m_s2 * depth_m / 100.0
     if pressure_hpa < 0.0:
         raise ConfigError(
@@ -125,8 +114,5 @@ def pressure_to_depth_m(
         If the pressure is non-finite or negative, or the constants are out of range.
     """
     _check_constants(atmosphere_hpa, density_kg_m3, gravity_m_s2)
-    if not (math.isfinite(abs_pressure_hpa) and abs_pressure_hpa >= 0.0):
-        raise ConfigError(
-            f"abs_pressure_hpa={abs_pressure_hpa!r} is invalid: must be finite and >= 0 hPa"
-        )
+    nonnegative("abs_pressure_hpa", abs_pressure_hpa, "hPa")
     return 100.0 * (abs_pressure_hpa - atmosphere_hpa) / (density_kg_m3 * gravity_m_s2)

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, fields
 from typing import Literal
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite, finite_tuple, nonnegative, positive
 
 __all__ = ["Convention", "HydroCoefficients", "NpsAuvParams"]
 
@@ -161,43 +162,7 @@ class HydroCoefficients:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(
-                    f"HydroCoefficients.{f.name} must be a real number, got {value!r}"
-                )
-            if not math.isfinite(value):
-                raise ConfigError(
-                    f"HydroCoefficients.{f.name} must be finite, got {value!r}"
-                )
-
-
-def _check_real(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"NpsAuvParams.{name} must be a real number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"NpsAuvParams.{name} must be finite, got {value!r}")
-    return v
-
-
-def _check_positive(name: str, value: object) -> None:
-    v = _check_real(name, value)
-    if not v > 0.0:
-        raise ConfigError(f"NpsAuvParams.{name} must be > 0, got {value!r}")
-
-
-def _check_nonneg(name: str, value: object) -> None:
-    v = _check_real(name, value)
-    if not v >= 0.0:
-        raise ConfigError(f"NpsAuvParams.{name} must be >= 0, got {value!r}")
-
-
-def _check_vec3(name: str, value: object) -> None:
-    if not isinstance(value, tuple) or len(value) != 3:
-        raise ConfigError(f"NpsAuvParams.{name} must be a tuple of 3 floats (m), got {value!r}")
-    for i, c in enumerate(value):
-        _check_real(f"{name}[{i}]", c)
+            finite(f"HydroCoefficients.{f.name}", getattr(self, f.name))
 
 
 @dataclass(frozen=True)
@@ -295,16 +260,16 @@ class NpsAuvParams:
         for name in ("length_m", "weight_n", "gravity_m_s2", "rho_kg_m3",
                      "ixx_kg_m2", "iyy_kg_m2", "izz_kg_m2", "prop_advance_m_rad",
                      "prop_limit_rpm"):
-            _check_positive(name, getattr(self, name))
+            positive(f"NpsAuvParams.{name}", getattr(self, name))
         for name in ("buoyancy_n", "crossflow_cdy", "crossflow_cdz", "crossflow_height_m",
                      "crossflow_width_m", "axial_drag_cd0", "prop_thrust_coeff"):
-            _check_nonneg(name, getattr(self, name))
+            nonnegative(f"NpsAuvParams.{name}", getattr(self, name))
         for name in ("ixy_kg_m2", "iyz_kg_m2", "ixz_kg_m2"):
-            _check_real(name, getattr(self, name))
+            finite(f"NpsAuvParams.{name}", getattr(self, name))
         if self.mass_override_kg is not None:
-            _check_positive("mass_override_kg", self.mass_override_kg)
-        _check_vec3("r_g_m", self.r_g_m)
-        _check_vec3("r_b_m", self.r_b_m)
+            positive("NpsAuvParams.mass_override_kg", self.mass_override_kg, "kg")
+        finite_tuple("NpsAuvParams.r_g_m", self.r_g_m, 3, "m")
+        finite_tuple("NpsAuvParams.r_b_m", self.r_b_m, 3, "m")
         if (isinstance(self.crossflow_strips, bool) or not isinstance(self.crossflow_strips, int)
                 or self.crossflow_strips < 1):
             raise ConfigError(
@@ -315,7 +280,7 @@ class NpsAuvParams:
             raise ConfigError(
                 f"NpsAuvParams.hydro must be a HydroCoefficients, got {type(self.hydro).__name__}"
             )
-        lim = _check_real("deflection_limit_rad", self.deflection_limit_rad)
+        lim = finite("NpsAuvParams.deflection_limit_rad", self.deflection_limit_rad, "rad")
         if not 0.0 < lim < math.pi / 2:
             raise ConfigError(
                 f"NpsAuvParams.deflection_limit_rad must be in (0, pi/2) rad "
@@ -323,7 +288,7 @@ class NpsAuvParams:
             )
         if not isinstance(self.hold_u, bool):
             raise ConfigError(f"NpsAuvParams.hold_u must be a bool, got {self.hold_u!r}")
-        _check_positive("u_hold_m_s", self.u_hold_m_s)
+        positive("NpsAuvParams.u_hold_m_s", self.u_hold_m_s, "m/s")
         if self.convention not in _CONVENTIONS:
             raise ConfigError(
                 f"NpsAuvParams.convention must be one of {_CONVENTIONS}, got {self.convention!r}"
