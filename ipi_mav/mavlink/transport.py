@@ -1,15 +1,11 @@
-"""Datagram transports: UDP (the only module that imports :mod:`socket`) and an in-memory twin.
+"""The UDP datagram transport: waiting reads and kernel arrival stamps.
 
-Both speak whole datagrams (``bytes``) and know nothing of MAVLink; pair them
-with :class:`ipi_mav.mavlink.codec.MavCodec`. The interface (:class:`Transport`):
-
-* ``send(data, addr=None)``: one datagram to ``addr`` or, by default, to the
-  remembered peer (fixed for ``udpout``, learned from the last sender for
-  ``udpin``, as pymavlink does);
-* ``recv(timeout_s) -> (data, addr) | None``: the next datagram, waiting at
-  most ``timeout_s`` seconds (0: do not wait); ``None`` on timeout;
-* ``recv_all() -> list[(data, addr)]``: every datagram already queued, no wait;
-* ``peer``, ``local_address``, ``close()`` and context-manager use.
+:class:`UdpTransport` is the :class:`~ipi_mav.mavlink.datagram.Transport` of the three
+programs: a :class:`~ipi_mav.mavlink.udp.UdpSocket` (binding, sending, non-blocking
+reads, the learned peer) plus the waiting reads below. It knows nothing of MAVLink;
+pair it with :class:`ipi_mav.mavlink.codec.MavCodec`. The interface and the in-memory
+twin (:class:`MemoryTransport`) live in :mod:`ipi_mav.mavlink.datagram` and are
+re-exported here, with :func:`free_udp_port`.
 
 Waiting
 -------
@@ -52,22 +48,23 @@ is False and the stamped calls return the user-space time of the read.
 
 from __future__ import annotations
 
-import errno
-import logging
 import math
 import platform
-import select
 import socket
 import struct
 import sys
 import time
-from collections import deque
-from threading import Condition
-from types import TracebackType
-from typing import Protocol, Self
 
 from ipi_mav.errors import ConfigError, LinkError
-from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint, is_loopback_host
+from ipi_mav.mavlink.datagram import (
+    Address,
+    MemoryTransport,
+    Stamped,
+    Transport,
+    TransportStats,
+)
+from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint
+from ipi_mav.mavlink.udp import MAX_DATAGRAM, UdpSocket, check_port, free_udp_port
 
 __all__ = [
     "Address",
@@ -79,15 +76,6 @@ __all__ = [
     "free_udp_port",
     "open_endpoint",
 ]
-
-_log = logging.getLogger(__name__)
-
-#: ``(host, port)`` of a UDP peer.
-Address = tuple[str, int]
-
-_MAX_DATAGRAM = 65535
-_FD_SETSIZE = 1024  # select(2)'s limit on Linux
-_NO_FDS: list[int] = []
 
 #: Linux's ``SO_TIMESTAMPNS`` (= ``SCM_TIMESTAMPNS``; ``SO_TIMESTAMPNS_OLD`` in
 #: asm-generic/socket.h). Python's :mod:`socket` does not export it (3.11), so it
@@ -116,75 +104,9 @@ _MSG_DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
 _TIMESPEC = struct.Struct("@ll")
 _ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
-#: A received datagram, its source, and its arrival time [s] on ``time.perf_counter``.
-Stamped = tuple[bytes, Address, float]
 
-
-class Transport(Protocol):
-    """What a process shell needs from a datagram transport."""
-
-    @property
-    def peer(self) -> Address | None:
-        """Where ``send`` goes by default (``None`` until a ``udpin`` side has heard anyone)."""
-        ...
-
-    def send(self, data: bytes, addr: Address | None = None) -> None:
-        """Send one datagram to ``addr`` or the peer."""
-        ...
-
-    def recv(self, timeout_s: float) -> tuple[bytes, Address] | None:
-        """Next datagram within ``timeout_s`` seconds, or ``None``."""
-        ...
-
-    def recv_all(self) -> list[tuple[bytes, Address]]:
-        """All datagrams already waiting; never blocks."""
-        ...
-
-    def close(self) -> None:
-        """Release the transport (idempotent)."""
-        ...
-
-
-class TransportStats:
-    """Counters of one transport (datagrams and bytes each way, datagrams dropped on send)."""
-
-    __slots__ = ("bytes_in", "bytes_out", "datagrams_in", "datagrams_out", "send_dropped")
-
-    def __init__(self) -> None:
-        self.datagrams_in = 0
-        self.bytes_in = 0
-        self.datagrams_out = 0
-        self.bytes_out = 0
-        self.send_dropped = 0
-
-    def __repr__(self) -> str:
-        return (
-            f"TransportStats(datagrams_in={self.datagrams_in}, bytes_in={self.bytes_in}, "
-            f"datagrams_out={self.datagrams_out}, bytes_out={self.bytes_out}, "
-            f"send_dropped={self.send_dropped})"
-        )
-
-
-def _bind_error(host: str, port: int, exc: OSError) -> LinkError:
-    if exc.errno == errno.EADDRINUSE:
-        return LinkError(
-            f"cannot bind UDP {host}:{port}: port in use; choose another with --port "
-            "(or 0 for a free port)"
-        )
-    if exc.errno == errno.EADDRNOTAVAIL:
-        return LinkError(
-            f"cannot bind UDP {host}:{port}: address not available on this machine; "
-            f"use {LOOPBACK} or one of this machine's addresses (--host)"
-        )
-    if exc.errno == errno.EACCES:
-        return LinkError(
-            f"cannot bind UDP {host}:{port}: permission denied; use a port above 1023"
-        )
-    return LinkError(f"cannot bind UDP {host}:{port}: {exc.strerror or exc}")
-
-
-class UdpTransport:
-    """A UDP socket speaking whole datagrams.
+class UdpTransport(UdpSocket):
+    """A UDP socket speaking whole datagrams, with waiting reads and arrival stamps.
 
     Parameters
     ----------
@@ -230,43 +152,13 @@ class UdpTransport:
                  learn_peer: bool | None = None, spin_s: float = 0.0,
                  read_first: bool = False, kernel_timestamps: bool = False,
                  wait_in_recv: bool = False) -> None:
-        if not 0 <= port <= 65535:
-            raise ConfigError(f"port={port} is out of range; use 0..65535 (0 = a free port)")
+        check_port(port)
         if not 0.0 <= spin_s <= 0.01:
             raise ConfigError(f"spin_s={spin_s} is out of range; use 0..0.01 s")
-        if not is_loopback_host(host):
-            _log.warning(
-                "binding UDP %s:%d, which is not loopback: other machines can reach this link",
-                host, port,
-            )
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind((host, port))
-        except OSError as exc:
-            sock.close()
-            raise _bind_error(host, port, exc) from exc
-        except (OverflowError, UnicodeError) as exc:
-            sock.close()
-            raise ConfigError(f"cannot bind UDP {host!r}:{port}: {exc}") from exc
-        sock.setblocking(False)
-        self._sock = sock
-        self._recvfrom = sock.recvfrom
-        self._sendto = sock.sendto
-        #: flags of every call that must not block (MSG_DONTWAIT on a blocking socket)
-        self._nb = 0
+        super().__init__(host=host, port=port, peer=peer, learn_peer=learn_peer)
         self._rcvtimeo_s = math.nan  # the SO_RCVTIMEO set last (wait_in_recv)
-        self._poller = select.poll()
-        self._poller.register(sock.fileno(), select.POLLIN)
-        self._fdlist = [sock.fileno()]
-        self._wait = self._wait_select if sock.fileno() < _FD_SETSIZE else self._wait_poll
-        self._peer: Address | None = peer
-        self._learn = (peer is None) if learn_peer is None else learn_peer
         self._spin_s = spin_s
         self.read_first = read_first
-        addr = sock.getsockname()
-        self.local_address: Address = (str(addr[0]), int(addr[1]))
-        self.stats = TransportStats()
-        self._closed = False
         self._kernel_ts = kernel_timestamps and self._enable_kernel_timestamps()
         self._wait_in_recv = wait_in_recv and self._enable_wait_in_recv()
 
@@ -325,60 +217,7 @@ class UdpTransport:
         return cls(host=local, port=0, peer=(dest, endpoint.port), spin_s=spin_s,
                    kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv)
 
-    # -- properties -----------------------------------------------------
-    @property
-    def peer(self) -> Address | None:
-        """Default destination of :meth:`send` (fixed, or the last sender heard)."""
-        return self._peer
-
-    @property
-    def port(self) -> int:
-        """The bound local port."""
-        return self.local_address[1]
-
-    def fileno(self) -> int:
-        """The socket's file descriptor (for ``select``/``poll`` in a shell)."""
-        return self._sock.fileno()
-
     # -- I/O --------------------------------------------------------------
-    def send(self, data: bytes, addr: Address | None = None) -> None:
-        """Send one datagram to ``addr`` or to :attr:`peer`.
-
-        A full socket buffer drops the datagram (counted in ``stats.send_dropped``),
-        as UDP would.
-
-        Raises
-        ------
-        LinkError
-            If there is no destination yet or the socket refuses the send.
-        """
-        dest = self._peer if addr is None else addr
-        if dest is None:
-            raise LinkError(
-                "no peer to send to yet: a udpin endpoint can only reply after its peer "
-                "has spoken (start the peer, or give a udpout endpoint)"
-            )
-        try:
-            self._sendto(data, self._nb, dest)
-        except (BlockingIOError, ConnectionRefusedError):
-            self.stats.send_dropped += 1
-            return
-        except OSError as exc:
-            raise LinkError(
-                f"cannot send UDP to {dest[0]}:{dest[1]}: {exc.strerror or exc}"
-            ) from exc
-        stats = self.stats
-        stats.datagrams_out += 1
-        stats.bytes_out += len(data)
-
-    def _got(self, data: bytes, addr: Address) -> tuple[bytes, Address]:
-        if self._learn:
-            self._peer = addr
-        stats = self.stats
-        stats.datagrams_in += 1
-        stats.bytes_in += len(data)
-        return data, addr
-
     def recv(self, timeout_s: float) -> tuple[bytes, Address] | None:
         """Receive the next datagram, waiting at most ``timeout_s`` seconds.
 
@@ -391,7 +230,7 @@ class UdpTransport:
         nb = self._nb
         if timeout_s <= 0.0:
             try:
-                data, addr = recvfrom(_MAX_DATAGRAM, nb)
+                data, addr = recvfrom(MAX_DATAGRAM, nb)
             except (BlockingIOError, ConnectionRefusedError):
                 return None
             except OSError as exc:
@@ -399,7 +238,7 @@ class UdpTransport:
             return self._got(data, addr)
         if self.read_first and not nb:
             try:
-                data, addr = recvfrom(_MAX_DATAGRAM)
+                data, addr = recvfrom(MAX_DATAGRAM)
                 return self._got(data, addr)
             except (BlockingIOError, ConnectionRefusedError):
                 pass
@@ -410,7 +249,7 @@ class UdpTransport:
             spin_end = clock() + min(self._spin_s, timeout_s)
             while True:
                 try:
-                    data, addr = recvfrom(_MAX_DATAGRAM, nb)
+                    data, addr = recvfrom(MAX_DATAGRAM, nb)
                     return self._got(data, addr)
                 except (BlockingIOError, ConnectionRefusedError):
                     if clock() >= spin_end:
@@ -432,7 +271,7 @@ class UdpTransport:
         while True:
             if wait(timeout_s):
                 try:
-                    data, addr = recvfrom(_MAX_DATAGRAM, nb)
+                    data, addr = recvfrom(MAX_DATAGRAM, nb)
                     return self._got(data, addr)
                 except (BlockingIOError, ConnectionRefusedError):
                     pass  # spurious wake-up (or an ICMP error): wait again
@@ -452,7 +291,7 @@ class UdpTransport:
             self._rcvtimeo_s = timeout_s
         t0 = time.perf_counter()
         try:
-            data, addr = self._recvfrom(_MAX_DATAGRAM)
+            data, addr = self._recvfrom(MAX_DATAGRAM)
         except BlockingIOError:  # the kernel's timeout
             return None
         except ConnectionRefusedError:  # an ICMP error was reported: wait out the rest
@@ -465,11 +304,11 @@ class UdpTransport:
     def _read_stamped(self) -> Stamped:
         """One non-blocking read with its arrival time (raises BlockingIOError if none)."""
         if not self._kernel_ts:
-            data, addr = self._recvfrom(_MAX_DATAGRAM, self._nb)
+            data, addr = self._recvfrom(MAX_DATAGRAM, self._nb)
             t_user = time.perf_counter()
             data, addr = self._got(data, addr)
             return data, addr, t_user
-        data, anc, _flags, addr = self._sock.recvmsg(_MAX_DATAGRAM, _ANC_SIZE, self._nb)
+        data, anc, _flags, addr = self._sock.recvmsg(MAX_DATAGRAM, _ANC_SIZE, self._nb)
         r0 = time.time_ns()
         m = time.perf_counter_ns()
         r1 = time.time_ns()
@@ -540,160 +379,8 @@ class UdpTransport:
             except OSError as exc:
                 raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
 
-    def _wait_select(self, timeout_s: float) -> bool:
-        # select(2) takes a timeval: microsecond resolution (poll(2) has whole ms)
-        return bool(select.select(self._fdlist, _NO_FDS, _NO_FDS, timeout_s)[0])
-
-    def _wait_poll(self, timeout_s: float) -> bool:
-        # only for descriptors beyond FD_SETSIZE; round up so we never give up early
-        return bool(self._poller.poll(math.ceil(timeout_s * 1000.0)))
-
-    def recv_all(self) -> list[tuple[bytes, Address]]:
-        """Every datagram already waiting in the socket buffer, in order; never blocks."""
-        out: list[tuple[bytes, Address]] = []
-        recvfrom = self._recvfrom
-        nb = self._nb
-        while True:
-            try:
-                data, addr = recvfrom(_MAX_DATAGRAM, nb)
-            except (BlockingIOError, ConnectionRefusedError):
-                return out
-            except OSError as exc:
-                raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
-            out.append(self._got(data, addr))
-
-    # -- lifetime -----------------------------------------------------------
-    def close(self) -> None:
-        """Close the socket (idempotent)."""
-        if not self._closed:
-            self._closed = True
-            self._sock.close()
-
-    @property
-    def closed(self) -> bool:
-        """True after :meth:`close`."""
-        return self._closed
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
-
-    def __repr__(self) -> str:
-        return f"UdpTransport(local={self.local_address}, peer={self._peer})"
-
-
 def open_endpoint(endpoint: Endpoint, *, spin_s: float = 0.0,
                   kernel_timestamps: bool = False, wait_in_recv: bool = False) -> UdpTransport:
     """Shorthand for :meth:`UdpTransport.open`."""
     return UdpTransport.open(endpoint, spin_s=spin_s, kernel_timestamps=kernel_timestamps,
                              wait_in_recv=wait_in_recv)
-
-
-def free_udp_port(host: str = LOOPBACK) -> int:
-    """A UDP port that was free a moment ago on ``host`` (bind port 0, read it, close).
-
-    For tests and runners that must pass a port number to another process;
-    the port can in principle be taken in between, so prefer binding port 0
-    in the process that uses it and reading the port back when you can.
-    """
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        try:
-            sock.bind((host, 0))
-        except OSError as exc:
-            raise _bind_error(host, 0, exc) from exc
-        return int(sock.getsockname()[1])
-
-
-class MemoryTransport:
-    """In-memory datagram transport, one end of a pair made by :meth:`pair`.
-
-    Same interface as :class:`UdpTransport`; thread-safe, so the two ends may
-    live in two threads (``recv`` then really waits up to ``timeout_s``). Each
-    end has a fake address ``("memory", n)``.
-    """
-
-    _counter = 0
-
-    def __init__(self, name: Address) -> None:
-        self.local_address: Address = name
-        self._inbox: deque[tuple[bytes, Address]] = deque()
-        self._cond = Condition()
-        self._other: MemoryTransport | None = None
-        self._peer: Address | None = None
-        self._closed = False
-        self.stats = TransportStats()
-
-    @classmethod
-    def pair(cls) -> tuple[MemoryTransport, MemoryTransport]:
-        """Two connected ends; each one's peer is the other."""
-        cls._counter += 2
-        a = cls(("memory", cls._counter - 1))
-        b = cls(("memory", cls._counter))
-        a._other, b._other = b, a
-        a._peer, b._peer = b.local_address, a.local_address
-        return a, b
-
-    @property
-    def peer(self) -> Address | None:
-        """The other end's address."""
-        return self._peer
-
-    def send(self, data: bytes, addr: Address | None = None) -> None:
-        """Queue one datagram at the other end (``addr`` must be the other end or ``None``)."""
-        other = self._other
-        if self._closed or other is None:
-            raise LinkError("memory transport is closed")
-        if addr is not None and addr != other.local_address:
-            raise LinkError(f"memory transport can only reach {other.local_address}, not {addr}")
-        self.stats.datagrams_out += 1
-        self.stats.bytes_out += len(data)
-        if other._closed:
-            self.stats.send_dropped += 1
-            return
-        with other._cond:
-            other._inbox.append((bytes(data), self.local_address))
-            other._cond.notify()
-
-    def recv(self, timeout_s: float) -> tuple[bytes, Address] | None:
-        """Next datagram, waiting at most ``timeout_s`` seconds (0: no wait)."""
-        with self._cond:
-            if not self._inbox and timeout_s > 0.0:
-                self._cond.wait_for(lambda: bool(self._inbox), timeout=timeout_s)
-            if not self._inbox:
-                return None
-            item = self._inbox.popleft()
-        self.stats.datagrams_in += 1
-        self.stats.bytes_in += len(item[0])
-        return item
-
-    def recv_all(self) -> list[tuple[bytes, Address]]:
-        """Every queued datagram; never blocks."""
-        with self._cond:
-            items = list(self._inbox)
-            self._inbox.clear()
-        self.stats.datagrams_in += len(items)
-        self.stats.bytes_in += sum(len(d) for d, _ in items)
-        return items
-
-    def pending(self) -> int:
-        """Number of queued datagrams."""
-        return len(self._inbox)
-
-    def close(self) -> None:
-        """Close this end (idempotent); datagrams sent to it are then dropped."""
-        self._closed = True
-
-    @property
-    def closed(self) -> bool:
-        """True after :meth:`close`."""
-        return self._closed
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
