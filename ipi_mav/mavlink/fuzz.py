@@ -42,14 +42,22 @@ therefore be harmless themselves (the default ones are addressed elsewhere).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.codec import mavlink2
+from ipi_mav.mavlink.fuzz_config import (
+    DEFAULT_WEIGHTS,
+    FUZZ_KINDS,
+    MAX_FRAME,
+    MAX_UDP_PAYLOAD,
+    FuzzConfig,
+    FuzzDatagram,
+)
+from ipi_mav.mavlink.fuzz_targets import WRONG_TARGET_BUILDERS
 
 __all__ = [
     "DEFAULT_WEIGHTS",
@@ -60,174 +68,8 @@ __all__ = [
     "FuzzDatagram",
 ]
 
-#: Largest UDP payload over IPv4 (65535 - 8 UDP - 20 IP header bytes).
-MAX_UDP_PAYLOAD = 65_507
-#: MAVLink 2's largest frame: 10 header + 255 payload + 2 CRC + 13 signature bytes.
-_MAX_FRAME = 280
-_MAX_TS = (1 << 48) - 1
-
-#: The datagram kinds, in a fixed order (the seed's meaning depends on it).
-FUZZ_KINDS: tuple[str, ...] = (
-    "bit_flip", "truncate", "length_lie", "insert", "delete", "random",
-    "crc_valid_known", "crc_valid_unknown", "wrong_target", "bad_signature",
-    "oversize", "huge", "empty",
-)
-
-#: Default relative weights (normalised by :class:`FuzzConfig`).
-DEFAULT_WEIGHTS: Mapping[str, float] = {
-    "bit_flip": 0.12, "truncate": 0.08, "length_lie": 0.08, "insert": 0.06, "delete": 0.06,
-    "random": 0.12, "crc_valid_known": 0.18, "crc_valid_unknown": 0.07, "wrong_target": 0.10,
-    "bad_signature": 0.08, "oversize": 0.01, "huge": 0.0002, "empty": 0.01,
-}
-
 _POOLED = ("crc_valid_known", "crc_valid_unknown", "wrong_target", "bad_signature")
-_PARAM_NAMES = (b"ARMING_CHECK", b"FS_GCS_ENABLE", b"FS_DEPTH_MAX", b"SYSID_THISMAV",
-                b"PILOT_SPEED_DN", b"SURFACE_DEPTH", b"IPI_KI", b"", b"\xff\xfe\x00bad")
-
-
-class FuzzDatagram(NamedTuple):
-    """One generated datagram: its kind (one of :data:`FUZZ_KINDS`) and bytes."""
-
-    kind: str
-    data: bytes
-
-
-@dataclass(frozen=True)
-class FuzzConfig:
-    """What :class:`DatagramFuzzer` generates (frozen).
-
-    Parameters
-    ----------
-    seed : int
-        Seed of ``numpy.random.default_rng`` (>= 0).
-    victim_system, victim_component : int
-        The ids of the process under test (1..255): wrong-target frames avoid
-        them (and broadcast 0); ``forge_targeted`` forgeries address them.
-    gcs_system, gcs_component : int
-        The genuine ground station's ids, which signed forgeries impersonate.
-    source_system, source_component : int
-        Sender ids of every other generated frame (default 213/158: neither the
-        usual GCS 255 nor the vehicle, so no fuzz heartbeat passes for the GCS).
-    weights : mapping of str to float
-        Relative weight per kind (missing kinds weigh 0); default
-        :data:`DEFAULT_WEIGHTS`.
-    exclude_msg_ids : frozenset of int
-        Message ids never produced as CRC-valid random payloads (the port's
-        legitimate untargeted inputs, e.g. ``HIL_SENSOR`` = 107).
-    huge_len : int
-        Length of ``huge`` datagrams, 281..65507 bytes.
-    forge_targeted : bool
-        ``bad_signature`` frames carry commands addressed to the victim (only
-        for a port that requires signing: there they must all be refused).
-    pool_size : int
-        0 (default): every frame of the pymavlink-packed kinds (``crc_valid_*``,
-        ``wrong_target``, ``bad_signature``) is fresh. N > 0: the first N of each
-        such kind are kept and later ones drawn from them (about 5x cheaper to
-        generate; for long runs against live ports, where the generator must
-        not be the bottleneck).
-    """
-
-    seed: int
-    victim_system: int = 1
-    victim_component: int = 1
-    gcs_system: int = 255
-    gcs_component: int = 190
-    source_system: int = 213
-    source_component: int = 158
-    weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
-    exclude_msg_ids: frozenset[int] = frozenset()
-    huge_len: int = MAX_UDP_PAYLOAD
-    forge_targeted: bool = False
-    pool_size: int = 0
-
-    def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"seed={self.seed!r} is invalid; use an integer >= 0")
-        for name in ("victim_system", "victim_component", "gcs_system", "gcs_component",
-                     "source_system", "source_component"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255:
-                raise ConfigError(f"{name}={v!r} is out of range; use 1..255")
-        unknown = sorted(set(self.weights) - set(FUZZ_KINDS))
-        if unknown:
-            raise ConfigError(f"weights has unknown kinds {unknown}; use {', '.join(FUZZ_KINDS)}")
-        w = {k: float(self.weights.get(k, 0.0)) for k in FUZZ_KINDS}
-        if any(not np.isfinite(x) or x < 0.0 for x in w.values()) or sum(w.values()) <= 0.0:
-            raise ConfigError(f"weights={dict(self.weights)!r} are invalid; use finite values "
-                              ">= 0 with a positive sum")
-        object.__setattr__(self, "weights", w)
-        object.__setattr__(self, "exclude_msg_ids", frozenset(self.exclude_msg_ids))
-        if isinstance(self.pool_size, bool) or not isinstance(self.pool_size, int) or (
-                self.pool_size < 0):
-            raise ConfigError(f"pool_size={self.pool_size!r} is invalid; use an integer >= 0")
-        if not _MAX_FRAME < self.huge_len <= MAX_UDP_PAYLOAD:
-            raise ConfigError(f"huge_len={self.huge_len!r} is out of range; "
-                              f"use {_MAX_FRAME + 1}..{MAX_UDP_PAYLOAD}")
-
-
-_Builder = Callable[[Any, "DatagramFuzzer", int, int], Any]
-
-
-
-def _wrong_target_builders() -> tuple[tuple[_Builder, bool], ...]:
-    """Commands that would change the vehicle's state if they were addressed to it."""
-    nan = float("nan")
-
-    def arm(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        force = 21196.0 if f.coin() else 0.0
-        return mav.command_long_encode(s, c, 400, 0, 1.0, force, 0, 0, 0, 0, 0)
-
-    def disarm(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.command_long_encode(s, c, 400, 0, 0.0, 21196.0, nan, nan, nan, nan, nan)
-
-    def do_set_mode(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.command_long_encode(s, c, 176, 0, 1.0, float(f.pick((0, 2, 4, 9, 16, 19))),
-                                       0, 0, 0, 0, 0)
-
-    def set_mode(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.set_mode_encode(s, 1, int(f.pick((0, 2, 4, 9, 16, 19))))
-
-    def depth_global(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        alt = f.uniform(-300.0, 10.0)
-        return mav.set_position_target_global_int_encode(
-            0, s, c, 5, 0xFFF8 & ~0x4, 0, 0, alt, 0, 0, 0, 0, 0, 0, 0, 0)
-
-    def depth_local(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        z = f.uniform(-10.0, 300.0)
-        return mav.set_position_target_local_ned_encode(
-            0, s, c, 1, 0xFFF8 & ~0x4, 0, 0, z, 0, 0, 0, 0, 0, 0, 0, 0)
-
-    def param_set(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        value = float(f.pick((0.0, 1.0, -1.0, 1e9, nan, float("inf"))))
-        return mav.param_set_encode(s, c, f.pick(_PARAM_NAMES), value, 9)
-
-    def manual(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        x, z = f.between(-1000, 1001), f.between(-1000, 1001)
-        return mav.manual_control_encode(s, x, 0, z, 0, 0)
-
-    def rc_override(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.rc_channels_override_encode(s, c, *(f.between(1000, 2001) for _ in range(8)))
-
-    def mission_clear(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.mission_clear_all_encode(s, c, 0)
-
-    def setup_signing(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.setup_signing_encode(s, c, list(f.randbytes(32)), f.below(1 << 40))
-
-    def command_int(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.command_int_encode(s, c, 0, 400, 0, 0, 1.0, 0, 0, 0, 0, 0, 0.0)
-
-    def attitude(mav: Any, f: DatagramFuzzer, s: int, c: int) -> Any:
-        return mav.set_attitude_target_encode(0, s, c, 0, [0.7, 0.7, 0.0, 0.0], 0, 0, 0, 0.5)
-
-    # (builder, whether the message has a target_component field)
-    return ((arm, True), (disarm, True), (do_set_mode, True), (set_mode, False),
-            (depth_global, True), (depth_local, True), (param_set, True), (manual, False),
-            (rc_override, True), (mission_clear, True), (setup_signing, True),
-            (command_int, True), (attitude, True))
-
-
-_BUILDERS = _wrong_target_builders()
+_MAX_TS = (1 << 48) - 1  # the largest signing timestamp
 
 
 class DatagramFuzzer:
@@ -356,7 +198,7 @@ class DatagramFuzzer:
     def _default_templates(self) -> list[bytes]:
         mav = self._mav
         out = [self._pack(mav.heartbeat_encode(6, 8, 0, 0, 4))]
-        for build, with_component in _BUILDERS:
+        for build, with_component in WRONG_TARGET_BUILDERS:
             s, c = self._wrong_ids(with_component)
             out.append(self._pack(build(mav, self, s, c)))
         return out
@@ -399,7 +241,7 @@ class DatagramFuzzer:
         return bytes(buf)
 
     def _random(self) -> bytes:
-        n = self.between(1, _MAX_FRAME + 1)
+        n = self.between(1, MAX_FRAME + 1)
         data = bytearray(self.randbytes(n))
         if self.coin():
             data[0] = 0xFD if self.coin() else 0xFE  # start like a frame to reach the parser
@@ -436,7 +278,7 @@ class DatagramFuzzer:
         return self._random_payload_frame(mid, self.below(256), 255)
 
     def _wrong_target(self) -> bytes:
-        build, with_component = self.pick(_BUILDERS)
+        build, with_component = self.pick(WRONG_TARGET_BUILDERS)
         s, c = self._wrong_ids(with_component)
         return self._pack(build(self._mav, self, s, c))
 
@@ -445,7 +287,7 @@ class DatagramFuzzer:
         signer = self._signer
         signer.signing.timestamp = _MAX_TS if self.below(10) < 3 else self.below(_MAX_TS)
         signer.signing.link_id = 0 if self.coin() else self.below(256)
-        build, with_component = self.pick(_BUILDERS)
+        build, with_component = self.pick(WRONG_TARGET_BUILDERS)
         if cfg.forge_targeted:
             s, c = cfg.victim_system, cfg.victim_component
         else:
@@ -456,7 +298,7 @@ class DatagramFuzzer:
         return bytes(frame)
 
     def _oversize(self) -> bytes:
-        n = self.between(_MAX_FRAME + 1, 2049)
+        n = self.between(MAX_FRAME + 1, 2049)
         if self.coin():
             return self.randbytes(n)
         parts: list[bytes] = []
