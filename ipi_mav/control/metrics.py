@@ -67,6 +67,14 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ipi_mav.control.response import (
+    FloatArray,
+    as_arrays,
+    error_integrals,
+    exit_time,
+    first_crossing,
+    samples_from,
+)
 from ipi_mav.errors import ConfigError
 from ipi_mav.validate import finite
 
@@ -76,9 +84,6 @@ __all__ = [
     "disturbance_metrics",
     "step_metrics",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-
 
 @dataclass(frozen=True)
 class StepMetrics:
@@ -174,60 +179,6 @@ class DisturbanceMetrics:
         return {k: float(v) for k, v in asdict(self).items()}
 
 
-def _as_arrays(time_s: npt.ArrayLike, y: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-    t = np.asarray(time_s, dtype=np.float64)
-    yy = np.asarray(y, dtype=np.float64)
-    if t.ndim != 1 or yy.ndim != 1:
-        raise ConfigError(
-            f"time_s and y must be 1-D arrays, got shapes {t.shape} and {yy.shape}"
-        )
-    if t.size != yy.size:
-        raise ConfigError(
-            f"time_s and y must have the same length, got {t.size} and {yy.size}"
-        )
-    if t.size < 2:
-        raise ConfigError(f"need at least 2 samples, got {t.size}")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(yy))):
-        raise ConfigError("time_s and y must be finite (a diverged run has no metrics)")
-    if np.any(np.diff(t) <= 0.0):
-        raise ConfigError("time_s must be strictly increasing")
-    return t, yy
-
-
-def _first_crossing(t: FloatArray, y: FloatArray, level: float, sign: float) -> float:
-    """Time of the first crossing of ``level`` in direction ``sign``, by interpolation."""
-    reached = np.nonzero(sign * (y - level) >= 0.0)[0]
-    if reached.size == 0:
-        return math.nan
-    i = int(reached[0])
-    if i == 0:
-        return float(t[0])
-    y_a, y_b = float(y[i - 1]), float(y[i])
-    t_a, t_b = float(t[i - 1]), float(t[i])
-    if y_b == y_a:
-        return t_b
-    return t_a + (level - y_a) * (t_b - t_a) / (y_b - y_a)
-
-
-def _exit_time(t: FloatArray, outside: npt.NDArray[np.bool_]) -> float:
-    """Time of the first sample after the last ``outside`` one (``t[0]`` if none, NaN if last)."""
-    idx = np.nonzero(outside)[0]
-    if idx.size == 0:
-        return float(t[0])
-    last = int(idx[-1])
-    if last + 1 >= t.size:
-        return math.nan
-    return float(t[last + 1])
-
-
-def _integrals(t: FloatArray, e: FloatArray, t0: float) -> tuple[float, float, float]:
-    ae = np.abs(e)
-    iae = float(np.trapezoid(ae, t))
-    ise = float(np.trapezoid(e * e, t))
-    itae = float(np.trapezoid((t - t0) * ae, t))
-    return iae, ise, itae
-
-
 def step_metrics(
     time_s: npt.ArrayLike,
     y: npt.ArrayLike,
@@ -267,8 +218,20 @@ def step_metrics(
     ConfigError
         Bad arrays, parameters out of range, or a zero reference amplitude.
     """
-    t, yy = _as_arrays(time_s, y)
+    t, yy = as_arrays(time_s, y)
     r = finite("setpoint", setpoint)
+    lo, hi = _step_options(band, rise_limits, reference)
+    t_step = float(t[0]) if step_time_s is None else finite("step_time_s", step_time_s)
+    tk, yk = samples_from(t, yy, t_step, "step_time_s")
+    y0 = float(yk[0]) if initial_value is None else finite("initial_value", initial_value)
+    y_final = float(yk[-1])
+    amplitude = _step_amplitude(r, y0, y_final, reference)
+    return _measure_step(tk, yk, r, t_step, y0, amplitude, (lo, hi), band, reference)
+
+
+def _step_options(band: float, rise_limits: tuple[float, float],
+                  reference: str) -> tuple[float, float]:
+    """Check :func:`step_metrics`' options; return the rise limits as floats."""
     if not 0.0 < band < 1.0:
         raise ConfigError(f"band must be in (0, 1), got {band!r}")
     lo, hi = (float(rise_limits[0]), float(rise_limits[1]))
@@ -276,37 +239,42 @@ def step_metrics(
         raise ConfigError(f"rise_limits must satisfy 0 <= lo < hi <= 1, got {rise_limits!r}")
     if reference not in ("target", "final"):
         raise ConfigError(f"reference must be 'target' or 'final', got {reference!r}")
-    t_step = float(t[0]) if step_time_s is None else finite("step_time_s", step_time_s)
-    keep = t >= t_step
-    if np.count_nonzero(keep) < 2:
-        raise ConfigError(
-            f"step_time_s={t_step!r} leaves fewer than 2 samples (record ends at {t[-1]!r})"
-        )
-    tk, yk = t[keep], yy[keep]
-    y0 = float(yk[0]) if initial_value is None else finite("initial_value", initial_value)
-    y_final = float(yk[-1])
+    return lo, hi
+
+
+def _step_amplitude(r: float, y0: float, y_final: float, reference: str) -> float:
+    """The reference amplitude ``A`` (module docstring); a zero one is a ConfigError."""
     amplitude = (r - y0) if reference == "target" else (y_final - y0)
     if amplitude == 0.0:
         raise ConfigError(
             f"reference amplitude is zero (initial {y0!r}, reference "
             f"{r if reference == 'target' else y_final!r}); there is no step to measure"
         )
+    return amplitude
+
+
+def _measure_step(tk: FloatArray, yk: FloatArray, r: float, t_step: float, y0: float,
+                  amplitude: float, rise_limits: tuple[float, float], band: float,
+                  reference: str) -> StepMetrics:
+    """The step metrics of the samples ``tk``, ``yk`` after the step (checked arguments)."""
+    lo, hi = rise_limits
+    y_final = float(yk[-1])
     sign = 1.0 if amplitude > 0 else -1.0
     y_ref = y0 + amplitude
 
-    t_lo = _first_crossing(tk, yk, y0 + lo * amplitude, sign)
-    t_hi = _first_crossing(tk, yk, y0 + hi * amplitude, sign)
+    t_lo = first_crossing(tk, yk, y0 + lo * amplitude, sign)
+    t_hi = first_crossing(tk, yk, y0 + hi * amplitude, sign)
     rise = t_hi - t_lo if math.isfinite(t_lo) and math.isfinite(t_hi) else math.nan
 
     outside = np.abs(yk - y_ref) >= band * abs(amplitude)
-    t_exit = _exit_time(tk, outside)
+    t_exit = exit_time(tk, outside)
     settling = t_exit - t_step if math.isfinite(t_exit) else math.nan
 
     i_peak = int(np.argmax(sign * yk))
     peak_value = float(yk[i_peak])
     overshoot = 100.0 * max(0.0, sign * (peak_value - y_ref)) / abs(amplitude)
 
-    iae, ise, itae = _integrals(tk, r - yk, t_step)
+    iae, ise, itae = error_integrals(tk, r - yk, t_step)
     return StepMetrics(
         rise_time_s=float(rise),
         settling_time_s=float(settling),
@@ -358,32 +326,23 @@ def disturbance_metrics(
     ConfigError
         Bad arrays or parameters, or no deviation at all after the disturbance.
     """
-    t, yy = _as_arrays(time_s, y)
+    t, yy = as_arrays(time_s, y)
     r = finite("setpoint", setpoint)
     t_d = finite("disturbance_time_s", disturbance_time_s)
     if not 0.0 < band < 1.0:
         raise ConfigError(f"band must be in (0, 1), got {band!r}")
-    keep = t >= t_d
-    if np.count_nonzero(keep) < 2:
-        raise ConfigError(
-            f"disturbance_time_s={t_d!r} leaves fewer than 2 samples (record ends at {t[-1]!r})"
-        )
-    tk, e = t[keep], yy[keep] - r
+    tk, yk = samples_from(t, yy, t_d, "disturbance_time_s")
+    e = yk - r
     i_peak = int(np.argmax(np.abs(e)))
     peak = float(e[i_peak])
     if peak == 0.0:
         raise ConfigError("the output never leaves the setpoint after the disturbance")
-    if tolerance is None:
-        tol = band * abs(peak)
-    else:
-        tol = finite("tolerance", tolerance)
-        if tol <= 0.0:
-            raise ConfigError(f"tolerance must be > 0 (output units), got {tolerance!r}")
+    tol = band * abs(peak) if tolerance is None else _tolerance(tolerance)
     after = tk[i_peak:]
     outside = np.abs(e[i_peak:]) >= tol
-    t_exit = _exit_time(after, outside)
+    t_exit = exit_time(after, outside)
     recovery = t_exit - t_d if math.isfinite(t_exit) else math.nan
-    iae, ise, itae = _integrals(tk, e, t_d)
+    iae, ise, itae = error_integrals(tk, e, t_d)
     return DisturbanceMetrics(
         peak_deviation=peak,
         peak_time_s=float(tk[i_peak]) - t_d,
@@ -394,3 +353,10 @@ def disturbance_metrics(
         itae=itae,
         tolerance=float(tol),
     )
+
+
+def _tolerance(tolerance: float) -> float:
+    tol = finite("tolerance", tolerance)
+    if tol <= 0.0:
+        raise ConfigError(f"tolerance must be > 0 (output units), got {tolerance!r}")
+    return tol
