@@ -5,7 +5,7 @@ underwater vehicle"): from level trim at depth, with the surge speed held, step 
 stern planes by 0.03491 rad (2°) and record the depth; approximate the response by
 ``G(s) = Kp e^{−ds}/s`` (paper eq. (1)).
 
-Two fits of the same record (:func:`fit_ipdt`):
+Two fits of the same record (:func:`fit_ipdt`, in :mod:`sim.ipdt_fit`; re-exported here):
 
 * **Tangent** (the paper's graphical method): ``Kp`` is the steady depth rate divided by
   the step, the steady rate being the least-squares slope over the last
@@ -32,12 +32,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from ipi_mav.errors import ConfigError, SimulationError
+from ipi_mav.errors import ConfigError
 from ipi_mav.validate import finite, nonnegative, positive
 from sim.actuators import ActuatorCommand, ActuatorConfig
 from sim.core import SimConfig, SimCore
+from sim.ipdt_fit import IpdtFit, TangentFit, fit_ipdt, ipdt_step_response
 from sim.sensors import SensorConfig
 from sim.vehicles.npsauv.params import NpsAuvParams
 
@@ -45,6 +46,7 @@ __all__ = [
     "IdentifyConfig",
     "IdentifyResult",
     "IpdtFit",
+    "TangentFit",
     "fit_ipdt",
     "identify_ipdt",
     "ipdt_step_response",
@@ -125,149 +127,6 @@ class IdentifyConfig:
         if abs(pre - round(pre)) > 1e-9 * max(1.0, pre):
             raise ConfigError(f"pre_step_s={self.pre_step_s!r} is invalid: must be a whole "
                               f"multiple of record_dt_s={rec!r}")
-
-
-@dataclass(frozen=True, slots=True)
-class IpdtFit:
-    """One IPDT fit of a step response and its quality.
-
-    Attributes
-    ----------
-    kp
-        Process gain, m/s of depth rate per rad of stern plane.
-    dead_time_s
-        Dead time, s.
-    rms_residual_m
-        RMS of (record − model) over the post-step record, m.
-    r_squared
-        Coefficient of determination of the model over the post-step record.
-    """
-
-    kp: float
-    dead_time_s: float
-    rms_residual_m: float
-    r_squared: float
-
-    def to_dict(self) -> dict[str, float]:
-        """Plain-JSON form with unit-bearing keys."""
-        return {"kp": self.kp, "dead_time_s": self.dead_time_s,
-                "rms_residual_m": self.rms_residual_m, "r_squared": self.r_squared}
-
-
-def ipdt_step_response(time_s: FloatArray, *, y0: float, kp: float, dead_time_s: float,
-                       step: float, step_time_s: float) -> FloatArray:
-    """Ideal IPDT response to a step at ``step_time_s``: ``y0 + kp·step·max(0, t − t_s − d)``."""
-    out: FloatArray = y0 + kp * step * np.maximum(0.0, time_s - step_time_s - dead_time_s)
-    return out
-
-
-def _quality(time_s: FloatArray, depth_m: FloatArray, model: FloatArray) -> tuple[float, float]:
-    res = depth_m - model
-    ss_res = float(np.sum(res * res))
-    ss_tot = float(np.sum((depth_m - np.mean(depth_m)) ** 2))
-    rms = math.sqrt(ss_res / len(res))
-    r2 = 1.0 - ss_res / ss_tot if ss_tot > 0.0 else (1.0 if ss_res == 0.0 else 0.0)
-    del time_s
-    return rms, r2
-
-
-def _slope(t: FloatArray, y: FloatArray) -> tuple[float, float]:
-    """Least-squares line y = a + b t; returns (a, b)."""
-    b, a = np.polyfit(t, y, 1)
-    return float(a), float(b)
-
-
-@dataclass(frozen=True, slots=True)
-class TangentFit:
-    """The tangent (steady-slope asymptote) construction, with its pieces."""
-
-    fit: IpdtFit
-    steady_rate_m_s: float
-    intercept_time_s: float
-    asymptote_offset_m: float
-    slope_change: float
-
-
-def fit_ipdt(time_s: ArrayLike, depth_m: ArrayLike, *, step_time_s: float, step: float,
-             steady_window_s: float) -> tuple[TangentFit, IpdtFit]:
-    """Fit ``Kp e^{−ds}/s`` to a step response by the tangent method and by least squares.
-
-    Parameters
-    ----------
-    time_s, depth_m
-        The record (s, m), increasing time; it must extend at least
-        ``2·steady_window_s`` past the step.
-    step_time_s
-        Time of the input step, s.
-    step
-        Step size (rad of stern plane), non-zero.
-    steady_window_s
-        Length of the end window whose least-squares slope is the steady rate, s.
-
-    Returns
-    -------
-    (TangentFit, IpdtFit)
-        The tangent construction (with its IPDT fit) and the least-squares fit.
-
-    Raises
-    ------
-    ConfigError
-        If the record is too short or malformed.
-    SimulationError
-        If the response has no steady slope (zero dive rate).
-    """
-    t = np.asarray(time_s, dtype=np.float64)
-    y = np.asarray(depth_m, dtype=np.float64)
-    if t.shape != y.shape or t.ndim != 1 or len(t) < 10:
-        raise ConfigError("time_s and depth_m must be 1-D arrays of the same length (>= 10)")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
-        raise ConfigError("time_s and depth_m must be finite")
-    if step == 0.0 or not math.isfinite(step):
-        raise ConfigError(f"step={step!r} is invalid: must be finite and non-zero")
-    if t[-1] - step_time_s < 2.0 * steady_window_s:
-        raise ConfigError(
-            f"the record ends {t[-1] - step_time_s:g} s after the step: it must extend at "
-            f"least 2·steady_window_s = {2 * steady_window_s:g} s (lengthen the duration)"
-        )
-    i0 = int(np.searchsorted(t, step_time_s, side="left"))
-    i0 = min(max(i0, 0), len(t) - 1)
-    y0 = float(np.interp(step_time_s, t, y))
-    t_end = float(t[-1])
-    last = t >= t_end - steady_window_s
-    prev = (t >= t_end - 2.0 * steady_window_s) & ~last
-    a, b = _slope(t[last], y[last])
-    _, b_prev = _slope(t[prev], y[prev])
-    if b == 0.0:
-        raise SimulationError("the depth does not change after the step: no IPDT to fit")
-    slope_change = abs(b - b_prev) / abs(b)
-    kp_tan = b / step
-    t_int = (y0 - a) / b
-    d_tan = t_int - step_time_s
-    post_t, post_y = t[i0:], y[i0:]
-    tan_model = ipdt_step_response(post_t, y0=y0, kp=kp_tan, dead_time_s=max(d_tan, 0.0),
-                                   step=step, step_time_s=step_time_s)
-    rms_t, r2_t = _quality(post_t, post_y, tan_model)
-    tangent = TangentFit(
-        fit=IpdtFit(kp=kp_tan, dead_time_s=d_tan, rms_residual_m=rms_t, r_squared=r2_t),
-        steady_rate_m_s=b, intercept_time_s=t_int, asymptote_offset_m=a - y0,
-        slope_change=slope_change,
-    )
-
-    from scipy.optimize import least_squares
-
-    def residual(p: FloatArray) -> FloatArray:
-        return ipdt_step_response(post_t, y0=y0, kp=float(p[0]), dead_time_s=float(p[1]),
-                                  step=step, step_time_s=step_time_s) - post_y
-
-    span = float(post_t[-1] - step_time_s)
-    d_start = min(max(d_tan, 0.0), 0.9 * span)
-    sol = least_squares(residual, x0=np.array([kp_tan, d_start]),
-                        bounds=([-np.inf, 0.0], [np.inf, span]), x_scale="jac")
-    kp_ls, d_ls = float(sol.x[0]), float(sol.x[1])
-    ls_model = ipdt_step_response(post_t, y0=y0, kp=kp_ls, dead_time_s=d_ls, step=step,
-                                  step_time_s=step_time_s)
-    rms_l, r2_l = _quality(post_t, post_y, ls_model)
-    return tangent, IpdtFit(kp=kp_ls, dead_time_s=d_ls, rms_residual_m=rms_l, r_squared=r2_l)
 
 
 @dataclass(frozen=True)

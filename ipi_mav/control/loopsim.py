@@ -205,49 +205,113 @@ def simulate_ipdt_loop(
     if not isinstance(plant, IpdtModel):
         raise ConfigError(f"plant must be an IpdtModel, got {type(plant).__name__}")
     dt = positive("dt_s", dt_s)
-    t_end = positive("t_end_s", t_end_s)
+    n_steps = _step_count(positive("t_end_s", t_end_s), dt)
+    if real_dead_time_s is not None:
+        plant = plant.with_dead_time(real_dead_time_s)
+    y = finite("y0", y0)
+    u_before = finite("u0", u0)
+    r_of_t = _signal("setpoint", setpoint)
+    d_of_t = _disturbance(disturbance, disturbance_time_s, dt)
+    if reset_controller:
+        controller.reset(output=u_before, measurement=y)
+    trace = _run(plant, controller, n_steps, dt, y, u_before, r_of_t, d_of_t)
+    return trace.result(plant, dt, y_unit, u_unit)
+
+
+def _step_count(t_end: float, dt: float) -> int:
+    """``round(t_end / dt)``, checked against 1..MAX_STEPS."""
     n_steps = round(t_end / dt)
     if n_steps < 1 or n_steps > MAX_STEPS:
         raise ConfigError(
             f"t_end_s / dt_s must give 1..{MAX_STEPS} steps, "
             f"got {t_end!r} / {dt!r} = {t_end / dt:.6g}"
         )
-    if real_dead_time_s is not None:
-        plant = plant.with_dead_time(real_dead_time_s)
-    y = finite("y0", y0)
-    u_before = finite("u0", u0)
-    r_of_t = _signal("setpoint", setpoint)
+    return n_steps
+
+
+def _disturbance(disturbance: Signal, disturbance_time_s: float,
+                 dt: float) -> Callable[[float], float]:
+    """The load disturbance as a function of time: the given one, or a sampled step."""
     if callable(disturbance):
-        d_of_t = disturbance
-    else:
-        d_amp = finite("disturbance", disturbance)
-        t_dist = finite("disturbance_time_s", disturbance_time_s)
-        # Compare on the sample grid so a step at an exact multiple of dt starts there.
-        n_dist = math.ceil(t_dist / dt - 1e-9)
+        return disturbance
+    d_amp = finite("disturbance", disturbance)
+    t_dist = finite("disturbance_time_s", disturbance_time_s)
+    # Compare on the sample grid so a step at an exact multiple of dt starts there.
+    n_dist = math.ceil(t_dist / dt - 1e-9)
 
-        def d_of_t(t: float) -> float:
-            return d_amp if round(t / dt) >= n_dist else 0.0
+    def d_of_t(t: float) -> float:
+        return d_amp if round(t / dt) >= n_dist else 0.0
 
-    ratio = plant.dead_time_s / dt
+    return d_of_t
+
+
+def _delay_split(dead_time_s: float, dt: float) -> tuple[int, float]:
+    """The dead time as ``m`` whole samples plus a fraction ``f`` of one (0 below 1e-9)."""
+    ratio = dead_time_s / dt
     m = math.floor(ratio + 1e-9)
     f = ratio - m
     if f < 1e-9:
         f = 0.0
+    return m, f
+
+
+def _step_terms(step: object) -> tuple[list[str], set[str]]:
+    """The numeric fields of a controller step other than ``u`` (and which are bools)."""
+    names: list[str] = []
+    bools: set[str] = set()
+    if dataclasses.is_dataclass(step) and not isinstance(step, type):
+        for fld in dataclasses.fields(step):
+            val = getattr(step, fld.name)
+            if fld.name != "u" and isinstance(val, int | float):
+                names.append(fld.name)
+                if isinstance(val, bool):
+                    bools.add(fld.name)
+    return names, bools
+
+
+class _Trace:
+    """The signals of a run as lists, one entry per sample."""
+
+    __slots__ = ("bool_names", "ds", "rs", "term_values", "times", "us", "vs", "ys")
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self.rs: list[float] = []
+        self.ys: list[float] = []
+        self.us: list[float] = []
+        self.ds: list[float] = []
+        self.vs: list[float] = []
+        self.term_values: dict[str, list[float]] = {}
+        self.bool_names: set[str] = set()
+
+    def result(self, plant: IpdtModel, dt: float, y_unit: str, u_unit: str) -> LoopResult:
+        return LoopResult(
+            time_s=_readonly(self.times),
+            setpoint=_readonly(self.rs),
+            y=_readonly(self.ys),
+            u=_readonly(self.us),
+            disturbance=_readonly(self.ds),
+            u_applied=_readonly(self.vs),
+            plant=plant,
+            dt_s=dt,
+            terms={name: _readonly(vals) for name, vals in self.term_values.items()},
+            bool_terms=frozenset(self.bool_names),
+            y_unit=y_unit,
+            u_unit=u_unit,
+        )
+
+
+def _run(plant: IpdtModel, controller: Controller, n_steps: int, dt: float, y: float,
+         u_before: float, r_of_t: Callable[[float], float],
+         d_of_t: Callable[[float], float]) -> _Trace:
+    """The loop of :func:`simulate_ipdt_loop` (checked arguments): exact delay, ZOH."""
+    m, f = _delay_split(plant.dead_time_s, dt)
     kp = plant.kp
-
-    if reset_controller:
-        controller.reset(output=u_before, measurement=y)
-
-    times: list[float] = []
-    rs: list[float] = []
-    ys: list[float] = []
-    us: list[float] = []
-    ds: list[float] = []
-    vs: list[float] = []
+    trace = _Trace()
+    times, rs, ys, us, ds, vs = trace.times, trace.rs, trace.ys, trace.us, trace.ds, trace.vs
     w: list[float] = []  # w_n = u_n + D(t_n), the undelayed plant input
     term_names: list[str] | None = None
-    bool_names: set[str] = set()
-    term_values: dict[str, list[float]] = {}
+    term_values = trace.term_values
 
     for n in range(n_steps + 1):
         t = n * dt
@@ -257,15 +321,9 @@ def simulate_ipdt_loop(
         dist = float(d_of_t(t))
         w.append(u + dist)
         if term_names is None:
-            term_names = []
-            if dataclasses.is_dataclass(step) and not isinstance(step, type):
-                for fld in dataclasses.fields(step):
-                    val = getattr(step, fld.name)
-                    if fld.name != "u" and isinstance(val, int | float):
-                        term_names.append(fld.name)
-                        if isinstance(val, bool):
-                            bool_names.add(fld.name)
-            term_values = {name: [] for name in term_names}
+            term_names, trace.bool_names = _step_terms(step)
+            for name in term_names:
+                term_values[name] = []
         for name in term_names:
             term_values[name].append(float(getattr(step, name)))
         j = n - m
@@ -287,18 +345,4 @@ def simulate_ipdt_loop(
                 f"the plant output became non-finite at t = {t:.6g} s: the loop diverged; "
                 "shorten t_end_s or check the tuning"
             )
-
-    return LoopResult(
-        time_s=_readonly(times),
-        setpoint=_readonly(rs),
-        y=_readonly(ys),
-        u=_readonly(us),
-        disturbance=_readonly(ds),
-        u_applied=_readonly(vs),
-        plant=plant,
-        dt_s=dt,
-        terms={name: _readonly(vals) for name, vals in term_values.items()},
-        bool_terms=frozenset(bool_names),
-        y_unit=y_unit,
-        u_unit=u_unit,
-    )
+    return trace

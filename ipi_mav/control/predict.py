@@ -66,7 +66,7 @@ import numpy.typing as npt
 from ipi_mav.control.analysis import loop_margins
 from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.ipi import IpiConfig, IpiController
-from ipi_mav.control.loopsim import simulate_ipdt_loop
+from ipi_mav.control.loopsim import LoopResult, simulate_ipdt_loop
 from ipi_mav.control.metrics import step_metrics
 from ipi_mav.control.tuning import IpiTuning
 from ipi_mav.errors import ConfigError, SimulationError
@@ -137,41 +137,14 @@ def classify_stability(
     ConfigError
         Mismatched arrays, fewer than 6 samples after the step, bad parameters.
     """
-    t = np.asarray(time_s, dtype=np.float64)
-    yy = np.asarray(y, dtype=np.float64)
-    rr = np.asarray(setpoint, dtype=np.float64)
-    if not (t.ndim == yy.ndim == rr.ndim == 1 and t.size == yy.size == rr.size):
-        raise ConfigError(
-            f"time_s, y and setpoint must be 1-D of one length, got {t.shape}, {yy.shape}, "
-            f"{rr.shape}"
-        )
-    a = finite("step", step)
-    if a == 0.0:
-        raise ConfigError("step must be non-zero (the size of the setpoint step)")
-    if not 0.0 < band < 1.0:
-        raise ConfigError(f"band={band!r} is out of range: use (0, 1)")
-    if not 0.0 < ratio_threshold <= 1.0:
-        raise ConfigError(f"ratio_threshold={ratio_threshold!r} is out of range: use (0, 1]")
-    if not bound_factor > 1.0:
-        raise ConfigError(f"bound_factor={bound_factor!r} is out of range: use > 1")
-    t_step = finite("step_time_s", step_time_s)
-    keep = t >= t_step
-    if np.count_nonzero(keep) < 6:
-        raise ConfigError(
-            f"need at least 6 samples after step_time_s={t_step!r}, got {np.count_nonzero(keep)}"
-        )
-    tk, e = t[keep], yy[keep] - rr[keep]
+    t, yy, rr = _records(time_s, y, setpoint)
+    a = _nonzero_step(step)
+    _check_rule(band, ratio_threshold, bound_factor)
+    tk, e = _error_after_step(t, yy, rr, finite("step_time_s", step_time_s))
     if not np.all(np.isfinite(e)):
         return StabilityVerdict(False, "diverged", math.nan, math.nan, math.nan)
-    t0, t1 = float(tk[0]), float(tk[-1])
-    third = (t1 - t0) / 3.0
-    mid = (tk >= t0 + third) & (tk < t0 + 2.0 * third)
-    last = tk >= t0 + 2.0 * third
-    if not (np.any(mid) and np.any(last)):
-        raise ConfigError("the record after the step is too short to split into thirds")
     ae = np.abs(e)
-    e_mid = float(np.max(ae[mid]))
-    e_last = float(np.max(ae[last]))
+    e_mid, e_last = _envelopes(tk, ae)
     ratio = e_last / e_mid if e_mid > 0.0 else math.nan
     if float(np.max(ae)) > bound_factor * abs(a):
         return StabilityVerdict(False, "diverged", ratio, e_mid, e_last)
@@ -181,6 +154,59 @@ def classify_stability(
         return StabilityVerdict(True, "decaying", ratio, e_mid, e_last)
     return StabilityVerdict(False, "growing" if ratio > 1.0 else "sustained", ratio, e_mid,
                             e_last)
+
+
+def _records(time_s: npt.ArrayLike, y: npt.ArrayLike,
+             setpoint: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The three records as float arrays, 1-D and of one length."""
+    t = np.asarray(time_s, dtype=np.float64)
+    yy = np.asarray(y, dtype=np.float64)
+    rr = np.asarray(setpoint, dtype=np.float64)
+    if not (t.ndim == yy.ndim == rr.ndim == 1 and t.size == yy.size == rr.size):
+        raise ConfigError(
+            f"time_s, y and setpoint must be 1-D of one length, got {t.shape}, {yy.shape}, "
+            f"{rr.shape}"
+        )
+    return t, yy, rr
+
+
+def _error_after_step(t: FloatArray, yy: FloatArray, rr: FloatArray,
+                      t_step: float) -> tuple[FloatArray, FloatArray]:
+    """The times and errors ``y - r`` from the step on (at least 6 samples)."""
+    keep = t >= t_step
+    if np.count_nonzero(keep) < 6:
+        raise ConfigError(
+            f"need at least 6 samples after step_time_s={t_step!r}, got {np.count_nonzero(keep)}"
+        )
+    return t[keep], yy[keep] - rr[keep]
+
+
+def _nonzero_step(step: float) -> float:
+    a = finite("step", step)
+    if a == 0.0:
+        raise ConfigError("step must be non-zero (the size of the setpoint step)")
+    return a
+
+
+def _check_rule(band: float, ratio_threshold: float, bound_factor: float) -> None:
+    """Check the stability rule's parameters (ranges in :func:`classify_stability`)."""
+    if not 0.0 < band < 1.0:
+        raise ConfigError(f"band={band!r} is out of range: use (0, 1)")
+    if not 0.0 < ratio_threshold <= 1.0:
+        raise ConfigError(f"ratio_threshold={ratio_threshold!r} is out of range: use (0, 1]")
+    if not bound_factor > 1.0:
+        raise ConfigError(f"bound_factor={bound_factor!r} is out of range: use > 1")
+
+
+def _envelopes(tk: FloatArray, ae: FloatArray) -> tuple[float, float]:
+    """``E_mid`` and ``E_last``: the largest ``|e|`` in the middle and last third after the step."""
+    t0, t1 = float(tk[0]), float(tk[-1])
+    third = (t1 - t0) / 3.0
+    mid = (tk >= t0 + third) & (tk < t0 + 2.0 * third)
+    last = tk >= t0 + 2.0 * third
+    if not (np.any(mid) and np.any(last)):
+        raise ConfigError("the record after the step is too short to split into thirds")
+    return float(np.max(ae[mid])), float(np.max(ae[last]))
 
 
 @dataclass(frozen=True)
@@ -272,23 +298,28 @@ def predict_point(
     Prediction
     """
     d_tot = nonnegative("dead_time_s", dead_time_s, "s")
-    a = finite("step", step)
-    if a == 0.0:
-        raise ConfigError("step must be non-zero (the size of the setpoint step)")
+    a = _nonzero_step(step)
     dur = positive("duration_s", duration_s)
-    rate = positive("rate_hz", rate_hz)
-    dt = 1.0 / rate
+    dt = 1.0 / positive("rate_hz", rate_hz)
     half = 0.5 * dt
-    margins = loop_margins(model, kc=tuning.kc, ti_s=tuning.ti_s)
-    d_crit = margins.critical_dead_time_s
+    d_crit = loop_margins(model, kc=tuning.kc, ti_s=tuning.ti_s).critical_dead_time_s
     dm = d_crit - d_tot - half
     ctrl = IpiController(IpiConfig.from_tuning(tuning, u_limit=u_limit))
-    nan = math.nan
     try:
-        res = simulate_ipdt_loop(model, ctrl, t_end_s=dur, dt_s=dt, setpoint=a,
-                                 real_dead_time_s=d_tot)
+        res: LoopResult | None = simulate_ipdt_loop(model, ctrl, t_end_s=dur, dt_s=dt,
+                                                    setpoint=a, real_dead_time_s=d_tot)
     except SimulationError:
-        return Prediction(d_tot, half, d_crit, dm, d_crit - model.dead_time_s - half, dm > 0.0,
+        res = None  # diverged
+    return _prediction(res, a, d_tot=d_tot, half=half, d_crit=d_crit, dm=dm,
+                       d_plant=model.dead_time_s)
+
+
+def _prediction(res: LoopResult | None, a: float, *, d_tot: float, half: float,
+                d_crit: float, dm: float, d_plant: float) -> Prediction:
+    """Theory and simulation together; ``res`` None: the simulated loop diverged."""
+    nan = math.nan
+    if res is None:
+        return Prediction(d_tot, half, d_crit, dm, d_crit - d_plant - half, dm > 0.0,
                           False, "diverged", nan, nan, nan, nan, nan, nan)
     verdict = classify_stability(res.time_s, res.y, res.setpoint, step_time_s=0.0, step=a)
     if np.all(np.isfinite(res.y)):
@@ -301,7 +332,7 @@ def predict_point(
         sampling_delay_s=half,
         critical_dead_time_s=d_crit,
         delay_margin_s=dm,
-        critical_link_delay_s=d_crit - model.dead_time_s - half,
+        critical_link_delay_s=d_crit - d_plant - half,
         stable=dm > 0.0,
         sim_stable=verdict.stable,
         sim_reason=verdict.reason,

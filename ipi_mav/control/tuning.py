@@ -145,20 +145,24 @@ def tune_ipi(
             "give exactly one of wn_rad_s (natural frequency, rad/s) and k (eq. (11) factor), "
             f"got wn_rad_s={wn_rad_s!r}, k={k!r}"
         )
-    ts_s: float | None = None
-    k_used: float | None = None
     if wn_rad_s is not None:
         wn = positive("wn_rad_s", wn_rad_s)
+        k_used = ts_s = None
     else:
         k_used = positive("k", k)
         ts_s = settling_time_spec_s(model)
-        horizon = ts_s + model.dead_time_s
-        if not horizon > 0.0:
-            raise ConfigError(
-                f"the k form needs Ts + d > 0 (Ts = d/Kp = {ts_s!r}, d = {model.dead_time_s!r} s); "
-                "it is undefined for a zero dead time or -1 <= Kp < 0: give wn_rad_s instead"
-            )
-        wn = 4.0 * k_used / (z * horizon)
+        wn = _wn_of_k(model, z, k_used, ts_s)
     kc = 2.0 * z * wn / model.kp
     ti_s = 2.0 * z / wn
     return IpiTuning(kc=kc, ti_s=ti_s, wn_rad_s=wn, zeta=z, k=k_used, ts_s=ts_s)
+
+
+def _wn_of_k(model: IpdtModel, z: float, k: float, ts_s: float) -> float:
+    """``wn = 4 k / (zeta (Ts + d))`` (eq. (11)); ConfigError unless ``Ts + d > 0``."""
+    horizon = ts_s + model.dead_time_s
+    if not horizon > 0.0:
+        raise ConfigError(
+            f"the k form needs Ts + d > 0 (Ts = d/Kp = {ts_s!r}, d = {model.dead_time_s!r} s); "
+            "it is undefined for a zero dead time or -1 <= Kp < 0: give wn_rad_s instead"
+        )
+    return 4.0 * k / (z * horizon)
