@@ -131,50 +131,7 @@ def plot_sweep(rows: Iterable[Mapping[str, Any]], path: str | os.PathLike[str], 
     boundaries: dict[float, str] = {}
     for gi, (_key, grp) in enumerate(groups.items()):
         grp = sorted(grp, key=lambda r: _f(r.get("dead_time_s")))
-        color = colors[gi % len(colors)]
-        label = _label(grp)
-        xs = [_f(r.get("dead_time_s")) for r in grp]
-        d_b = _f(grp[0].get("critical_dead_time_s")) - _f(grp[0].get("sampling_delay_s"))
-        if math.isfinite(d_b):
-            boundaries.setdefault(round(d_b, 3), color)
-        dense = None
-        if dense_points > 1:
-            lo, hi = min(xs), max(xs)
-            pad = 0.05 * (hi - lo if hi > lo else max(1.0, hi))
-            dense = _dense_prediction(grp[0], max(0.0, lo - pad), hi + pad, dense_points)
-        record_s = _f(grp[0].get("duration_s")) - _f(grp[0].get("step_time_s"))
-        for ax, (name, ylabel) in zip(axes, _PANELS, strict=True):
-            meas = [_f(r.get(name)) for r in grp]
-            pred = [_f(r.get(f"pred_{name}")) for r in grp]
-            if name == "settling_s":  # "settled" only if in the band for the last third
-                meas = [v if v <= 2.0 * record_s / 3.0 else math.nan for v in meas]
-                pred = [v if v <= 2.0 * record_s / 3.0 else math.nan for v in pred]
-                if dense is not None:
-                    dense[name] = [v if v <= 2.0 * record_s / 3.0 else math.nan
-                                   for v in dense[name]]
-            stable_vals = [v for v, r in zip(meas, grp, strict=True)
-                           if r.get("stable") and math.isfinite(v)]
-            ref = [v for v in stable_vals + [p for p in pred if math.isfinite(p)]]
-            cap = 1.6 * max(ref) if ref and max(ref) > 0 else math.inf
-            if dense is not None:
-                ys = [v if v <= cap else math.nan for v in dense[name]]
-                ax.plot(dense["dead_time_s"], ys, "-", color=color, lw=1.2, alpha=0.8,
-                        label=f"predicted, {label}")
-            ax.plot(xs, [p if p <= cap else math.nan for p in pred], "s", mfc="none",
-                    color=color, ms=6, label=None if dense is not None else f"predicted, {label}")
-            for x, v, r in zip(xs, meas, grp, strict=True):
-                if not math.isfinite(v):
-                    continue
-                if v > cap:
-                    ax.plot([x], [cap], "^", color=color, ms=8)
-                    continue
-                ax.plot([x], [v], "o" if r.get("stable") else "x", color=color,
-                        ms=7 if r.get("stable") else 9, mew=2)
-            if math.isfinite(cap):
-                ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=cap * 1.04)
-            ax.set_ylabel(ylabel)
-        axes[0].plot([], [], "o", color=color, label=f"measured (stable), {label}")
-        axes[0].plot([], [], "x", color=color, mew=2, label="measured (unstable)")
+        _draw_series(axes, grp, colors[gi % len(colors)], dense_points, boundaries)
     for d_b, color in boundaries.items():
         for ax in axes:
             ax.axvline(d_b, color=color, ls="--", lw=1.0)
@@ -192,6 +149,60 @@ def plot_sweep(rows: Iterable[Mapping[str, Any]], path: str | os.PathLike[str], 
     finally:
         plt.close(fig)
     return target
+
+
+def _draw_series(axes: Any, grp: list[Mapping[str, Any]], color: Any, dense_points: int,
+                 boundaries: dict[float, str]) -> None:
+    """One series (rows sorted by dead time) on the three panels; notes its boundary."""
+    label = _label(grp)
+    xs = [_f(r.get("dead_time_s")) for r in grp]
+    d_b = _f(grp[0].get("critical_dead_time_s")) - _f(grp[0].get("sampling_delay_s"))
+    if math.isfinite(d_b):
+        boundaries.setdefault(round(d_b, 3), color)
+    dense = None
+    if dense_points > 1:
+        lo, hi = min(xs), max(xs)
+        pad = 0.05 * (hi - lo if hi > lo else max(1.0, hi))
+        dense = _dense_prediction(grp[0], max(0.0, lo - pad), hi + pad, dense_points)
+    record_s = _f(grp[0].get("duration_s")) - _f(grp[0].get("step_time_s"))
+    for ax, (name, ylabel) in zip(axes, _PANELS, strict=True):
+        _draw_panel(ax, name, grp, xs, dense, record_s, color, label)
+        ax.set_ylabel(ylabel)
+    axes[0].plot([], [], "o", color=color, label=f"measured (stable), {label}")
+    axes[0].plot([], [], "x", color=color, mew=2, label="measured (unstable)")
+
+
+def _draw_panel(ax: Any, name: str, grp: list[Mapping[str, Any]], xs: list[float],
+                dense: dict[str, list[float]] | None, record_s: float, color: Any,
+                label: str) -> None:
+    """Metric ``name`` of one series: predicted curve and points, measured points."""
+    meas = [_f(r.get(name)) for r in grp]
+    pred = [_f(r.get(f"pred_{name}")) for r in grp]
+    if name == "settling_s":  # "settled" only if in the band for the last third
+        meas = [v if v <= 2.0 * record_s / 3.0 else math.nan for v in meas]
+        pred = [v if v <= 2.0 * record_s / 3.0 else math.nan for v in pred]
+        if dense is not None:
+            dense[name] = [v if v <= 2.0 * record_s / 3.0 else math.nan for v in dense[name]]
+    stable_vals = [v for v, r in zip(meas, grp, strict=True)
+                   if r.get("stable") and math.isfinite(v)]
+    ref = [v for v in stable_vals + [p for p in pred if math.isfinite(p)]]
+    cap = 1.6 * max(ref) if ref and max(ref) > 0 else math.inf
+    if dense is not None:
+        ys = [v if v <= cap else math.nan for v in dense[name]]
+        ax.plot(dense["dead_time_s"], ys, "-", color=color, lw=1.2, alpha=0.8,
+                label=f"predicted, {label}")
+    ax.plot(xs, [p if p <= cap else math.nan for p in pred], "s", mfc="none",
+            color=color, ms=6, label=None if dense is not None else f"predicted, {label}")
+    for x, v, r in zip(xs, meas, grp, strict=True):
+        if not math.isfinite(v):
+            continue
+        if v > cap:
+            ax.plot([x], [cap], "^", color=color, ms=8)
+            continue
+        ax.plot([x], [v], "o" if r.get("stable") else "x", color=color,
+                ms=7 if r.get("stable") else 9, mew=2)
+    if math.isfinite(cap):
+        ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=cap * 1.04)
 
 
 def plot_results(out_dir: str | os.PathLike[str], path: str | os.PathLike[str] | None = None,

@@ -1,0 +1,131 @@
+"""One point's result row: run it, judge its stability, add the model's prediction.
+
+For every point the row gets the prediction of the identified IPDT model with
+the total dead time (:mod:`ipi_mav.control.predict`: simulated metrics, critical
+dead time, delay margin) and the measured response's stability verdict
+(:func:`ipi_mav.control.predict.classify_stability`, rule in that module). A failed
+point is a row with ``status = "failed"`` and its ``error``, never dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from ipi_mav.errors import ConfigError, IpiMavError
+from ipi_mav.experiments.sweep.executors import Measurement, PointExecutor, run_point
+from ipi_mav.experiments.sweep.point import SweepPoint
+from ipi_mav.experiments.sweep.results import MEASURED, finite_or_none
+
+__all__ = ["evaluate_point"]
+
+
+def evaluate_point(point: SweepPoint, out_dir: str | os.PathLike[str],
+                   executor: PointExecutor | None = None) -> dict[str, Any]:
+    """Run one point and return its result row (never raises for a failed run).
+
+    The row has the point's parameters, ``status`` (``ok`` / ``failed``), ``error``,
+    the measured metrics, the total ``dead_time_s``, the stability verdict and the
+    prediction (:func:`ipi_mav.control.predict.predict_point`). The prediction is made even
+    when the run fails (it needs no run); for a real-time point it uses the
+    measured transport delay when there is one.
+    """
+    run = executor if executor is not None else run_point
+    p = point.resolved()
+    key = p.key()
+    row: dict[str, Any] = {"key": key, **p.params(), "status": "failed", "error": ""}
+    t0 = time.monotonic()
+    meas = _attempt(run, p, Path(out_dir) / "points" / key, row)
+    row["wall_time_s"] = time.monotonic() - t0
+    assert p.model_dead_time_s is not None
+    # The loop's dead time beyond the plant's own d. Lockstep: the link's hold, whole
+    # exchange periods (the link reports k). Real time: the simulator's measured transport
+    # dead time (sim s from the sensor sample a command answers to the step it is applied
+    # in), which includes the link's hold as the sim experienced it (a sim slower than
+    # wall x speedup turns the same wall-clock hold into less sim time); the nominal link
+    # delay when there is no measurement.
+    link_applied: float | None = p.link_delay_applied_s() if p.lockstep else None
+    transport = 0.0 if p.lockstep else p.link_delay_s
+    if meas is not None:
+        metrics = dict(meas.metrics)
+        for name in MEASURED:
+            row[name] = finite_or_none(metrics.get(name))
+        if p.lockstep:
+            link_applied = finite_or_none(metrics.get("link_delay_applied_s")) or link_applied
+        else:
+            measured_t = finite_or_none(metrics.get("transport_delay_s"))
+            if measured_t is not None:
+                transport = measured_t
+        row["run_dir"] = meas.run_dir
+        row.update(_stability_columns(p, meas))
+    row["link_delay_applied_s"] = link_applied
+    row["transport_delay_s"] = None if p.lockstep else transport
+    dead = p.model_dead_time_s + (link_applied or 0.0) + transport
+    row["dead_time_s"] = dead
+    row.update(_prediction_columns(p, dead))
+    return row
+
+
+def _attempt(run: PointExecutor, p: SweepPoint, work: Path, row: dict[str, Any]
+             ) -> Measurement | None:
+    """Run the executor; on success ``row["status"] = "ok"``, on failure ``row["error"]``."""
+    try:
+        work.mkdir(parents=True, exist_ok=True)
+        meas = run(p, work)
+    except (IpiMavError, OSError, ValueError, RuntimeError) as exc:
+        row["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
+        return None
+    except Exception as exc:  # an executor bug: still a recorded row, with the trace's tail
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        row["error"] = f"unexpected {tb}"[:500]
+        return None
+    row["status"] = "ok"
+    return meas
+
+
+def _stability_columns(p: SweepPoint, meas: Measurement) -> dict[str, Any]:
+    """The stability verdict of a measured response (a failed row if the rule refuses it)."""
+    from ipi_mav.control.predict import classify_stability
+
+    assert p.step_m is not None
+    if meas.aborted:
+        return {"stable": False, "stability_reason": "aborted", "envelope_ratio": None}
+    try:
+        v = classify_stability(meas.time_s, meas.depth_m, meas.setpoint_m,
+                               step_time_s=p.step_time_s, step=p.step_m)
+    except ConfigError as exc:
+        return {"status": "failed", "error": f"stability rule: {exc}", "stable": None}
+    return {"stable": v.stable, "stability_reason": v.reason,
+            "envelope_ratio": finite_or_none(v.envelope_ratio)}
+
+
+def _prediction_columns(p: SweepPoint, dead_time_s: float) -> dict[str, Any]:
+    """The predicted columns of a row: the IPDT model with the total dead time."""
+    from ipi_mav.autopilot.core import DepthLoopConfig
+    from ipi_mav.control.predict import predict_point
+
+    assert p.model_kp is not None and p.model_dead_time_s is not None
+    assert p.step_m is not None and p.duration_s is not None
+    loop = DepthLoopConfig(kp_m_s_per_rad=p.model_kp, dead_time_s=p.model_dead_time_s,
+                           zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz)
+    try:
+        pred = predict_point(loop.model(), loop.tuning(), dead_time_s=dead_time_s,
+                             step=p.step_m, duration_s=p.duration_s - p.step_time_s,
+                             rate_hz=p.rate_hz, u_limit=loop.stern_limit_rad)
+    except ConfigError as exc:
+        return {"pred_error": str(exc)}
+    num = finite_or_none
+    return {
+        "pred_rise_s": num(pred.rise_s), "pred_settling_s": num(pred.settling_s),
+        "pred_overshoot_pct": num(pred.overshoot_pct), "pred_iae": num(pred.iae),
+        "pred_stable": pred.stable, "pred_sim_stable": pred.sim_stable,
+        "pred_envelope_ratio": num(pred.envelope_ratio),
+        "pred_peak_stern_deg": num(math.degrees(pred.peak_u_rad)),
+        "critical_dead_time_s": pred.critical_dead_time_s,
+        "critical_link_delay_s": pred.critical_link_delay_s,
+        "delay_margin_s": pred.delay_margin_s, "sampling_delay_s": pred.sampling_delay_s,
+    }
