@@ -76,9 +76,8 @@ def run_sweep(
         ``results.json``, ``results.csv`` and ``points/KEY/`` go here (created).
     executor : PointExecutor, optional
         Runs one point; default :func:`.executors.run_point` (lockstep points in-process,
-        real-time points as programs; :func:`.executors.run_point_sitl` runs every point as
-        programs; must be picklable when ``workers > 1`` or with ``scheduler``: a
-        module-level function).
+        real-time points as programs; ``run_point_sitl``: every point as programs); a
+        module-level function when ``workers > 1`` or with ``scheduler`` (picklable).
     workers : int, optional
         Local processes (default: the usable cores); 1 runs in this process.
     scheduler : str, optional
@@ -87,21 +86,21 @@ def run_sweep(
     progress : text stream, optional
         Where the progress line goes (e.g. ``sys.stderr``); None: silent.
     connect_timeout_s : float
-        Bound on connecting to the Dask scheduler, s.
+        Bound on connecting to the Dask scheduler [s].
     plots : bool
         With the default executor: also write each point's ``run.png`` (off by default).
 
     Returns
     -------
     SweepResult
-        All rows in ``out_dir`` (earlier runs' included); ``ran`` / ``skipped`` counts.
+        All rows in ``out_dir`` (earlier runs' included), with ``ran`` / ``skipped``.
 
     Raises
     ------
     ConfigError
         Bad grid, ``workers < 1``, unreadable earlier results, Dask not installed.
     LinkError
-        The Dask scheduler cannot be reached within ``connect_timeout_s`` (nothing written).
+        The Dask scheduler cannot be reached in ``connect_timeout_s`` (nothing written).
     """
     points = grid.points() if isinstance(grid, SweepGrid) else [p.resolved() for p in grid]
     if executor is None and plots:
@@ -110,7 +109,7 @@ def run_sweep(
         raise ConfigError(f"--workers {workers}: must be >= 1")
     out = Path(out_dir)
     result = SweepResult.load(out)
-    client = dask_client(scheduler, connect_timeout_s) if scheduler is not None else None
+    client = None if scheduler is None else dask_client(scheduler, connect_timeout_s)
     try:
         return _run(points, grid, result, out, executor, workers, client, scheduler, progress)
     finally:
