@@ -32,7 +32,6 @@ the link statistics the processes measured.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import struct
@@ -48,7 +47,7 @@ from ipi_mav.autopilot.runlog import RunLog
 from ipi_mav.autopilot.schedule import DepthSchedule
 from ipi_mav.control import metrics
 from ipi_mav.errors import ConfigError
-from ipi_mav.fileio import StreamingFile, atomic_path, atomic_write_text
+from ipi_mav.fileio import StreamingFile, atomic_path, atomic_write_json, json_clean
 
 __all__ = [
     "LatencyStats",
@@ -209,29 +208,8 @@ def run_summary(
     truth_ok = len(log) > 0 and bool(np.mean(has_truth) > 0.5)
     depth = np.where(has_truth, log.true_depth_m, log.depth_m) if truth_ok else log.depth_m
     end_s = float(log.time_s[-1]) if len(log) else 0.0
-    steps: list[dict[str, Any]] = []
-    prev_target: float | None = None
-    for k, st in enumerate(schedule.steps):
-        if st.time_s >= end_s:
-            break
-        nxt = schedule.steps[k + 1].time_s if k + 1 < len(schedule.steps) else math.inf
-        sel = (log.time_s >= st.time_s) & (log.time_s <= nxt)
-        if prev_target is None:  # the depth at the start; the truth's when the log has it
-            first_truth = sel & has_truth if truth_ok else sel
-            start = float(depth[first_truth if np.any(first_truth) else sel][0])
-        else:
-            start = prev_target
-        prev_target = st.depth_m
-        if np.count_nonzero(sel) < 2 or abs(st.depth_m - start) < 1e-9:
-            continue
-        m = metrics.step_metrics(
-            log.time_s[sel], depth[sel], setpoint=st.depth_m, step_time_s=st.time_s,
-            initial_value=start, band=settling_band,
-        )
-        entry: dict[str, Any] = {"step_time_s": st.time_s, "from_m": start, "to_m": st.depth_m}
-        entry.update(m.as_dict())
-        entry["peak_stern_rad"] = float(np.max(np.abs(log.stern_rad[sel])))
-        steps.append(_clean(entry))
+    steps = _step_entries(log, schedule, depth, has_truth if truth_ok else None, end_s,
+                          settling_band)
     peak_stern = float(np.max(np.abs(log.stern_rad))) if len(log) else math.nan
     out: dict[str, Any] = {
         "duration_s": end_s,
@@ -246,36 +224,49 @@ def run_summary(
                      ("overshoot_pct", "overshoot_pct"), ("steady_state_error_m",
                      "steady_state_error"), ("iae_m_s", "iae")):
         out[key] = first.get(src)
-    out["peak_stern_rad"] = _clean_value(peak_stern)
-    out["peak_stern_deg"] = _clean_value(math.degrees(peak_stern))
-    out["saturated_fraction"] = (
-        _clean_value(float(np.mean(log.saturated_flag))) if len(log) else None
-    )
+    out["peak_stern_rad"] = json_clean(peak_stern)
+    out["peak_stern_deg"] = json_clean(math.degrees(peak_stern))
+    out["saturated_fraction"] = json_clean(float(np.mean(log.saturated_flag))) if len(log) else None
     if extra:
-        out.update(_clean(dict(extra)))
+        out.update(json_clean(dict(extra)))
     return out
 
 
-def _clean_value(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
-
-
-def _clean(d: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out[k] = _clean(v)
+def _step_entries(log: RunLog, schedule: DepthSchedule, depth: NDArray[np.float64],
+                  has_truth: NDArray[np.bool_] | None, end_s: float,
+                  settling_band: float) -> list[dict[str, Any]]:
+    """The ``steps`` of :func:`run_summary`: one entry per step of ``schedule`` that moves
+    the target (``has_truth``: where the log has ground truth, None if it mostly has not)."""
+    steps: list[dict[str, Any]] = []
+    prev_target: float | None = None
+    for k, st in enumerate(schedule.steps):
+        if st.time_s >= end_s:
+            break
+        nxt = schedule.steps[k + 1].time_s if k + 1 < len(schedule.steps) else math.inf
+        sel = (log.time_s >= st.time_s) & (log.time_s <= nxt)
+        if prev_target is None:  # the depth at the start; the truth's when the log has it
+            first_truth = sel & has_truth if has_truth is not None else sel
+            start = float(depth[first_truth if np.any(first_truth) else sel][0])
         else:
-            out[k] = _clean_value(v)
-    return out
+            start = prev_target
+        prev_target = st.depth_m
+        if np.count_nonzero(sel) < 2 or abs(st.depth_m - start) < 1e-9:
+            continue
+        m = metrics.step_metrics(
+            log.time_s[sel], depth[sel], setpoint=st.depth_m, step_time_s=st.time_s,
+            initial_value=start, band=settling_band,
+        )
+        entry: dict[str, Any] = {"step_time_s": st.time_s, "from_m": start, "to_m": st.depth_m}
+        entry.update(m.as_dict())
+        entry["peak_stern_rad"] = float(np.max(np.abs(log.stern_rad[sel])))
+        steps.append(json_clean(entry))
+    return steps
 
 
 def write_summary_json(path: str | os.PathLike[str], summary: Mapping[str, Any]) -> None:
-    """Write ``summary`` as indented JSON, atomically (NaN/inf become ``null``)."""
-    text = json.dumps(_clean(dict(summary)), indent=2, sort_keys=False) + "\n"
-    atomic_write_text(path, text)
+    """Write ``summary`` as indented JSON, atomically (NaN/inf become ``null``;
+    :func:`ipi_mav.fileio.atomic_write_json`)."""
+    atomic_write_json(path, summary, indent=2)
 
 
 # --------------------------------------------------------------------------- figure
@@ -309,24 +300,13 @@ def write_run_plot(
     fig = Figure(figsize=(8.0, 10.0), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(5, 1, sharex=True)
-    t = log.time_s
-    ax = axes[0]
-    ax.plot(t, log.setpoint_m, "k--", lw=1.0, label="setpoint")
-    ax.plot(t, log.depth_m, color="0.6", lw=0.8, label="depth from pressure")
-    if bool(np.any(np.isfinite(log.true_depth_m))):
-        ax.plot(t, log.true_depth_m, "b", lw=1.4, label="depth (truth)")
-    ax.invert_yaxis()
-    ax.set_ylabel("depth [m]")
-    ax.legend(loc="best", fontsize=8)
-    axes[1].plot(t, np.degrees(log.stern_rad), "r", lw=1.2)
+    _draw_depth(axes[0], log)
+    axes[1].plot(log.time_s, np.degrees(log.stern_rad), "r", lw=1.2)
     axes[1].set_ylabel("stern plane δs [deg]")
-    have_truth = truth is not None and all(
-        k in truth for k in ("time_s", "pitch_rad", "q_rad_s", "w_m_s"))
-    if have_truth:
-        assert truth is not None
+    if truth is not None and all(k in truth for k in ("time_s", "pitch_rad", "q_rad_s", "w_m_s")):
         tt, theta, q, w = truth["time_s"], truth["pitch_rad"], truth["q_rad_s"], truth["w_m_s"]
     else:
-        tt, theta, q, w = t, log.pitch_rad, log.pitch_rate_rad_s, log.heave_m_s
+        tt, theta, q, w = log.time_s, log.pitch_rad, log.pitch_rate_rad_s, log.heave_m_s
     axes[2].plot(tt, np.degrees(theta), "g", lw=1.2)
     axes[2].set_ylabel("pitch θ [deg]")
     axes[3].plot(tt, np.degrees(q), "m", lw=1.2)
@@ -342,3 +322,15 @@ def write_run_plot(
     target = Path(path)
     with atomic_path(target) as tmp:
         fig.savefig(tmp, format="png")
+
+
+def _draw_depth(ax: Any, log: RunLog) -> None:
+    """The first panel: setpoint, pressure depth and (where received) true depth, down."""
+    t = log.time_s
+    ax.plot(t, log.setpoint_m, "k--", lw=1.0, label="setpoint")
+    ax.plot(t, log.depth_m, color="0.6", lw=0.8, label="depth from pressure")
+    if bool(np.any(np.isfinite(log.true_depth_m))):
+        ax.plot(t, log.true_depth_m, "b", lw=1.4, label="depth (truth)")
+    ax.invert_yaxis()
+    ax.set_ylabel("depth [m]")
+    ax.legend(loc="best", fontsize=8)
