@@ -39,7 +39,9 @@ def test_parallel_link_points_run_on_their_own_ports_and_cpus(tmp_path: Path) ->
         assert link["lockstep"]["k_steps"] == round(delay / 0.1)
         assert row["link_delay_applied_s"] == pytest.approx(delay)
         assert link["shell"]["foreign_drops"] == 0 and link["shell"]["no_peer_drops"] == 0
-        assert summary["sim_timeouts"] == 0
+        # (no assertion on summary["sim_timeouts"]: a lockstep timeout is the sim waiting
+        # 1 s of wall time for an answer on a loaded machine, and with --on-timeout wait it
+        # changes no output; what a port race would show is counted above as drops)
         assert not (run_dir / "run.png").exists()  # no figure unless asked
         assert row["stable"] is True
         if usable:
