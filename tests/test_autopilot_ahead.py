@@ -119,10 +119,10 @@ def test_the_core_answers_with_the_message_it_promised_only_while_it_holds() -> 
     assert other.time_usec == 20_000 and other is not promised
     # disarmed in between: the promise is not kept (the mode field changes)
     promised = core.answer_ahead(30_000)
-    core.state.armed = False
+    core.state.commander.force_armed(False)
     (disarmed,) = core.handle(_sensor(30_000))
     assert disarmed is not promised and disarmed.mode == 0 and promised.mode != 0
-    core.state.armed = True
+    core.state.commander.force_armed(True)
     # a control update is due at 0.1 s: no promise, and the answer there is a new command
     assert core.answer_ahead(100_000) is None
     (update,) = core.handle(_sensor(100_000))

@@ -154,8 +154,8 @@ def test_bumpless_engage_from_stabilize() -> None:
         core.handle(_sensor(100_000 * k, 10.0))
     held = core.command.stern_rad
     assert held == pytest.approx(0.25 * PLANE_LIMIT_RAD)
-    state.mode = Mode.ALT_HOLD
-    state.depth_target_m = 10.0
+    state.commander.force_mode(Mode.ALT_HOLD)
+    state.commander.set_depth_target(10.0)
     core.handle(_sensor(1_000_000, 10.0))
     # At the target, the first closed-loop output continues from the held plane.
     assert core.command.stern_rad == pytest.approx(held, abs=1e-12)
@@ -168,7 +168,8 @@ def test_disarmed_is_neutral_and_manual_maps_sticks() -> None:
     out = core.handle(_sensor(0, 10.0))[0]
     assert list(out.controls) == [0.0] * 16
     assert not out.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    state.armed, state.mode = True, Mode.MANUAL
+    state.commander.force_armed(True)
+    state.commander.force_mode(Mode.MANUAL)
     state.manual = ManualInputs(pitch=0.5, heave=-1.0, yaw=0.5, forward=1.0, time_s=0.0)
     out = core.handle(_sensor(100_000, 10.0))[0]
     assert out.controls[0] == pytest.approx(0.5)  # stern: nose down

@@ -213,7 +213,7 @@ def test_sim_link_loss_with_sim_time_passing_reengages_bumplessly_without_windup
     rig.fly(20.0)
     rig.wait_wall(1.5)
     assert rig.ap.sim_link_lost
-    rig.state.depth_target_m = 20.0  # a large error appears while blind
+    rig.state.commander.set_depth_target(20.0)  # a large error appears while blind
     rig.t_us += 30_000_000  # sim time ran on without us (messages lost)
     first = rig.step()
     # Re-engaged from the neutral command with one nominal period of integration:

@@ -42,7 +42,7 @@ def test_heartbeat_tracks_arming_mode_and_failsafe() -> None:
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.base_mode & M.MAV_MODE_FLAG_GUIDED_ENABLED
     assert hb.custom_mode == 4 and hb.system_status == M.MAV_STATE_ACTIVE
-    link.state.failsafes["gcs"] = "heartbeat lost"
+    link.state.commander.latch_failsafe("gcs", "heartbeat lost", M.MAV_SEVERITY_CRITICAL)
     assert link.core.heartbeat().system_status == M.MAV_STATE_CRITICAL
 
 
@@ -484,20 +484,21 @@ def test_no_position_streams_before_the_first_sensor_message() -> None:
     assert of_type(sent, "GLOBAL_POSITION_INT") == [] and of_type(sent, "ATTITUDE") == []
 
 
-# ------------------------------------------------------------------------------ seam outboxes
+# ------------------------------------------------------------------------------ seam events
 def test_mode_requests_and_status_events_from_the_control_side() -> None:
     link = ready_link(depth_m=20.0)
     link.arm()
-    link.state.request_mode(Mode.SURFACE, "depth limit")
+    link.state.commander.request_mode(Mode.SURFACE, "depth limit", depth_m=20.0,
+                                      depth_sensor_ok=True)
     link.state.post_status(M.MAV_SEVERITY_CRITICAL, "Depth limit exceeded")
     sent = link.tick(1.0)
-    assert "Mode SURFACE (depth limit)" in texts(sent)
-    assert "Depth limit exceeded" in texts(sent)
+    assert texts(sent).index("Mode SURFACE (depth limit)") < texts(sent).index(
+        "Depth limit exceeded")  # the mode change first, as the failsafes rely on
     assert link.state.mode == Mode.SURFACE and link.state.depth_target_m == pytest.approx(0.1)
-    assert link.state.mode_requests == [] and link.state.status_events == []
-    link.state.mode = Mode.MANUAL  # set directly: still announced
+    assert not link.core.has_pending() and "Depth limit" not in texts(link.tick(1.5))
+    link.state.commander.force_mode(Mode.MANUAL)  # by someone else: still announced
     assert "Mode MANUAL" in texts(link.tick(2.0))
-    link.state.armed = False
+    link.state.commander.force_armed(False)
     assert "Disarmed" in texts(link.tick(3.0))
 
 

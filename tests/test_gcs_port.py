@@ -196,7 +196,7 @@ def test_a_flood_is_taken_in_bounded_bites(state: VehicleState) -> None:
 
 def test_headless_gcs_applies_failsafe_mode_requests_without_a_ground_station(
         caplog: pytest.LogCaptureFixture) -> None:
-    """With no --gcs, a failsafe's mode request is still carried out, with GCS mode-entry rules."""
+    """With no --gcs, a failsafe's mode change is still announced (and its mission side done)."""
     import logging
 
     from ipi_mav.autopilot.modes import Mode
@@ -217,9 +217,9 @@ def test_headless_gcs_applies_failsafe_mode_requests_without_a_ground_station(
     mode_before = state.mode
     port.service(sim_time_s=1.0, wall_s=0.0)  # nothing pending: nothing changes
     assert state.mode == mode_before
-    state.request_mode(Mode.SURFACE, "depth limit")
+    state.commander.request_mode(Mode.SURFACE, "depth limit", depth_m=20.0, depth_sensor_ok=True)
     with caplog.at_level(logging.WARNING, logger="ipi_mav.gcs.port"):
         port.service(sim_time_s=2.0, wall_s=0.0)
     assert state.mode == Mode.SURFACE
-    assert not state.mode_requests
+    assert not port.core.has_pending()
     assert any("SURFACE" in r.getMessage().upper() for r in caplog.records)

@@ -4,10 +4,12 @@ control kinds."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 from pymavlink import mavutil
 
+from ipi_mav.autopilot.commander import ModeChanged, StatusText
 from ipi_mav.autopilot.modes import (
     MODE_SPECS,
     PREARM_CHECKS,
@@ -136,20 +138,23 @@ def test_depth_hold_modes_and_control_kind() -> None:
     st = VehicleState()
     assert (st.mode, st.armed) == (Mode.MANUAL, False)  # ArduSub's power-on state
     assert st.control_kind() is ControlKind.NEUTRAL
-    st.armed = True
+    it = st.intent()  # the intent is an immutable snapshot; its kind is a pure function
+    it = replace(it, armed=True)
+    assert it.control_kind() is ControlKind.MANUAL
+    it = replace(it, mode=Mode.ACRO)
+    assert it.control_kind() is ControlKind.MANUAL
+    it = replace(it, mode=Mode.STABILIZE)
+    assert it.control_kind() is ControlKind.STABILIZE
+    it = replace(it, mode=Mode.ALT_HOLD)
+    assert it.control_kind() is ControlKind.STABILIZE  # no target yet: never fly None
+    it = replace(it, depth_target_m=math.nan)
+    assert it.control_kind() is ControlKind.STABILIZE
+    it = replace(it, depth_target_m=4.0)
+    assert it.control_kind() is ControlKind.DEPTH_HOLD
+    it = replace(it, armed=False)
+    assert it.control_kind() is ControlKind.NEUTRAL
+    st.commander.force_armed(True)  # and the state's kind is its commander's intent's
     assert st.control_kind() is ControlKind.MANUAL
-    st.mode = Mode.ACRO
-    assert st.control_kind() is ControlKind.MANUAL
-    st.mode = Mode.STABILIZE
-    assert st.control_kind() is ControlKind.STABILIZE
-    st.mode = Mode.ALT_HOLD
-    assert st.control_kind() is ControlKind.STABILIZE  # no target yet: never fly None
-    st.depth_target_m = math.nan
-    assert st.control_kind() is ControlKind.STABILIZE
-    st.depth_target_m = 4.0
-    assert st.control_kind() is ControlKind.DEPTH_HOLD
-    st.armed = False
-    assert st.control_kind() is ControlKind.NEUTRAL
 
 
 def test_manual_inputs_go_neutral_when_stale() -> None:
@@ -166,7 +171,10 @@ def test_state_param_accessor_and_outboxes() -> None:
     assert st.param("NOPE", 1.5) == 1.5
     with pytest.raises(KeyError, match="IPI_ZETA"):
         st.param("NOPE")
+    events: list[object] = []
+    st.commander.subscribe(events.append)
     st.post_status(4, "hello")
-    st.request_mode(Mode.SURFACE, "failsafe")
-    assert st.status_events[0].text == "hello"
-    assert st.mode_requests == [(Mode.SURFACE, "failsafe")]
+    st.commander.request_mode(Mode.SURFACE, "failsafe", depth_m=5.0, depth_sensor_ok=True)
+    assert events[0] == StatusText(4, "hello")
+    assert events[1] == ModeChanged(Mode.SURFACE, Mode.MANUAL, "failsafe")
+    assert st.mode == Mode.SURFACE

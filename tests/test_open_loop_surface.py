@@ -139,7 +139,7 @@ def _fly_fault(fault_name: str) -> tuple[SimRig, float]:
         # a stuck sensor on a vehicle at rest cannot be told from a good one; the ground
         # station then asks for 25 m: the controller, seeing 30 m for ever, pitches up
         # and the INS cross-check notices that the depth does not follow
-        rig.state.depth_target_m = 25.0
+        rig.state.commander.set_depth_target(25.0)
     else:
         rig.fault = {"nan": _nan, "jumping": _jumping}[fault_name]
     rig.fly(320.0)
@@ -248,8 +248,8 @@ def test_no_false_trip_over_a_clean_dive_and_climb() -> None:
     """The cross-check (FS_PRESS_XTOL) stays quiet on a healthy sensor while moving."""
     rig = SimRig()
     rig.fly(5.0)
-    rig.state.depth_target_m = 40.0
+    rig.state.commander.set_depth_target(40.0)
     rig.fly(100.0)
-    rig.state.depth_target_m = 20.0
+    rig.state.commander.set_depth_target(20.0)
     rig.fly(100.0)
     assert rig.ap.gate.rejected == 0 and not rig.state.failsafes

@@ -52,14 +52,15 @@ the real vehicle. Pitch rate is ``HIL_SENSOR.ygyro``.
 
 The seam with the ground-station side
 --------------------------------------
-The core reads the *commanded* fields of a shared
-:class:`ipi_mav.autopilot.vehicle_state.VehicleState` (mode, armed, depth target, manual
-inputs, parameters) through :meth:`VehicleState.control_kind` and writes a
+The core takes the intent (mode, armed, targets) as an immutable snapshot from the
+commander of a shared :class:`ipi_mav.autopilot.vehicle_state.VehicleState` at each
+control update (``state.commander.advance``; it never writes the intent), reads the
+manual inputs and parameters, and writes a
 :class:`~ipi_mav.autopilot.vehicle_state.Telemetry` snapshot after every control update
 (see :mod:`ipi_mav.autopilot.vehicle_state` for the contract). A scripted run (no ground
 station) starts with ``VehicleState(mode=Mode.ALT_HOLD, armed=True)`` and a
-:class:`~ipi_mav.autopilot.schedule.DepthSchedule`, which then sets ``depth_target_m``
-at each control update.
+:class:`~ipi_mav.autopilot.schedule.DepthSchedule`, which the commander then applies
+to the depth target at each control update.
 
 Open-loop surfacing (``ControlKind.OPEN_LOOP_SURFACE``): when the depth sensor
 has failed and ``FS_PRESS_ACTION`` = 2 (:mod:`ipi_mav.autopilot.failsafe`), the depth
@@ -85,9 +86,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.failsafe import SensorGate, param_value
 from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.param_table import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
 from ipi_mav.autopilot.runlog import LogRecord
 from ipi_mav.autopilot.schedule import DepthSchedule
-from ipi_mav.autopilot.vehicle_state import DEPTH_HOLD_MODES, ControlKind, Telemetry, VehicleState
+from ipi_mav.autopilot.vehicle_state import ControlKind, Telemetry, VehicleState
 from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.ipi import IpiConfig, IpiController, IpiStep
 from ipi_mav.control.tuning import IpiTuning, tune_ipi
@@ -118,12 +120,8 @@ PLANE_LIMIT_RAD = math.radians(20.0)
 #: Propeller speed limit [rpm] (MSS ``npsauv.m``).
 PROP_LIMIT_RPM = 1500.0
 
-#: Identified IPDT depth model of the NPS AUV II at 0.8 m/s held surge: Kp [m/s per rad of
-#: stern plane] and dead time d [s], from ``ipi-mav identify`` (2° stern step, paper §III).
-#: The paper reports Kp = 0.7918. ``tests/test_autopilot_core.py`` re-identifies and checks
-#: these constants so they cannot drift from the simulator.
-NPSAUV_KP_M_S_PER_RAD = 0.5888
-NPSAUV_DEAD_TIME_S = 11.47
+#: NPSAUV_KP_M_S_PER_RAD, NPSAUV_DEAD_TIME_S: the identified IPDT depth model of the NPS AUV II
+#: (:mod:`ipi_mav.autopilot.param_table`, the defaults of ``IPI_KP`` / ``IPI_DEAD_T``).
 
 _ABS_PRESSURE_UPDATED = mavlink2.HIL_SENSOR_UPDATED_ABS_PRESSURE
 #: A sensor time earlier than the last one is a simulator restart if it is below this [µs]
@@ -410,8 +408,8 @@ class AutopilotCore:
         The shared vehicle state; default ``VehicleState(mode=Mode.ALT_HOLD, armed=True)``
         (a scripted run: armed, holding depth).
     schedule
-        Optional depth schedule in sim time; when given, it sets
-        ``state.depth_target_m`` at each control update from its first step on.
+        Optional depth schedule in sim time; when given, the commander sets the depth
+        target from it at each control update from its first step on.
 
     Examples
     --------
@@ -426,6 +424,9 @@ class AutopilotCore:
         self.config = config if config is not None else AutopilotConfig()
         self.state = state if state is not None else VehicleState(mode=Mode.ALT_HOLD, armed=True)
         self.schedule = schedule
+        if schedule is not None:  # the schedule sets targets through the commander
+            self.state.commander.set_schedule(schedule)
+        self._intent = self.state.intent()
         self.stats = AutopilotStats()
         self._depth_cfg = self.config.depth
         self._ctl = IpiController(self._depth_cfg.ipi_config())
@@ -767,15 +768,9 @@ class AutopilotCore:
             self._depth_rate = (depth - self._last_depth_for_rate) / dt_s
         self._last_depth_for_rate = depth if depth_ok else None
 
-        if self.schedule is not None:
-            target = self.schedule.target_at(now_s)
-            if target is not None:
-                st.depth_target_m = target
-        if (st.armed and st.depth_target_m is None and depth_ok
-                and st.mode in DEPTH_HOLD_MODES):
-            st.depth_target_m = depth  # ArduSub ALT_HOLD: hold the depth on entry
-
-        kind = st.control_kind()
+        # the commander's intent for this update (schedule and hold-on-entry applied there)
+        self._intent = intent = st.commander.advance(now_s, depth)
+        kind = intent.control_kind()
         tr = self._truth
         heading = tr.yaw_rad if tr.valid else math.nan
         steering = kind in _STEERING
@@ -787,7 +782,7 @@ class AutopilotCore:
         step: IpiStep | None = None
 
         if kind is ControlKind.DEPTH_HOLD and depth_ok:
-            target = float(st.depth_target_m)  # type: ignore[arg-type]
+            target = float(intent.depth_target_m)  # type: ignore[arg-type]
             if not self._ctl.enabled:
                 self._ctl.enable(measurement=depth, last_output=prev.stern_rad, setpoint=target)
             try:
@@ -835,8 +830,8 @@ class AutopilotCore:
             stern, rudder, bow, rpm = (prev.stern_rad, prev.rudder_rad, prev.bow_port_rad,
                                        prev.prop_rpm)
         self._last_step = step
-        setpoint = (float(st.depth_target_m) if kind is ControlKind.DEPTH_HOLD
-                    and st.depth_target_m is not None else math.nan)
+        setpoint = (float(intent.depth_target_m) if kind is ControlKind.DEPTH_HOLD
+                    and intent.depth_target_m is not None else math.nan)
         heading_sp = self._heading_target()
         rec = LogRecord(
             time_s=now_s,
@@ -913,7 +908,7 @@ class AutopilotCore:
             return None
         u = tr.surge_m_s
         if not math.isfinite(u):
-            tgt = st.speed_target_m_s
+            tgt = self._intent.speed_target_m_s
             u = tgt if tgt is not None and math.isfinite(tgt) else self.config.surge.speed_m_s
         theta = tr.pitch_rad
         run.climbed_m += u * math.sin(theta) * dt_s
@@ -939,7 +934,7 @@ class AutopilotCore:
         return _clip(raw, lim)
 
     def _heading_target(self) -> float | None:
-        tgt = self.state.heading_target_rad
+        tgt = self._intent.heading_target_rad
         if tgt is not None and math.isfinite(tgt):
             return tgt
         return self._heading_ref
@@ -956,7 +951,7 @@ class AutopilotCore:
 
     def _surge_loop(self, dt_s: float) -> float:
         cfg = self.config.surge
-        tgt = self.state.speed_target_m_s
+        tgt = self._intent.speed_target_m_s
         u_ref = tgt if tgt is not None and math.isfinite(tgt) else cfg.speed_m_s
         ff = cfg.rpm_per_m_s * u_ref
         u = self._truth.surge_m_s

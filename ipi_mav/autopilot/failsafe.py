@@ -21,8 +21,9 @@ Two pieces, both free of sockets and clocks (times are arguments):
     services it after every simulator datagram with a sensor message and at least
     every ``idle_poll_s`` of wall time, whether or not the simulator talks.
 
-Every failsafe is a parameter-configured action, a STATUSTEXT (through
-``state.post_status``) and an entry in ``state.failsafes`` (which the GcsCore
+Every failsafe is a parameter-configured action and a latch in the commander
+(``state.commander.latch_failsafe``: an entry in ``state.failsafes`` and an event the
+GcsCore announces as a STATUSTEXT and turns
 turns into ``HEARTBEAT.system_status = MAV_STATE_CRITICAL`` and SYS_STATUS
 health bits), and it clears (STATUSTEXT "... cleared", entry removed) when
 its cause goes away:
@@ -80,8 +81,10 @@ its cause goes away:
     2 the mode stays SURFACE, now closed loop (the I + PI to SURFACE_DEPTH);
     after option 1 it stays MANUAL until the pilot changes it.
 
-Mode changes go through ``state.request_mode`` (the GcsCore applies them with
-their entry actions and a STATUSTEXT); disarm sets ``state.armed = False``.
+Every action goes through the commander (:mod:`ipi_mav.autopilot.commander`): a mode
+change under the same rules as a pilot's (``request_mode``), the open-loop surfacing
+(``begin_open_loop_surface``), the disarm (``force_armed``); the GcsCore announces
+them from the commander's events.
 """
 
 from __future__ import annotations
@@ -91,17 +94,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.param_table import param_or_default
 from ipi_mav.autopilot.vehicle_state import VehicleState
 
 __all__ = ["SENSOR_RECOVERY_S", "FailsafeMonitor", "FailsafeStats", "SensorGate", "param_value"]
-
-_DEFAULTS: dict[str, float] = {}
 
 #: MAV_SEVERITY values.
 _EMERGENCY = 0
 _CRITICAL = 2
 _WARNING = 4
-_INFO = 6
 
 #: The depth-sensor failsafe clears after this long [sim s] of plausible samples in a row
 #: (a single good sample between bad ones must not flap the vehicle between open and
@@ -119,18 +120,10 @@ def param_value(state: VehicleState, name: str) -> float:
     A scripted run (no ground-station side) has no parameter store; the
     defaults then apply.
     """
-    return _param(state, name)
+    return param_or_default(state.params, name)
 
 
-def _param(state: VehicleState, name: str) -> float:
-    value = state.params.get(name)
-    if value is not None:
-        return float(value)
-    # lazily: ipi_mav.autopilot.params imports ipi_mav.autopilot.core, which imports us
-    if not _DEFAULTS:
-        from ipi_mav.autopilot.params import PARAM_SPECS
-        _DEFAULTS.update({s.name: float(s.default) for s in PARAM_SPECS})
-    return _DEFAULTS[name]
+_param = param_value
 
 
 class SensorGate:
@@ -433,11 +426,11 @@ class FailsafeMonitor:
                 4: "surfacing"}.get(action, "warning only")
         self._trigger("gcs", f"GCS Failsafe: no heartbeat for {timeout:g} s, {what}", _CRITICAL)
         if action == 2:
-            st.armed = False
+            st.commander.force_armed(False)
         elif action == 3:
-            st.request_mode(Mode.ALT_HOLD, "GCS failsafe")
+            self._request_mode(Mode.ALT_HOLD, "GCS failsafe")
         elif action == 4:
-            st.request_mode(Mode.SURFACE, "GCS failsafe")
+            self._request_mode(Mode.SURFACE, "GCS failsafe")
 
     def _check_depth(self) -> None:
         st = self.state
@@ -454,7 +447,7 @@ class FailsafeMonitor:
             self._trigger("depth_limit", f"Depth limit: {tel.depth_m:.1f} m > FS_DEPTH_MAX "
                           f"{limit:g} m" + (", surfacing" if action == 2 else ""), _CRITICAL)
             if action == 2 and st.armed:
-                st.request_mode(Mode.SURFACE, "depth limit")
+                self._request_mode(Mode.SURFACE, "depth limit")
         elif active and tel.depth_m < 0.98 * limit:
             self._clear("depth_limit", "Depth limit failsafe cleared")
 
@@ -476,21 +469,19 @@ class FailsafeMonitor:
                 self._trigger("depth_sensor", why + ", MANUAL: planes neutral, propeller off",
                               _CRITICAL)
                 if st.mode not in (Mode.MANUAL, Mode.ACRO):
-                    st.request_mode(Mode.MANUAL, "depth sensor failsafe")
+                    self._request_mode(Mode.MANUAL, "depth sensor failsafe")
             else:
                 pitch = _param(st, "FS_SURF_PITCH")
                 self._trigger("depth_sensor", why + f", surfacing open loop at {pitch:g} deg "
                               "nose up", _EMERGENCY)
                 # SURFACE needs a depth sensor when a pilot asks for it; the failsafe sets it
-                # directly (the GcsCore announces it and applies its entry actions), and the
-                # control side flies it open loop while ``open_loop_surface`` is set.
-                st.open_loop_surface = True
-                st.mode = Mode.SURFACE
-                st.depth_target_m = max(0.0, -_param(st, "SURFACE_DEPTH") / 100.0)
+                # directly (the commander applies its entry target, the GcsCore announces
+                # it), and the control side flies it open loop while ``open_loop_surface``.
+                st.commander.begin_open_loop_surface()
         elif (active and gate.consecutive == 0 and gate.good_since_s is not None
               and gate.last_time_s - gate.good_since_s >= SENSOR_RECOVERY_S):
             if st.open_loop_surface:
-                st.open_loop_surface = False
+                st.commander.end_open_loop_surface()
                 text = "Depth sensor plausible again" + (
                     ": SURFACE closed loop" if st.mode == Mode.SURFACE else "")
             else:
@@ -498,10 +489,15 @@ class FailsafeMonitor:
             gate.unlatch()
             self._clear("depth_sensor", text)
 
+    def _request_mode(self, mode: Mode, reason: str) -> None:
+        """A mode change under the pilot's rules (refused without a healthy depth sensor)."""
+        tel = self.state.telemetry
+        self.state.commander.request_mode(
+            mode, reason, depth_m=tel.depth_m if tel.valid else math.nan,
+            depth_sensor_ok=tel.valid and tel.sensor_ok and math.isfinite(tel.depth_m))
+
     def _trigger(self, name: str, text: str, severity: int) -> None:
-        self.state.failsafes[name] = text
-        self.state.post_status(severity, text)
+        self.state.commander.latch_failsafe(name, text, severity)
 
     def _clear(self, name: str, text: str) -> None:
-        self.state.failsafes.pop(name, None)
-        self.state.post_status(_INFO, text)
+        self.state.commander.clear_failsafe(name, text)

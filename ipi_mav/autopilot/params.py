@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,11 +47,20 @@ from types import MappingProxyType
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.autopilot.core import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
+from ipi_mav.autopilot.param_table import (
+    NPSAUV_DEAD_TIME_S,
+    NPSAUV_KP_M_S_PER_RAD,
+    PARAM_NAME_MAX,
+    PARAM_SPECS,
+    ParamSpec,
+    tuning_error,
+)
 from ipi_mav.errors import ConfigError
 from ipi_mav.fileio import atomic_write_text
 
 __all__ = [
+    "NPSAUV_DEAD_TIME_S",
+    "NPSAUV_KP_M_S_PER_RAD",
     "PARAM_NAME_MAX",
     "PARAM_SPECS",
     "ParamReply",
@@ -63,214 +71,7 @@ __all__ = [
     "tuning_error",
 ]
 
-#: Longest parameter name the protocol carries (``param_id`` is char[16]).
-PARAM_NAME_MAX = 16
-
-_INT_RANGES: dict[int, tuple[int, int]] = {
-    mavlink2.MAV_PARAM_TYPE_UINT8: (0, 255),
-    mavlink2.MAV_PARAM_TYPE_INT8: (-128, 127),
-    mavlink2.MAV_PARAM_TYPE_UINT16: (0, 65535),
-    mavlink2.MAV_PARAM_TYPE_INT16: (-32768, 32767),
-    mavlink2.MAV_PARAM_TYPE_UINT32: (0, 4294967295),
-    mavlink2.MAV_PARAM_TYPE_INT32: (-2147483648, 2147483647),
-}
-_REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
-_INT8 = mavlink2.MAV_PARAM_TYPE_INT8
-_INT16 = mavlink2.MAV_PARAM_TYPE_INT16
-_INT32 = mavlink2.MAV_PARAM_TYPE_INT32
-
 _SEV_WARNING = mavlink2.MAV_SEVERITY_WARNING
-
-
-def _f32(value: float) -> float:
-    """Round to the nearest float32 (what goes on the wire)."""
-    return float(struct.unpack("<f", struct.pack("<f", value))[0])
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: name, MAVLink type, default, inclusive range, unit, meaning.
-
-    Raises
-    ------
-    ConfigError
-        Name empty, longer than 16 characters or not upper-case ASCII
-        ``[A-Z0-9_]``; unknown ``param_type``; range empty or non-finite;
-        default outside the range; integer type with non-integral bounds.
-    """
-
-    name: str
-    param_type: int
-    default: float
-    minimum: float
-    maximum: float
-    unit: str = ""
-    description: str = ""
-
-    def __post_init__(self) -> None:
-        if not (0 < len(self.name) <= PARAM_NAME_MAX) or not all(
-            c.isascii() and (c.isupper() or c.isdigit() or c == "_") for c in self.name
-        ):
-            raise ConfigError(
-                f"parameter name {self.name!r} is invalid: must be 1..{PARAM_NAME_MAX} "
-                "characters of A-Z, 0-9 and _"
-            )
-        if self.param_type != _REAL32 and self.param_type not in _INT_RANGES:
-            raise ConfigError(
-                f"{self.name}: param_type={self.param_type!r} is invalid: use a MAV_PARAM_TYPE "
-                "integer type (1..6) or REAL32 (9)"
-            )
-        if not (math.isfinite(self.minimum) and math.isfinite(self.maximum)
-                and self.minimum <= self.maximum):
-            raise ConfigError(
-                f"{self.name}: range [{self.minimum!r}, {self.maximum!r}] is invalid: "
-                "need finite minimum <= maximum"
-            )
-        if self.is_integer:
-            lo, hi = _INT_RANGES[self.param_type]
-            if not (float(self.minimum).is_integer() and float(self.maximum).is_integer()
-                    and lo <= self.minimum and self.maximum <= hi):
-                raise ConfigError(
-                    f"{self.name}: integer range [{self.minimum}, {self.maximum}] must be "
-                    f"whole numbers within the type's [{lo}, {hi}]"
-                )
-        if self.check(self.default):
-            raise ConfigError(f"{self.name}: default {self.default!r} invalid: "
-                              f"{self.check(self.default)}")
-
-    @property
-    def is_integer(self) -> bool:
-        """True for the MAV_PARAM_TYPE integer types."""
-        return self.param_type in _INT_RANGES
-
-    def coerce(self, value: float) -> float:
-        """The value as stored: rounded to an integer or to float32 (no range check)."""
-        if self.is_integer:
-            return float(round(value))
-        return _f32(value)
-
-    def check(self, value: float) -> str:
-        """Empty string if ``value`` may be stored, else a short reason."""
-        if not math.isfinite(value):
-            return f"{value!r} is not finite"
-        if self.is_integer and abs(value - round(value)) > 1e-6 * max(1.0, abs(value)):
-            return f"{value!r} is not an integer"
-        stored = self.coerce(value)
-        # Compare in float32 so a range bound sent as float32 is never refused.
-        if stored < _f32(self.minimum) or stored > _f32(self.maximum):
-            unit = f" {self.unit}" if self.unit else ""
-            return f"{value:g} out of range [{self.minimum:g}, {self.maximum:g}]{unit}"
-        return ""
-
-
-def _p(name: str, ptype: int, default: float, lo: float, hi: float, unit: str,
-       text: str) -> ParamSpec:
-    return ParamSpec(name, ptype, default, lo, hi, unit, text)
-
-
-#: The parameter table, in index order (indices are positions in this tuple).
-PARAM_SPECS: tuple[ParamSpec, ...] = (
-    # --- ArduSub names -------------------------------------------------------------------
-    _p("ARMING_CHECK", _INT32, 1, 0, 127, "",
-       "pre-arm checks bitmask: 0 none, 1 all, 2 depth sensor and depth limit, "
-       "16 simulator link (IMU), 32 parameters, 64 pilot input neutral"),
-    _p("SYSID_MYGCS", _INT16, 255, 1, 255, "",
-       "system id of the ground station whose heartbeat the GCS failsafe watches"),
-    _p("FS_GCS_ENABLE", _INT8, 2, 0, 4, "",
-       "GCS heartbeat-loss failsafe: 0 off, 1 warn, 2 disarm, 3 depth hold, 4 surface "
-       "(ArduSub; only after a heartbeat from SYSID_MYGCS was seen)"),
-    _p("FS_GCS_TIMEOUT", _REAL32, 5.0, 0.5, 120.0, "s",
-       "GCS heartbeat timeout, in wall time (heartbeats come at 1 Hz of wall time)"),
-    _p("FS_PILOT_INPUT", _INT8, 1, 0, 2, "",
-       "pilot-input failsafe: 0 off, 1 warn and neutral inputs, 2 disarm (ArduSub default 2; "
-       "1 here so scripts that send MANUAL_CONTROL once are not disarmed)"),
-    _p("FS_PILOT_TIMEOUT", _REAL32, 3.0, 0.1, 3.0, "s",
-       "pilot input older than this counts as neutral / lost"),
-    _p("SURFACE_DEPTH", _REAL32, -10.0, -100.0, 0.0, "cm",
-       "depth (as an altitude, negative) below which the vehicle counts as submerged; "
-       "SURFACE mode holds this depth"),
-    _p("PILOT_SPEED_UP", _INT16, 50, 20, 500, "cm/s",
-       "ALT_HOLD: depth-target rate for full up pilot heave input"),
-    _p("PILOT_SPEED_DN", _INT16, 0, 0, 500, "cm/s",
-       "ALT_HOLD: depth-target rate for full down pilot heave input (0 = PILOT_SPEED_UP)"),
-    _p("GCS_PID_MASK", _INT16, 0, 0, 15, "",
-       "PID_TUNING stream bitmask (ArduSub): 8 = the depth loop (axis ACCZ)"),
-    # --- I + PI depth controller (Kadam; ipi_mav.control.tuning eqs. (10)-(12)) -----------------
-    _p("IPI_ZETA", _REAL32, 0.7, 0.05, 5.0, "",
-       "damping factor zeta of the design 2nd-order loop (eq. (8))"),
-    _p("IPI_WN", _REAL32, 0.03, 0.0, 5.0, "rad/s",
-       "natural frequency wn (eq. (8)); 0 = derive wn from IPI_K"),
-    _p("IPI_K", _REAL32, 0.0, 0.0, 100.0, "",
-       "aggressiveness k of eq. (11), wn = 4k/(zeta(Ts+d)); used when IPI_WN is 0"),
-    _p("IPI_KP", _REAL32, NPSAUV_KP_M_S_PER_RAD, -100.0, 100.0, "m/s/rad",
-       "IPDT model gain Kp: depth rate per stern-plane angle (eq. (1)); non-zero; "
-       "default the identified NPS AUV II value"),
-    _p("IPI_DEAD_T", _REAL32, NPSAUV_DEAD_TIME_S, 0.0, 120.0, "s",
-       "IPDT model dead time d (eq. (1)); enters the k form of the tuning; default the "
-       "identified NPS AUV II value"),
-    _p("IPI_RATE_HZ", _REAL32, 10.0, 1.0, 100.0, "Hz",
-       "depth-loop rate in sim time"),
-    _p("IPI_LIM_DEG", _REAL32, 20.0, 1.0, 45.0, "deg",
-       "stern-plane command limit (saturation) of the depth loop"),
-    _p("WP_DEPTH_TOL", _REAL32, 0.5, 0.05, 20.0, "m",
-       "AUTO: a waypoint counts as reached within this depth error"),
-    # --- failsafes this project adds (issue 7) ------------------------------------------
-    _p("FS_DEPTH_MAX", _REAL32, 100.0, 1.0, 1000.0, "m",
-       "depth limit: deeper targets are refused; exceeding it triggers FS_DEPTH_ENABLE"),
-    _p("FS_DEPTH_ENABLE", _INT8, 2, 0, 2, "",
-       "depth-limit failsafe: 0 off, 1 warn, 2 surface"),
-    _p("FS_SIM_ENABLE", _INT8, 1, 0, 1, "",
-       "simulator-link-loss failsafe: 0 off, 1 planes neutral, integrators frozen"),
-    _p("FS_SIM_TIMEOUT", _REAL32, 1.0, 0.05, 60.0, "s",
-       "no sensor message for this long = simulator link lost"),
-    _p("FS_DRATE_MAX", _REAL32, 5.0, 0.1, 100.0, "m/s",
-       "pressure samples implying a faster depth change are rejected as implausible"),
-    _p("FS_BAD_SAMPLES", _INT16, 10, 1, 1000, "",
-       "consecutive rejected samples that trip the depth-sensor failsafe (FS_PRESS_ACTION)"),
-    _p("FS_PRESS_XTOL", _REAL32, 1.0, 0.0, 50.0, "m",
-       "pressure depth vs the INS vertical velocity integrated (high-passed over 20 s): a "
-       "larger disagreement is implausible (catches a stuck sensor while moving); 0 = off"),
-    _p("FS_PRESS_ACTION", _INT8, 2, 0, 2, "",
-       "depth-sensor failsafe: 0 warn only, 1 MANUAL with planes neutral and propeller off "
-       "(ArduSub), 2 surface open loop (pitch FS_SURF_PITCH, cruise speed, time budget)"),
-    _p("FS_SURF_PITCH", _REAL32, 15.0, 5.0, 30.0, "deg",
-       "open-loop surfacing: nose-up pitch held by the stern plane from the attitude"),
-    _p("FS_SURF_MARGIN", _REAL32, 1.5, 1.0, 3.0, "",
-       "open-loop surfacing: climb until the estimated climb (integral of u sin(pitch)) is "
-       "this times the last good depth"),
-    _p("FS_SURF_TMAX", _REAL32, 1200.0, 10.0, 3600.0, "s",
-       "open-loop surfacing: longest climb (sim time; 100 m at 15 deg and 0.8 m/s take "
-       "about 730 s of budget); then planes neutral, propeller off"),
-)
-
-
-def tuning_error(values: Mapping[str, float]) -> str:
-    """Empty string if the ``IPI_*`` values give a valid I + PI tuning, else why not.
-
-    The rule (:func:`ipi_mav.control.tuning.tune_ipi`, and what
-    :class:`ipi_mav.autopilot.core.AutopilotCore` applies): ``IPI_WN > 0`` gives
-    ``wn`` directly; ``IPI_WN = 0`` selects the k form (eqs. (11), (12)) with
-    ``IPI_K > 0``; ``IPI_KP`` must be non-zero. Used as the "parameters"
-    pre-arm check.
-    """
-    from ipi_mav.control.ipdt import IpdtModel
-    from ipi_mav.control.tuning import tune_ipi
-
-    try:
-        model = IpdtModel(kp=values["IPI_KP"], dead_time_s=values["IPI_DEAD_T"])
-        wn = values["IPI_WN"]
-        k = values["IPI_K"]
-        if wn > 0.0:
-            tune_ipi(model, zeta=values["IPI_ZETA"], wn_rad_s=wn)
-        elif k > 0.0:
-            tune_ipi(model, zeta=values["IPI_ZETA"], k=k)
-        else:
-            return "IPI_WN and IPI_K are both 0: set one of them"
-    except ConfigError as exc:
-        return str(exc)
-    except KeyError as exc:
-        return f"missing tuning parameter {exc}"
-    return ""
 
 
 @dataclass(frozen=True)

@@ -4,24 +4,29 @@ Two sans-IO cores live in the autopilot process and share **one** mutable
 :class:`VehicleState` object:
 
 * :class:`ipi_mav.gcs.core.GcsCore` (the ground-station side: modes, arming,
-  parameters, missions, setpoints, telemetry) **writes** the *commanded*
-  fields: ``mode``, ``armed``, ``depth_target_m``, ``heading_target_rad``,
-  ``speed_target_m_s``, ``manual``, ``params`` / ``params_revision`` and the
-  mission progress. It **reads** ``telemetry``.
+  parameters, missions, setpoints, telemetry) writes ``manual``, ``params`` /
+  ``params_revision`` and the mission progress, and asks ``state.commander``
+  for mode changes, arming and targets. It **reads** ``telemetry``.
 * :class:`ipi_mav.autopilot.core.AutopilotCore` (the control side: depth from
   pressure, the I + PI depth loop, actuator messages to the simulator)
-  **reads** the commanded fields and **writes** ``telemetry``: after every
-  control step it assigns a fresh immutable :class:`Telemetry` snapshot
-  (``state.telemetry = Telemetry(...)``). It may append to ``status_events``
-  (e.g. a failsafe message) and add/remove entries of ``failsafes``; the
-  GcsCore turns both into STATUSTEXT / SYS_STATUS / HEARTBEAT.system_status.
+  takes an immutable :class:`~ipi_mav.autopilot.commander.Intent` from
+  ``state.commander.advance(...)`` each control update and **writes**
+  ``telemetry``: after every control step it assigns a fresh immutable
+  :class:`Telemetry` snapshot (``state.telemetry = Telemetry(...)``).
+
+The *intent* -- ``mode``, ``armed``, ``depth_target_m``, ``heading_target_rad``,
+``speed_target_m_s``, ``open_loop_surface`` and the failsafe latches
+``failsafes`` -- has one writer, :class:`~ipi_mav.autopilot.commander.Commander`
+(``state.commander``); here they are read-only properties. Its events (mode
+changed, armed, failsafe latched, status texts) reach the GcsCore through
+``commander.subscribe``.
 
 Neither core imports the other; both import this module. Nothing here does
 I/O or reads a clock: times are sim-time seconds passed in by the shell.
 
 What the control side must do with the commanded fields (the contract)
 ----------------------------------------------------------------------
-Call :meth:`VehicleState.control_kind` once per control step:
+Call :meth:`~ipi_mav.autopilot.commander.Intent.control_kind` on the step's intent:
 
 ``ControlKind.NEUTRAL``
     Disarmed: every actuator to neutral (planes 0, propeller 0), the depth
@@ -38,12 +43,12 @@ Call :meth:`VehicleState.control_kind` once per control step:
     the depth axis is open loop, the stern plane from ``manual.pitch``.
 ``ControlKind.DEPTH_HOLD``
     ALT_HOLD, GUIDED, AUTO, POSHOLD, CIRCLE, SURFACE: the I + PI depth loop
-    holds ``state.depth_target_m`` (metres, positive down, always finite when
-    this kind is returned; the GcsCore keeps it within the depth limits).
+    holds ``intent.depth_target_m`` (metres, positive down, always finite when
+    this kind is returned; the commander keeps it within the depth limits).
     ``heading_target_rad`` / ``speed_target_m_s`` are the targets of the
     heading and surge loops; ``None`` means "the autopilot's own default".
 ``ControlKind.OPEN_LOOP_SURFACE``
-    SURFACE while ``open_loop_surface`` is set (the depth-sensor failsafe
+    SURFACE while ``intent.open_loop_surface`` is set (the depth-sensor failsafe
     with ``FS_PRESS_ACTION`` = 2, :mod:`ipi_mav.autopilot.failsafe`): no depth is
     trusted, so the depth loop is off; the stern plane holds a nose-up pitch
     (``FS_SURF_PITCH``) from the attitude, heading and surge loops run, and
@@ -67,34 +72,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import dataclass
 from typing import NamedTuple
 
-from ipi_mav.autopilot.modes import MODE_SPECS, Mode
+from ipi_mav.autopilot.commander import DEPTH_HOLD_MODES, Commander, ControlKind, Intent
+from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.param_table import param_or_default
 
 __all__ = [
     "DEPTH_HOLD_MODES",
     "ControlKind",
+    "Intent",
     "ManualInputs",
-    "StatusEvent",
     "Telemetry",
     "VehicleState",
 ]
-
-#: Modes in which the I + PI loop holds ``depth_target_m`` (when armed).
-DEPTH_HOLD_MODES: frozenset[Mode] = frozenset(m for m, s in MODE_SPECS.items() if s.holds_depth)
-
-
-class ControlKind(Enum):
-    """What the control side does this step (see the module docstring)."""
-
-    NEUTRAL = "neutral"
-    MANUAL = "manual"
-    STABILIZE = "stabilize"
-    DEPTH_HOLD = "depth_hold"
-    OPEN_LOOP_SURFACE = "open_loop_surface"
-
 
 @dataclass(frozen=True)
 class ManualInputs:
@@ -235,114 +227,120 @@ class Telemetry(NamedTuple):
     loop_rate_hz: float = math.nan
 
 
-@dataclass(frozen=True)
-class StatusEvent:
-    """A message for the ground station (becomes a STATUSTEXT).
-
-    ``severity`` is a MAV_SEVERITY value (0 EMERGENCY .. 7 DEBUG; 2 CRITICAL,
-    4 WARNING, 6 INFO). ``text`` is truncated/chunked by the GcsCore.
-    """
-
-    severity: int
-    text: str
-
-
-@dataclass
 class VehicleState:
-    """The mutable state shared by the GcsCore (writer of commands) and the AutopilotCore.
+    """The state shared by the GcsCore, the failsafes and the AutopilotCore.
 
-    Attributes
-    ----------
-    mode : Mode
-        Current ArduSub flight mode (HEARTBEAT.custom_mode).
-    armed : bool
-        Motors armed (HEARTBEAT.base_mode SAFETY_ARMED).
-    depth_target_m : float | None
-        Depth the I + PI loop holds in the depth-hold modes [m, positive
-        down]; ``None`` = no target yet (the GcsCore sets it to the current
-        depth on entering a depth-hold mode, as ArduSub's ALT_HOLD does).
-    heading_target_rad, speed_target_m_s : float | None
-        Targets for the heading and surge loops; ``None`` = autopilot default.
+    The intent (mode, arming, targets, failsafe latches) is owned by
+    :attr:`commander`; the properties below only read it.
+
+    Parameters / attributes
+    -----------------------
+    mode, armed, depth_target_m, heading_target_rad, speed_target_m_s
+        The initial intent, handed to the :class:`Commander` (ArduSub's power-on
+        default: MANUAL, disarmed; ``depth_target_m`` None = the current depth is
+        held on entering a depth-hold mode, as ArduSub's ALT_HOLD does).
     manual : ManualInputs
         Latest pilot input.
     params : Mapping[str, float]
         Current parameter values by name (a read-only view kept up to date
-        by the GcsCore's parameter store).
+        by the GcsCore's parameter store; empty: the table's defaults).
     params_revision : int
         Incremented on every accepted parameter change.
     mission_seq : int
         Current mission item (MISSION_CURRENT.seq); -1 = no mission.
     mission_total : int
         Number of mission items.
-    failsafes : dict[str, str]
-        Active failsafes: short name -> human reason. Non-empty makes
-        HEARTBEAT.system_status CRITICAL.
-    status_events : list[StatusEvent]
-        Outbox of STATUSTEXT messages; the GcsCore drains it on ``tick``.
-    mode_requests : list[tuple[Mode, str]]
-        Mode changes asked for by the control side (e.g. a failsafe asking
-        for SURFACE), with a reason; the GcsCore applies them on ``tick``
-        with the mode's entry actions (depth target) and a STATUSTEXT. Use
-        :meth:`request_mode` rather than assigning ``mode`` directly.
     gcs_heartbeat_s : dict[int, float]
         Sim time [s] of the last HEARTBEAT from each ground-station system
-        id (written by the GcsCore; read by the GCS failsafe).
+        id (written by the GcsCore; consumed by the GCS failsafe).
     telemetry : Telemetry
         Latest snapshot from the control side.
-    open_loop_surface : bool
-        Set by the depth-sensor failsafe (``FS_PRESS_ACTION`` = 2) together
-        with ``mode = SURFACE``: the control side surfaces open loop (no depth)
-        while the mode stays SURFACE. Cleared when the sensor is plausible
-        again (SURFACE then continues closed loop). The GcsCore reports
-        ``MAV_STATE_EMERGENCY`` while it is set.
+    commander : Commander
+        The one writer of the intent.
     """
 
-    mode: Mode = Mode.MANUAL
-    armed: bool = False
-    depth_target_m: float | None = None
-    heading_target_rad: float | None = None
-    speed_target_m_s: float | None = None
-    manual: ManualInputs = field(default_factory=ManualInputs)
-    params: Mapping[str, float] = field(default_factory=dict)
-    params_revision: int = 0
-    mission_seq: int = -1
-    mission_total: int = 0
-    failsafes: dict[str, str] = field(default_factory=dict)
-    status_events: list[StatusEvent] = field(default_factory=list)
-    mode_requests: list[tuple[Mode, str]] = field(default_factory=list)
-    gcs_heartbeat_s: dict[int, float] = field(default_factory=dict)
-    telemetry: Telemetry = field(default_factory=Telemetry)
-    open_loop_surface: bool = False
+    def __init__(self, *, mode: Mode = Mode.MANUAL, armed: bool = False,
+                 depth_target_m: float | None = None,
+                 heading_target_rad: float | None = None,
+                 speed_target_m_s: float | None = None,
+                 manual: ManualInputs | None = None,
+                 params: Mapping[str, float] | None = None,
+                 params_revision: int = 0, mission_seq: int = -1, mission_total: int = 0,
+                 gcs_heartbeat_s: dict[int, float] | None = None,
+                 telemetry: Telemetry | None = None) -> None:
+        self.manual = manual if manual is not None else ManualInputs()
+        self.params: Mapping[str, float] = params if params is not None else {}
+        self.params_revision = params_revision
+        self.mission_seq = mission_seq
+        self.mission_total = mission_total
+        self.gcs_heartbeat_s: dict[int, float] = (
+            gcs_heartbeat_s if gcs_heartbeat_s is not None else {})
+        self.telemetry = telemetry if telemetry is not None else Telemetry()
+        self.commander = Commander(mode=mode, armed=armed, depth_target_m=depth_target_m,
+                                   heading_target_rad=heading_target_rad,
+                                   speed_target_m_s=speed_target_m_s, param=self.param)
+
+    def __repr__(self) -> str:
+        return f"VehicleState({self.commander.intent()!r}, telemetry.valid={self.telemetry.valid})"
+
+    # ------------------------------------------------------------------ the intent, read-only
+    def intent(self) -> Intent:
+        """The commander's current intent (immutable)."""
+        return self.commander.intent()
+
+    @property
+    def mode(self) -> Mode:
+        """Current ArduSub flight mode (HEARTBEAT.custom_mode)."""
+        return self.commander.intent().mode
+
+    @property
+    def armed(self) -> bool:
+        """Motors armed (HEARTBEAT.base_mode SAFETY_ARMED)."""
+        return self.commander.intent().armed
+
+    @property
+    def depth_target_m(self) -> float | None:
+        """Depth the I + PI loop holds in the depth-hold modes [m, down]; None = none yet."""
+        return self.commander.intent().depth_target_m
+
+    @property
+    def heading_target_rad(self) -> float | None:
+        """Heading-loop target [rad]; None = the heading when the loop engaged."""
+        return self.commander.intent().heading_target_rad
+
+    @property
+    def speed_target_m_s(self) -> float | None:
+        """Surge-loop target [m/s]; None = the configured cruise speed."""
+        return self.commander.intent().speed_target_m_s
+
+    @property
+    def open_loop_surface(self) -> bool:
+        """The depth-sensor failsafe surfaces open loop (``FS_PRESS_ACTION`` = 2)."""
+        return self.commander.intent().open_loop_surface
+
+    @property
+    def failsafes(self) -> Mapping[str, str]:
+        """Active failsafes: short name -> human reason (non-empty: MAV_STATE_CRITICAL)."""
+        return self.commander.failsafes
 
     def control_kind(self) -> ControlKind:
         """What the control side must do this step (the contract in the module docstring)."""
-        if not self.armed:
-            return ControlKind.NEUTRAL
-        if self.open_loop_surface and self.mode == Mode.SURFACE:
-            return ControlKind.OPEN_LOOP_SURFACE
-        if self.mode in DEPTH_HOLD_MODES:
-            if self.depth_target_m is None or not math.isfinite(self.depth_target_m):
-                # Should not happen (the GcsCore sets a target on mode entry); hold
-                # the current depth rather than fly a non-finite target.
-                return ControlKind.STABILIZE
-            return ControlKind.DEPTH_HOLD
-        if self.mode in (Mode.MANUAL, Mode.ACRO):
-            return ControlKind.MANUAL
-        return ControlKind.STABILIZE
+        return self.commander.intent().control_kind()
 
+    # ------------------------------------------------------------------ helpers
     def param(self, name: str, default: float | None = None) -> float:
-        """Value of parameter ``name``; ``default`` if absent (KeyError if no default)."""
+        """Value of parameter ``name``: ``params``, else ``default``, else the table's default."""
         value = self.params.get(name)
-        if value is None:
-            if default is None:
-                raise KeyError(f"no parameter {name!r}; known: {', '.join(sorted(self.params))}")
+        if value is not None:
+            return float(value)
+        if default is not None:
             return default
-        return float(value)
-
-    def request_mode(self, mode: Mode, reason: str) -> None:
-        """Ask the GcsCore to switch to ``mode`` (applied at its next ``tick``)."""
-        self.mode_requests.append((mode, reason))
+        try:
+            return param_or_default(self.params, name)
+        except KeyError:
+            known = ", ".join(sorted(self.params))
+            raise KeyError(f"no parameter {name!r}; known: {known}") from None
 
     def post_status(self, severity: int, text: str) -> None:
-        """Queue a STATUSTEXT for the ground stations."""
-        self.status_events.append(StatusEvent(severity=severity, text=text))
+        """A STATUSTEXT for the ground stations (through the commander's events)."""
+        self.commander.post_status(severity, text)

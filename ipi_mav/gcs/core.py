@@ -53,6 +53,17 @@ from typing import ClassVar, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from ipi_mav.autopilot.commander import (
+    ArmingChanged,
+    ArmRefused,
+    Event,
+    FailsafeCleared,
+    FailsafeLatched,
+    ModeChanged,
+    ModeRefused,
+    StatusText,
+    TargetChanged,
+)
 from ipi_mav.autopilot.mission import (
     MissionItem,
     MissionProtocol,
@@ -66,9 +77,6 @@ from ipi_mav.autopilot.modes import (
     Decision,
     Mode,
     VehicleFacts,
-    check_arm,
-    check_disarm,
-    check_mode_change,
     prearm_failures,
 )
 from ipi_mav.autopilot.params import ParamStore, tuning_error
@@ -324,8 +332,12 @@ class GcsCore:
         }
         self._last_now_s = -math.inf
         self._last_tick_s: float | None = None
-        self._seen_mode = state.mode
-        self._seen_armed = state.armed
+        self.commander = state.commander
+        #: the commander's events not yet announced; those from ``_mark`` on are this
+        #: handler's own (announced in place), the earlier ones wait for ``tick``
+        self._events: list[Event] = []
+        self._mark = 0
+        self.commander.subscribe(self._on_event)
         self._text_last: dict[str, float] = {}
         self._text_id = 0
         self._params_error_rev = -1
@@ -352,7 +364,10 @@ class GcsCore:
             return []
         self.counters["handled"] += 1
         out = _Out()
+        self._mark = len(self._events)
         handler(self, msg, src, now_s, out)
+        self._flush(out)
+        self._mark = 0
         return out.msgs
 
     def tick(self, now_s: float) -> list[Msg]:
@@ -361,15 +376,11 @@ class GcsCore:
         out = _Out()
         dt = 0.0 if self._last_tick_s is None else max(0.0, now_s - self._last_tick_s)
         self._last_tick_s = now_s
-        for mode, reason in self.state.mode_requests:
-            self._set_mode(int(mode), now_s, out, reason=reason)
-        self.state.mode_requests.clear()
-        self._notice_external_changes(now_s, out)
+        self._mark = 0
+        self._flush(out, status=False)  # mode and arming changes made by others (failsafes)
         self._pilot_depth_rate(now_s, dt)
         self._run_mission(now_s, out)
-        for event in self.state.status_events:
-            self._text(out, event.severity, event.text)
-        self.state.status_events.clear()
+        self._flush(out)  # status texts and failsafe latches
         mrep = self.mission.tick(now_s)
         out.msgs.extend(mrep.messages)
         for sev, text in mrep.statustexts:
@@ -382,6 +393,10 @@ class GcsCore:
             if stream.next_s <= now_s:  # fell behind (a time jump): re-phase, don't burst
                 stream.next_s = now_s + stream.interval_s
         return out.msgs
+
+    def has_pending(self) -> bool:
+        """True if the commander has announced something :meth:`tick` has not sent yet."""
+        return bool(self._events)
 
     def heartbeat(self) -> Msg:
         """The HEARTBEAT describing the current mode, arming and status."""
@@ -490,16 +505,42 @@ class GcsCore:
     def _ack(self, out: _Out, cmd: int, result: int, src: tuple[int, int]) -> None:
         out.msgs.append(_M.MAVLink_command_ack_message(cmd, result, 0, 0, src[0], src[1]))
 
-    def _depth_error(self, depth_m: float) -> str:
-        """Empty if ``depth_m`` may be flown, else why not."""
-        if not math.isfinite(depth_m):
-            return "depth not finite"
-        limit = self.params.get("FS_DEPTH_MAX")
-        if depth_m < 0.0:
-            return f"{-depth_m:.1f} m above surface"
-        if depth_m > limit:
-            return f"{depth_m:.1f} m > FS_DEPTH_MAX {limit:g}"
-        return ""
+    def _on_event(self, event: Event) -> None:
+        if not isinstance(event, TargetChanged):  # targets need no announcement
+            self._events.append(event)
+
+    def _flush(self, out: _Out, *, status: bool = True) -> None:
+        """Announce the commander's events from ``_mark`` on (status texts only if ``status``)."""
+        events = self._events
+        mark = self._mark
+        if len(events) <= mark:
+            return
+        keep = events[:mark]
+        self._events = keep
+        for ev in events[mark:]:
+            if isinstance(ev, ModeChanged):
+                self._mode_changed(ev)
+                suffix = f" ({ev.reason})" if ev.reason else ""
+                self._text(out, _INFO, f"Mode {ev.mode.name}{suffix}")
+            elif isinstance(ev, ModeRefused | ArmRefused):
+                self._text(out, _WARNING, ev.decision.reason)
+            elif isinstance(ev, ArmingChanged):
+                self._text(out, _INFO, ev.text)
+            elif not status:
+                keep.append(ev)
+            elif isinstance(ev, FailsafeLatched):
+                self._text(out, ev.severity, ev.text)
+            elif isinstance(ev, FailsafeCleared):
+                self._text(out, _INFO, ev.text)
+            elif isinstance(ev, StatusText):
+                self._text(out, ev.severity, ev.text)
+
+    def _mode_changed(self, ev: ModeChanged) -> None:
+        """The mission side of a mode change: AUTO starts the mission, any other mode drops it."""
+        if ev.mode == Mode.AUTO:
+            self._start_mission(seq=max(1, self.mission.current))
+        else:
+            self._runner = None
 
     def _validate_item(self, item: MissionItem) -> tuple[int, str]:
         return check_item(item, max_depth_m=self.params.get("FS_DEPTH_MAX"))
@@ -508,97 +549,40 @@ class GcsCore:
         tel = self.state.telemetry
         return tel.depth_m if tel.valid else math.nan
 
-    def _hold_depth(self) -> float | None:
-        """A depth target that holds the current depth (clamped to the limits)."""
-        d = self._current_depth()
-        if not math.isfinite(d):
-            return None
-        return min(max(d, 0.0), self.params.get("FS_DEPTH_MAX"))
-
-    def _surface_depth(self) -> float:
-        return max(0.0, -self.params.get("SURFACE_DEPTH") / 100.0)
 
     # ==================================================================== modes and arming
     def _set_mode(self, number: int, now_s: float, out: _Out, *, reason: str = "") -> Decision:
-        decision = check_mode_change(number, self.facts(now_s))
-        if not decision.allowed:
-            self._text(out, _WARNING, decision.reason)
-            return decision
-        mode = Mode(number)
-        if mode != self.state.mode:
-            self._enter(mode, now_s)
-            suffix = f" ({reason})" if reason else ""
-            self._text(out, _INFO, f"Mode {mode.name}{suffix}")
+        decision = self.commander.set_mode(number, self.facts(now_s), reason=reason)
+        self._flush(out)
         return decision
 
-    def _enter(self, mode: Mode, now_s: float) -> None:
-        """Switch to ``mode`` with its entry actions (depth target as ArduSub sets it)."""
-        st = self.state
-        st.mode = mode
-        self._seen_mode = mode
-        spec = MODE_SPECS[mode]
-        if mode == Mode.SURFACE:
-            st.depth_target_m = self._surface_depth()
-        elif mode == Mode.AUTO:
-            self._start_mission(now_s, seq=max(1, self.mission.current))
-        elif spec.holds_depth:
-            st.depth_target_m = self._hold_depth()
-        else:
-            st.depth_target_m = None
-        if mode != Mode.AUTO:
-            self._runner = None
-
-    def _start_mission(self, now_s: float, *, seq: int) -> None:
+    def _start_mission(self, *, seq: int) -> None:
         items = self.mission.items()
         self._runner = MissionRunner(items, tolerance_m=self.params.get("WP_DEPTH_TOL"),
-                                     surface_depth_m=self._surface_depth())
+                                     surface_depth_m=self.commander.surface_depth_m())
         self._runner.set_current(seq)
         self.state.mission_seq = self._runner.seq
         self.state.mission_total = len(items)
         self.mission.current = self._runner.seq
-        self.state.depth_target_m = self._hold_depth()
-        del now_s
+        self.commander.hold_depth_target(self._current_depth())
 
     def _arm(self, arm: bool, force: bool, now_s: float, out: _Out) -> Decision:
         facts = self.facts(now_s)
         if arm:
-            decision = check_arm(facts, force=force)
-            if decision.allowed and not self.state.armed:
-                self.state.armed = True
-                self._seen_armed = True
-                mode = self.state.mode
-                if mode in (Mode.ALT_HOLD, Mode.POSHOLD, Mode.CIRCLE) or (
-                        mode == Mode.GUIDED and self.state.depth_target_m is None):
-                    self.state.depth_target_m = self._hold_depth()
-                elif mode == Mode.AUTO:
-                    self._start_mission(now_s, seq=max(1, self.mission.current))
-                self._text(out, _INFO, "Arming motors" + (" (forced)" if force else ""))
-            elif not decision.allowed:
-                self._text(out, _WARNING, decision.reason)
+            was_armed = self.state.armed
+            decision = self.commander.arm(facts, force=force)
+            if decision.allowed and not was_armed and self.state.mode == Mode.AUTO:
+                self._start_mission(seq=max(1, self.mission.current))
         else:
-            decision = check_disarm(facts, force=force)
-            if decision.allowed and self.state.armed:
-                self.state.armed = False
-                self._seen_armed = False
-                self._text(out, _INFO, "Disarming motors")
+            decision = self.commander.disarm(facts, force=force)
+        self._flush(out)
         return decision
-
-    def _notice_external_changes(self, now_s: float, out: _Out) -> None:
-        """Mode or arming changed by someone else (control side): entry actions + STATUSTEXT."""
-        st = self.state
-        if st.mode != self._seen_mode:
-            mode = st.mode
-            self._enter(mode, now_s)
-            self._text(out, _INFO, f"Mode {mode.name}")
-        if st.armed != self._seen_armed:
-            self._seen_armed = st.armed
-            self._text(out, _INFO, "Armed" if st.armed else "Disarmed")
 
     # ==================================================================== depth targets
     def _set_depth_target(self, depth_m: float, now_s: float, out: _Out, *, origin: str,
                           streamed: bool = False) -> str:
         """Set the depth target if valid; return "" or the refusal reason (STATUSTEXT sent)."""
-        why = self._depth_error(depth_m)
+        why = self.commander.depth_refusal(depth_m)
         if why:
             text = f"{origin} refused: {why}"
             if streamed:
@@ -606,8 +590,7 @@ class GcsCore:
             else:
                 self._text(out, _WARNING, text)
             return why
-        self.state.depth_target_m = depth_m
-        return ""
+        return self.commander.set_depth_target(depth_m)
 
     def _pilot_depth_rate(self, now_s: float, dt: float) -> None:
         """ALT_HOLD: the pilot's heave stick moves the depth target (ArduSub PILOT_SPEED_*)."""
@@ -621,8 +604,7 @@ class GcsCore:
         up = self.params.get("PILOT_SPEED_UP") / 100.0
         down = self.params.get("PILOT_SPEED_DN") / 100.0 or up
         rate = heave * (up if heave > 0 else down)  # m/s, + = up = shallower
-        target = st.depth_target_m - rate * dt
-        st.depth_target_m = min(max(target, 0.0), self.params.get("FS_DEPTH_MAX"))
+        self.commander.move_depth_target(-(rate * dt))
 
     def _run_mission(self, now_s: float, out: _Out) -> None:
         st = self.state
@@ -631,10 +613,10 @@ class GcsCore:
             return
         depth = self._current_depth()
         upd = runner.step(now_s, depth)
-        if upd.depth_target_m is not None and not self._depth_error(upd.depth_target_m):
-            st.depth_target_m = upd.depth_target_m
+        if upd.depth_target_m is not None:
+            self.commander.set_depth_target(upd.depth_target_m)  # (refused: not flown)
         if upd.speed_m_s is not None:
-            st.speed_target_m_s = min(upd.speed_m_s, self.config.max_speed_m_s)
+            self.commander.set_speed_target(min(upd.speed_m_s, self.config.max_speed_m_s))
         for seq in upd.reached:
             out.msgs.append(_M.MAVLink_mission_item_reached_message(seq))
             self._text(out, _INFO, f"Reached waypoint #{seq}")
@@ -719,7 +701,7 @@ class GcsCore:
             self.state.mission_total = len(self.mission.items())
             if self.state.mode == Mode.AUTO:
                 if len(self.mission.items()) >= 2:
-                    self._start_mission(now_s, seq=1)
+                    self._start_mission(seq=1)
                 else:
                     self._runner = None
                     self._set_mode(int(Mode.ALT_HOLD), now_s, out, reason="mission cleared")
@@ -800,7 +782,7 @@ class GcsCore:
 
     def _yaw_from_mask(self, mask: int, yaw_rad: float) -> None:
         if not mask & _M.POSITION_TARGET_TYPEMASK_YAW_IGNORE and math.isfinite(yaw_rad):
-            self.state.heading_target_rad = _wrap_2pi(yaw_rad)
+            self.commander.set_heading_target(_wrap_2pi(yaw_rad))
 
     def _on_attitude_target(self, msg: Msg, src: tuple[int, int], now_s: float,
                             out: _Out) -> None:
@@ -811,7 +793,7 @@ class GcsCore:
         if not all(math.isfinite(v) for v in (w, x, y, z)) or (w * w + x * x + y * y + z * z) < 0.5:
             return
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        self.state.heading_target_rad = _wrap_2pi(yaw)
+        self.commander.set_heading_target(_wrap_2pi(yaw))
 
     def _on_manual_control(self, msg: Msg, src: tuple[int, int], now_s: float,
                            out: _Out) -> None:
@@ -1013,7 +995,7 @@ class GcsCore:
             if depth is None:
                 self._text(out, _WARNING, f"DO_REPOSITION refused: frame {c.frame} has no depth")
                 return _DENIED
-            why = self._depth_error(depth)
+            why = self.commander.depth_refusal(depth)
             if why:
                 self._text(out, _WARNING, f"Reposition refused: {why}")
                 return _DENIED
@@ -1022,10 +1004,10 @@ class GcsCore:
             if not decision.allowed:
                 return decision.result
         if depth is not None:
-            self.state.depth_target_m = depth
+            self.commander.set_depth_target(depth)
         yaw = c.params[3]
         if math.isfinite(yaw):
-            self.state.heading_target_rad = _wrap_2pi(math.radians(yaw))
+            self.commander.set_heading_target(_wrap_2pi(math.radians(yaw)))
         return _ACCEPTED
 
     def _cmd_change_altitude(self, c: _Command, now_s: float, out: _Out) -> int:
@@ -1052,9 +1034,9 @@ class GcsCore:
         if math.isfinite(relative) and relative == 1.0:
             sign = -1.0 if math.isfinite(direction) and direction < 0 else 1.0
             base = self.state.telemetry.yaw_rad
-            self.state.heading_target_rad = _wrap_2pi(base + sign * math.radians(angle))
+            self.commander.set_heading_target(_wrap_2pi(base + sign * math.radians(angle)))
         else:
-            self.state.heading_target_rad = _wrap_2pi(math.radians(angle))
+            self.commander.set_heading_target(_wrap_2pi(math.radians(angle)))
         return _ACCEPTED
 
     def _cmd_change_speed(self, c: _Command, now_s: float, out: _Out) -> int:
@@ -1063,7 +1045,7 @@ class GcsCore:
             self._text(out, _WARNING, f"DO_CHANGE_SPEED: {speed!r} m/s outside "
                        f"0..{self.config.max_speed_m_s:g}")
             return _DENIED
-        self.state.speed_target_m_s = speed
+        self.commander.set_speed_target(speed)
         return _ACCEPTED
 
     def _cmd_mission_start(self, c: _Command, now_s: float, out: _Out) -> int:
@@ -1074,7 +1056,7 @@ class GcsCore:
         self.mission.current = seq
         result = self._set_mode(int(Mode.AUTO), now_s, out).result
         if result == _ACCEPTED:
-            self._start_mission(now_s, seq=seq)
+            self._start_mission(seq=seq)
         return result
 
     def _cmd_set_mission_current(self, c: _Command, now_s: float, out: _Out) -> int:

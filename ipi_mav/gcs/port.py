@@ -321,21 +321,19 @@ class HeadlessGcs:
     """The ground-station core of an autopilot that serves no ground station.
 
     Without ``--gcs`` (``ipi-mav run``, ``demo``, sweeps) nothing would apply
-    the mode changes a failsafe asks for (surface on the depth limit, MANUAL
-    on a failed depth sensor, ...): those go through ``state.request_mode`` and
-    are carried out by :meth:`GcsCore.tick`, with the same mode-entry rules as
-    a ground station's request. This side port ticks the core only when a
-    request or a status text is pending (so a quiet run costs nothing), drops
-    the telemetry and logs each STATUSTEXT at WARNING on stderr instead.
+    announce the mode changes a failsafe makes through the commander (surface on
+    the depth limit, MANUAL on a failed depth sensor, ...) nor start or drop a
+    mission on them: :meth:`GcsCore.tick` does. This side port ticks the core
+    only when the commander has announced something (so a quiet run costs
+    nothing), drops the telemetry and logs each STATUSTEXT at WARNING on stderr.
     """
 
     def __init__(self, core: GcsCore) -> None:
         self.core = core
 
     def service(self, *, sim_time_s: float, wall_s: float) -> None:
-        """Apply pending mode requests at sim time ``sim_time_s`` [s]; log status texts."""
-        state = self.core.state
-        if not state.mode_requests and not state.status_events:
+        """Announce the commander's pending events at sim time ``sim_time_s`` [s]; log texts."""
+        if not self.core.has_pending():
             return
         for msg in self.core.tick(sim_time_s):
             if msg.get_type() == "STATUSTEXT":
