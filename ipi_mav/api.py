@@ -31,7 +31,7 @@ Ground station
 ``mavutil.mavlink_connection(...)``: the autopilot sends to a free UDP port on
 127.0.0.1 (``--gcs udpout:127.0.0.1:P``) and the client listens there
 (``udpin:127.0.0.1:P``). It is ``None`` when this build has no ground-station
-side (``ipi_mav.gcs.core.build_gcs_ports``) or when ``gcs=False``.
+side (``ipi_mav.gcs.port.build_gcs_ports``) or when ``gcs=False``.
 """
 
 from __future__ import annotations
@@ -59,9 +59,9 @@ __all__ = ["Sitl", "gcs_available", "sitl"]
 
 
 def gcs_available() -> bool:
-    """True if this build has the ground-station side (``ipi_mav.gcs.core.build_gcs_ports``)."""
+    """True if this build has the ground-station side (``ipi_mav.gcs.port.build_gcs_ports``)."""
     try:
-        mod = importlib.import_module("ipi_mav.gcs.core")
+        mod = importlib.import_module("ipi_mav.gcs.port")
     except ImportError:
         return False
     return callable(getattr(mod, "build_gcs_ports", None))

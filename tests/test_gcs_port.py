@@ -12,8 +12,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.vehicle_state import Telemetry, VehicleState
 from ipi_mav.errors import ConfigError
-from ipi_mav.gcs.core import GcsCore, build_gcs_ports
-from ipi_mav.gcs.port import GcsPort, params_from_depth_loop
+from ipi_mav.gcs.core import GcsCore
+from ipi_mav.gcs.port import GcsPort, build_gcs_ports, params_from_depth_loop
 from ipi_mav.mavlink.codec import MavCodec
 from ipi_mav.mavlink.endpoint import parse_endpoint
 from ipi_mav.mavlink.transport import UdpTransport, free_udp_port

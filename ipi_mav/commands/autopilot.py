@@ -159,12 +159,12 @@ def _gcs_ports(args: argparse.Namespace, core: Any) -> list[Any]:
     # The ground-station side (issue 5) provides ``build_gcs_ports(endpoints, *, core)``
     # returning :class:`ipi_mav.autopilot.shell.SidePort` objects.
     try:
-        factory = getattr(importlib.import_module("ipi_mav.gcs.core"), "build_gcs_ports", None)
+        factory = getattr(importlib.import_module("ipi_mav.gcs.port"), "build_gcs_ports", None)
     except ImportError:
         factory = None
     if factory is None:
         raise ConfigError("--gcs is not available in this build "
-                          "(no ipi_mav.gcs.core.build_gcs_ports)")
+                          "(no ipi_mav.gcs.port.build_gcs_ports)")
     kwargs: dict[str, Any] = {}
     if getattr(args, "params", None) is not None:
         kwargs["params_path"] = args.params
