@@ -10,18 +10,19 @@ the mode, the arming state, a target or a latch.
   (allowed, the MAV_RESULT to ACK with, and why) or, for a target, the refusal
   reason (``""`` = accepted). The rules themselves are the tables of
   :mod:`ipi_mav.autopilot.modes`; this module only applies them.
-* **Events.** Each change is announced to the listeners (:meth:`Commander.subscribe`)
-  as a small frozen event: :class:`ModeChanged`, :class:`ModeRefused`,
-  :class:`ArmingChanged`, :class:`ArmRefused`, :class:`TargetChanged`,
-  :class:`FailsafeLatched`, :class:`FailsafeCleared`, :class:`StatusText`. The
-  ground-station core turns them into STATUSTEXT and mission actions instead of
-  polling for changes.
+* **Events** (:mod:`ipi_mav.autopilot.intent`). Each change is announced to the
+  listeners (:meth:`Commander.subscribe`) as a small frozen event:
+  :class:`ModeChanged`, :class:`ModeRefused`, :class:`ArmingChanged`,
+  :class:`ArmRefused`, :class:`TargetChanged`, :class:`FailsafeLatched`,
+  :class:`FailsafeCleared`, :class:`StatusText`. The ground-station core turns them
+  into STATUSTEXT and mission actions instead of polling for changes.
 * **The snapshot.** :meth:`Commander.intent` returns a frozen :class:`Intent`;
   the control side (:class:`ipi_mav.autopilot.core.AutopilotCore`) receives one per
   control update from :meth:`Commander.advance` and never writes it.
 
 Entry into a depth-holding mode holds the current depth (ArduSub's ALT_HOLD),
-and that rule lives in one place: :meth:`Commander.hold_depth_target`. SURFACE
+and that rule lives in one place, ``Commander._hold`` (used on mode entry, on arming,
+on the first depth of a scripted run and on a mission start). SURFACE
 holds ``SURFACE_DEPTH``; the modes that hold no depth drop the target.
 
 Sans-IO: no sockets, no clocks; times are sim-time seconds passed in.
@@ -31,11 +32,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
-from enum import Enum
+from dataclasses import replace
 from types import MappingProxyType
-from typing import TypeAlias
 
+from ipi_mav.autopilot.intent import (
+    DEPTH_HOLD_MODES,
+    ArmingChanged,
+    ArmRefused,
+    ControlKind,
+    Event,
+    FailsafeCleared,
+    FailsafeLatched,
+    Intent,
+    ModeChanged,
+    ModeRefused,
+    StatusText,
+    TargetChanged,
+)
 from ipi_mav.autopilot.modes import (
     MODE_SPECS,
     Decision,
@@ -63,135 +76,8 @@ __all__ = [
     "TargetChanged",
 ]
 
-#: Modes in which the I + PI loop holds the depth target (when armed).
-DEPTH_HOLD_MODES: frozenset[Mode] = frozenset(m for m, s in MODE_SPECS.items() if s.holds_depth)
-
 #: Modes where arming engages a depth hold on the current depth (GUIDED only without a target).
 _ARM_HOLDS = frozenset({Mode.ALT_HOLD, Mode.POSHOLD, Mode.CIRCLE, Mode.AUTO})
-
-_INFO = 6
-
-
-class ControlKind(Enum):
-    """What the control side does this step (see :mod:`ipi_mav.autopilot.vehicle_state`)."""
-
-    NEUTRAL = "neutral"
-    MANUAL = "manual"
-    STABILIZE = "stabilize"
-    DEPTH_HOLD = "depth_hold"
-    OPEN_LOOP_SURFACE = "open_loop_surface"
-
-
-@dataclass(frozen=True, slots=True)
-class Intent:
-    """An immutable snapshot of what the vehicle is told to do.
-
-    Attributes
-    ----------
-    mode : Mode
-        Current ArduSub flight mode.
-    armed : bool
-        Motors armed.
-    depth_target_m : float | None
-        Depth to hold in the depth-hold modes [m, positive down]; None = none yet.
-    heading_target_rad, speed_target_m_s : float | None
-        Targets of the heading [rad] and surge [m/s] loops; None = the autopilot's default.
-    open_loop_surface : bool
-        The depth-sensor failsafe is surfacing open loop (no depth trusted).
-    """
-
-    mode: Mode = Mode.MANUAL
-    armed: bool = False
-    depth_target_m: float | None = None
-    heading_target_rad: float | None = None
-    speed_target_m_s: float | None = None
-    open_loop_surface: bool = False
-
-    def control_kind(self) -> ControlKind:
-        """What the control side must do with this intent (the contract in vehicle_state)."""
-        if not self.armed:
-            return ControlKind.NEUTRAL
-        if self.open_loop_surface and self.mode == Mode.SURFACE:
-            return ControlKind.OPEN_LOOP_SURFACE
-        if self.mode in DEPTH_HOLD_MODES:
-            target = self.depth_target_m
-            if target is None or not math.isfinite(target):
-                return ControlKind.STABILIZE  # no target (yet): never fly a non-finite one
-            return ControlKind.DEPTH_HOLD
-        if self.mode in (Mode.MANUAL, Mode.ACRO):
-            return ControlKind.MANUAL
-        return ControlKind.STABILIZE
-
-
-# ------------------------------------------------------------------------ events
-@dataclass(frozen=True, slots=True)
-class ModeChanged:
-    """The mode changed from ``previous`` to ``mode``; ``reason`` is empty for a pilot's request."""
-
-    mode: Mode
-    previous: Mode
-    reason: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class ModeRefused:
-    """A mode change was refused (``decision.reason`` says why)."""
-
-    target: int
-    decision: Decision
-
-
-@dataclass(frozen=True, slots=True)
-class ArmingChanged:
-    """Armed or disarmed; ``text`` is the announcement ("Arming motors", "Disarmed", ...)."""
-
-    armed: bool
-    text: str
-
-
-@dataclass(frozen=True, slots=True)
-class ArmRefused:
-    """An arm request failed a pre-arm check (``decision.reason``)."""
-
-    decision: Decision
-
-
-@dataclass(frozen=True, slots=True)
-class TargetChanged:
-    """A target changed: ``name`` is ``depth_target_m``, ``heading_target_rad`` or
-    ``speed_target_m_s``."""
-
-    name: str
-    value: float | None
-
-
-@dataclass(frozen=True, slots=True)
-class FailsafeLatched:
-    """Failsafe ``name`` became active (``text``, a MAV_SEVERITY ``severity``)."""
-
-    name: str
-    text: str
-    severity: int
-
-
-@dataclass(frozen=True, slots=True)
-class FailsafeCleared:
-    """Failsafe ``name`` cleared (``text``)."""
-
-    name: str
-    text: str
-
-
-@dataclass(frozen=True, slots=True)
-class StatusText:
-    """A message for the ground stations (a STATUSTEXT; MAV_SEVERITY ``severity``)."""
-
-    severity: int
-    text: str
-
-
-Event: TypeAlias = (ModeChanged | ModeRefused | ArmingChanged | ArmRefused | TargetChanged
-                    | FailsafeLatched | FailsafeCleared | StatusText)
 
 
 class Commander:

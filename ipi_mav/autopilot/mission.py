@@ -1,6 +1,7 @@
 """Depth-profile missions: the MAVLink mission protocol and the AUTO-mode runner.
 
-Two sans-IO objects:
+Two sans-IO objects (the items in :mod:`ipi_mav.autopilot.mission_items`, the runner in
+:mod:`ipi_mav.autopilot.mission_runner`; both re-exported here):
 
 * :class:`MissionProtocol` answers the mission microservice for all three
   ``mission_type`` values (mission, fence, rally): upload (MISSION_COUNT ->
@@ -43,7 +44,6 @@ an upload that makes no progress for ``upload_timeout_s`` is cancelled
 (MISSION_ACK OPERATION_CANCELLED). A new MISSION_COUNT always restarts the
 upload (ArduPilot's behaviour for the same partner).
 """
-
 from __future__ import annotations
 
 import math
@@ -52,7 +52,24 @@ from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from ipi_mav.autopilot.mission_items import (
+    DEPTH_COMMANDS,
+    FENCE,
+    MISSION,
+    MISSION_TYPE_NAMES,
+    MISSION_TYPES,
+    RALLY,
+    MissionItem,
+    check_item,
+    item_depth_m,
+)
+from ipi_mav.autopilot.mission_runner import MissionRunner, RunnerUpdate
+
 __all__ = [
+    "DEPTH_COMMANDS",
+    "FENCE",
+    "MISSION",
+    "RALLY",
     "MissionItem",
     "MissionProtocol",
     "MissionReply",
@@ -63,143 +80,6 @@ __all__ = [
 ]
 
 _M = mavlink2
-MISSION = _M.MAV_MISSION_TYPE_MISSION
-FENCE = _M.MAV_MISSION_TYPE_FENCE
-RALLY = _M.MAV_MISSION_TYPE_RALLY
-_TYPES = (MISSION, FENCE, RALLY)
-_TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
-
-_DEPTH_FRAMES_UP = frozenset({
-    _M.MAV_FRAME_GLOBAL, _M.MAV_FRAME_GLOBAL_INT,
-    _M.MAV_FRAME_GLOBAL_RELATIVE_ALT, _M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    _M.MAV_FRAME_LOCAL_ENU,
-})
-_DEPTH_FRAMES_DOWN = frozenset({_M.MAV_FRAME_LOCAL_NED})
-
-#: Commands that carry a depth target (z) in their frame.
-DEPTH_COMMANDS = frozenset({
-    _M.MAV_CMD_NAV_WAYPOINT, _M.MAV_CMD_NAV_LOITER_UNLIM, _M.MAV_CMD_NAV_LOITER_TIME,
-})
-_SURFACE_COMMANDS = frozenset({_M.MAV_CMD_NAV_RETURN_TO_LAUNCH, _M.MAV_CMD_NAV_LAND})
-_HOLD_COMMANDS = frozenset({_M.MAV_CMD_NAV_WAYPOINT, _M.MAV_CMD_NAV_LOITER_TIME,
-                            _M.MAV_CMD_NAV_DELAY})
-
-
-def item_depth_m(frame: int, z: float) -> float | None:
-    """Depth [m, positive down] that ``z`` means in ``frame``; None if the frame has no depth.
-
-    Altitude frames (GLOBAL*, LOCAL_ENU) give ``-z``, LOCAL_NED gives ``z``
-    (module docstring). Non-finite ``z`` is returned as is (the caller refuses it).
-    """
-    if frame in _DEPTH_FRAMES_UP:
-        return -float(z)
-    if frame in _DEPTH_FRAMES_DOWN:
-        return float(z)
-    return None
-
-
-def _zero_nan(value: float) -> float:
-    return 0.0 if math.isnan(value) else float(value)
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One stored mission item, exactly as MISSION_ITEM_INT carries it.
-
-    ``x``/``y`` are latitude/longitude in degE7 (or local x/y * 1e4 for local
-    frames, as the MAVLink spec says for MISSION_ITEM_INT); ``z`` is in the
-    item's frame (see :func:`item_depth_m`).
-    """
-
-    seq: int
-    frame: int
-    command: int
-    current: int = 0
-    autocontinue: int = 1
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    mission_type: int = MISSION
-
-    @classmethod
-    def from_msg(cls, msg: mavlink2.MAVLink_message) -> MissionItem:
-        """Build from MISSION_ITEM_INT, or from legacy MISSION_ITEM (float x/y converted)."""
-        if msg.get_type() == "MISSION_ITEM":
-            x = _deg_to_e7(msg.x)
-            y = _deg_to_e7(msg.y)
-        else:
-            x, y = int(msg.x), int(msg.y)
-        return cls(seq=int(msg.seq), frame=int(msg.frame), command=int(msg.command),
-                   current=int(msg.current), autocontinue=int(msg.autocontinue),
-                   param1=float(msg.param1), param2=float(msg.param2),
-                   param3=float(msg.param3), param4=float(msg.param4),
-                   x=x, y=y, z=float(msg.z), mission_type=int(getattr(msg, "mission_type", 0)))
-
-    @property
-    def depth_m(self) -> float | None:
-        """Target depth [m] of a depth-carrying command, else None."""
-        if self.command not in DEPTH_COMMANDS:
-            return None
-        return item_depth_m(self.frame, self.z)
-
-    @property
-    def hold_s(self) -> float:
-        """Hold time [s] at the item (inf for NAV_LOITER_UNLIM, 0 if none)."""
-        if self.command == _M.MAV_CMD_NAV_LOITER_UNLIM:
-            return math.inf
-        if self.command in _HOLD_COMMANDS:
-            return max(0.0, _zero_nan(self.param1))
-        return 0.0
-
-    def to_msg(self, *, target_system: int, target_component: int,
-               legacy: bool = False) -> mavlink2.MAVLink_message:
-        """MISSION_ITEM_INT (or MISSION_ITEM when ``legacy``) addressed to the target."""
-        if legacy:
-            return _M.MAVLink_mission_item_message(
-                target_system, target_component, self.seq, self.frame, self.command,
-                self.current, self.autocontinue, self.param1, self.param2, self.param3,
-                self.param4, self.x / 1e7, self.y / 1e7, self.z, self.mission_type)
-        return _M.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command,
-            self.current, self.autocontinue, self.param1, self.param2, self.param3,
-            self.param4, self.x, self.y, self.z, self.mission_type)
-
-
-def _deg_to_e7(value: float) -> int:
-    v = float(value)
-    if not math.isfinite(v):
-        return 0
-    return max(-2**31, min(2**31 - 1, round(v * 1e7)))
-
-
-def check_item(item: MissionItem, *, max_depth_m: float) -> tuple[int, str]:
-    """Validate an uploaded mission item (not home); return (MAV_MISSION_RESULT, reason).
-
-    ``(MAV_MISSION_ACCEPTED, "")`` when it can be flown. Fence and rally items
-    are accepted as they are (stored, not enforced).
-    """
-    if item.mission_type != MISSION or item.seq == 0:
-        return _M.MAV_MISSION_ACCEPTED, ""
-    if item.command in DEPTH_COMMANDS:
-        depth = item_depth_m(item.frame, item.z)
-        if depth is None:
-            return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
-                    f"Mission item {item.seq}: frame {item.frame} has no depth (use a "
-                    "GLOBAL, RELATIVE_ALT or LOCAL_NED frame)")
-        if not math.isfinite(depth):
-            return _M.MAV_MISSION_INVALID_PARAM7, f"Mission item {item.seq}: depth not finite"
-        if depth < 0.0 or depth > max_depth_m:
-            return (_M.MAV_MISSION_INVALID_PARAM7,
-                    f"Mission item {item.seq}: depth {depth:.2f} m outside 0..{max_depth_m:g} m")
-    if item.command in _HOLD_COMMANDS:
-        hold = item.param1
-        if not math.isnan(hold) and (not math.isfinite(hold) or hold < 0.0):
-            return _M.MAV_MISSION_INVALID_PARAM1, f"Mission item {item.seq}: bad hold {hold!r} s"
-    return _M.MAV_MISSION_ACCEPTED, ""
 
 
 @dataclass
@@ -245,7 +125,7 @@ class MissionProtocol:
         self._validate = validate or (lambda item: check_item(item, max_depth_m=math.inf))
         self._max_items = max_items
         self._timeout_s = upload_timeout_s
-        self._store: dict[int, tuple[MissionItem, ...]] = {t: () for t in _TYPES}
+        self._store: dict[int, tuple[MissionItem, ...]] = {t: () for t in MISSION_TYPES}
         self._upload: _Upload | None = None
         self._current = 0
 
@@ -278,7 +158,7 @@ class MissionProtocol:
             self._on_item(msg, src, now_s, reply)
         elif kind == "MISSION_REQUEST_LIST":
             mtype = int(msg.mission_type)
-            if mtype not in _TYPES:
+            if mtype not in MISSION_TYPES:
                 reply.messages.append(self._ack(src, _M.MAV_MISSION_UNSUPPORTED, mtype))
             else:
                 reply.messages.append(_M.MAVLink_mission_count_message(
@@ -297,8 +177,8 @@ class MissionProtocol:
                 reply.messages.append(self._ack(src, _M.MAV_MISSION_INVALID_SEQUENCE, mtype))
         elif kind == "MISSION_CLEAR_ALL":
             mtype = int(msg.mission_type)
-            targets = _TYPES if mtype == _M.MAV_MISSION_TYPE_ALL else (mtype,)
-            if not all(t in _TYPES for t in targets):
+            targets = MISSION_TYPES if mtype == _M.MAV_MISSION_TYPE_ALL else (mtype,)
+            if not all(t in MISSION_TYPES for t in targets):
                 reply.messages.append(self._ack(src, _M.MAV_MISSION_UNSUPPORTED, mtype))
             else:
                 for t in targets:
@@ -326,7 +206,7 @@ class MissionProtocol:
             reply.messages.append(self._ack(up.partner, _M.MAV_MISSION_OPERATION_CANCELLED,
                                             up.mission_type))
             reply.statustexts.append((_M.MAV_SEVERITY_WARNING,
-                                      f"{_TYPE_NAMES[up.mission_type].capitalize()} upload "
+                                      f"{MISSION_TYPE_NAMES[up.mission_type].capitalize()} upload "
                                       "timed out"))
         return reply
 
@@ -335,7 +215,7 @@ class MissionProtocol:
                   reply: MissionReply) -> None:
         mtype = int(msg.mission_type)
         count = int(msg.count)
-        if mtype not in _TYPES:
+        if mtype not in MISSION_TYPES:
             reply.messages.append(self._ack(src, _M.MAV_MISSION_UNSUPPORTED, mtype))
             return
         if count > self._max_items:
@@ -389,136 +269,9 @@ class MissionProtocol:
             self._current = 0
         reply.messages.append(self._ack(src, _M.MAV_MISSION_ACCEPTED, up.mission_type))
         reply.statustexts.append((_M.MAV_SEVERITY_INFO,
-                                  f"{_TYPE_NAMES[up.mission_type].capitalize()} received: "
+                                  f"{MISSION_TYPE_NAMES[up.mission_type].capitalize()} received: "
                                   f"{up.count} items"))
 
     @staticmethod
     def _ack(dst: tuple[int, int], result: int, mtype: int) -> mavlink2.MAVLink_message:
         return _M.MAVLink_mission_ack_message(dst[0], dst[1], result, mtype)
-
-
-@dataclass(frozen=True)
-class RunnerUpdate:
-    """What one :meth:`MissionRunner.step` decided.
-
-    ``depth_target_m``: the depth to hold now (None: keep the current target).
-    ``reached``: items reached this step (MISSION_ITEM_REACHED each).
-    ``current_changed``: the current item changed (send MISSION_CURRENT).
-    ``speed_m_s``: a new surge target from DO_CHANGE_SPEED, else None.
-    ``statustexts``: (severity, text) pairs. ``complete``: the last item is done.
-    """
-
-    depth_target_m: float | None
-    reached: tuple[int, ...] = ()
-    current_changed: bool = False
-    speed_m_s: float | None = None
-    statustexts: tuple[tuple[int, str], ...] = ()
-    complete: bool = False
-
-
-class MissionRunner:
-    """Flies a stored mission's depth profile in AUTO (sans-IO; time is ``now_s``).
-
-    Parameters
-    ----------
-    items : tuple of MissionItem
-        The mission, home (item 0) first.
-    tolerance_m : float
-        Depth error [m] within which a waypoint counts as reached.
-    surface_depth_m : float
-        Depth [m] that RTL / LAND items go to (from SURFACE_DEPTH).
-    """
-
-    def __init__(self, items: tuple[MissionItem, ...], *, tolerance_m: float,
-                 surface_depth_m: float = 0.0) -> None:
-        self._items = items
-        self._tol = tolerance_m
-        self._surface = surface_depth_m
-        self._seq = 1
-        self._target: float | None = None
-        self._reached_at: float | None = None
-        self._started = False
-        self._complete = False
-
-    @property
-    def seq(self) -> int:
-        """Current item."""
-        return self._seq
-
-    @property
-    def total(self) -> int:
-        """Number of items, home included."""
-        return len(self._items)
-
-    @property
-    def complete(self) -> bool:
-        """True once the last item has been reached and its hold has ended."""
-        return self._complete
-
-    def set_current(self, seq: int) -> None:
-        """Jump to item ``seq`` (1..n-1; 0 is taken as 1); its approach starts again."""
-        self._seq = max(1, min(seq, max(1, len(self._items) - 1)))
-        self._reached_at = None
-        self._started = False
-        self._complete = False
-
-    def step(self, now_s: float, depth_m: float) -> RunnerUpdate:
-        """Advance the mission given the measured depth [m] at sim time ``now_s`` [s]."""
-        reached: list[int] = []
-        texts: list[tuple[int, str]] = []
-        changed = False
-        speed: float | None = None
-        # Bounded: each pass either returns or consumes one item.
-        for _ in range(len(self._items) + 1):
-            if self._complete or self._seq >= len(self._items):
-                if not self._complete:
-                    self._complete = True
-                    texts.append((_M.MAV_SEVERITY_INFO, "Mission complete"))
-                return RunnerUpdate(self._target, tuple(reached), changed, speed,
-                                    tuple(texts), True)
-            item = self._items[self._seq]
-            if not self._started:
-                self._started = True
-                self._reached_at = None
-                if item.command in DEPTH_COMMANDS:
-                    self._target = item.depth_m
-                elif item.command in _SURFACE_COMMANDS:
-                    self._target = self._surface
-                elif item.command == _M.MAV_CMD_NAV_DELAY:
-                    self._reached_at = now_s
-                    reached.append(self._seq)
-                elif item.command == _M.MAV_CMD_DO_CHANGE_SPEED:
-                    if math.isfinite(item.param2) and item.param2 > 0.0:
-                        speed = float(item.param2)
-                    self._advance(reached)
-                    changed = True
-                    continue
-                else:
-                    texts.append((_M.MAV_SEVERITY_WARNING,
-                                  f"Mission item {self._seq}: command {item.command} "
-                                  "not supported, skipped"))
-                    self._advance(reached)
-                    changed = True
-                    continue
-            if self._reached_at is None:
-                target = self._target
-                close = (target is not None and math.isfinite(depth_m)
-                         and abs(depth_m - target) <= self._tol)
-                if close:
-                    self._reached_at = now_s
-                    reached.append(self._seq)
-                else:
-                    return RunnerUpdate(self._target, tuple(reached), changed, speed,
-                                        tuple(texts))
-            if now_s - self._reached_at >= item.hold_s:
-                self._seq += 1
-                self._started = False
-                changed = True
-                continue
-            return RunnerUpdate(self._target, tuple(reached), changed, speed, tuple(texts))
-        return RunnerUpdate(self._target, tuple(reached), changed, speed, tuple(texts))
-
-    def _advance(self, reached: list[int]) -> None:
-        reached.append(self._seq)
-        self._seq += 1
-        self._started = False
