@@ -158,14 +158,7 @@ class SensorGate:
             pred = dr = None
         ldr = self._latched_dr_m
         if ldr is not None:
-            if vd_known and 0.0 <= gap < math.inf:
-                # across a gap too (the vertical velocity held): a failed sensor must not
-                # be trusted again just because the link dropped a few samples
-                ldr += vd_m_s * gap
-                self._latched_travel_m += abs(vd_m_s) * gap
-            else:
-                ldr = None
-            self._latched_dr_m = ldr
+            ldr = self._carry_latched(ldr, vd_known, vd_m_s, gap)
         reason = ""
         if not math.isfinite(depth_m):
             reason = "non-finite"
@@ -188,11 +181,7 @@ class SensorGate:
                     reason = "dead reckoning"
         self._pred_m = pred
         if reason:
-            self._dr_m = dr
-            self.rejected += 1
-            self.consecutive += 1
-            self.good_since_s = None
-            self.last_reason = reason
+            self._reject(reason, dr)
             return False
         self._dr_m = depth_m if vd_ok else None
         self._depth_m = depth_m
@@ -201,3 +190,24 @@ class SensorGate:
         if self.good_since_s is None:
             self.good_since_s = now_s
         return True
+
+    def _carry_latched(self, ldr: float, vd_known: bool, vd_m_s: float,
+                       gap: float) -> float | None:
+        """Carry the latched dead-reckoned depth [m] on by ``vd_m_s`` over ``gap`` [s]."""
+        out: float | None
+        if vd_known and 0.0 <= gap < math.inf:
+            # across a gap too (the vertical velocity held): a failed sensor must not
+            # be trusted again just because the link dropped a few samples
+            out = ldr + vd_m_s * gap
+            self._latched_travel_m += abs(vd_m_s) * gap
+        else:
+            out = None
+        self._latched_dr_m = out
+        return out
+
+    def _reject(self, reason: str, dr: float | None) -> None:
+        self._dr_m = dr
+        self.rejected += 1
+        self.consecutive += 1
+        self.good_since_s = None
+        self.last_reason = reason
