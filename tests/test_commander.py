@@ -146,7 +146,7 @@ def test_a_failsafe_mode_request_obeys_the_rules() -> None:
     d = cmd.request_mode(Mode.ALT_HOLD, "GCS failsafe", depth_m=math.nan, depth_sensor_ok=False)
     assert not d.allowed and cmd.mode == Mode.GUIDED and isinstance(events[-1], ModeRefused)
     d = cmd.request_mode(Mode.SURFACE, "depth limit", depth_m=101.0, depth_sensor_ok=True)
-    assert d.allowed and events[-1] == ModeChanged(Mode.SURFACE, Mode.GUIDED, "depth limit")
+    assert d.allowed and events[-1:] == [ModeChanged(Mode.SURFACE, Mode.GUIDED, "depth limit")]
 
 
 def test_the_snapshot_is_immutable_and_new_after_a_change() -> None:
