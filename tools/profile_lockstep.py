@@ -36,7 +36,8 @@ from pathlib import Path
 from typing import Any
 
 from ipi_mav.autopilot.schedule import parse_depth_steps
-from ipi_mav.experiments.runner import RunSpec, autopilot_argv, sim_argv
+from ipi_mav.experiments.processes import autopilot_command, sim_command
+from ipi_mav.experiments.specs import RunSpec
 
 #: (area, substrings of "file:function") in matching order.
 AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -143,8 +144,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"    pr.dump_stats({str(out)!r})\n")
         return [*cmd[:i], "-c", code]
 
-    sim_cmd = profiled(sim_argv(spec, ready_path=ready, summary_path=work / "sim.json",
-                                truth_path=work / "truth.csv", duration_s=args.sim_s),
+    sim_cmd = profiled(sim_command(spec, work=work, duration_s=args.sim_s),
                        work / "sim.prof")
     sim = subprocess.Popen(sim_cmd, stdin=subprocess.DEVNULL)
     deadline = time.monotonic() + 60.0
@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     import json
 
     port = int(json.loads(ready.read_text())["port"])
-    ap_cmd = profiled(autopilot_argv(spec, sim_port=port, work=work, duration_s=args.sim_s),
+    ap_cmd = profiled(autopilot_command(spec, sim_port=port, work=work, duration_s=args.sim_s),
                       work / "autopilot.prof")
     t0 = time.monotonic()
     auto = subprocess.Popen(ap_cmd, stdin=subprocess.DEVNULL)

@@ -14,7 +14,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_depth_loop_arguments", "add_parser", "build_core", "depth_loop_from_args", "run"]
+from ipi_mav.commands.common import add_config_argument, add_cpu_argument, setup_of
+
+__all__ = ["add_depth_loop_arguments", "add_parser", "depth_loop_from_args", "run", "setup",
+           "setup_from_args"]
 
 
 def add_depth_loop_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,42 +55,17 @@ def depth_loop_from_args(args: argparse.Namespace) -> Any:
         stern_limit_rad=math.radians(args.stern_limit_deg))
 
 
-def add_cpu_argument(p: argparse.ArgumentParser) -> None:
-    """``--cpu N``: run the process on CPU N only (``sched_setaffinity``)."""
-    p.add_argument("--cpu", type=int, default=None, metavar="N",
-                   help="run on CPU N only (Linux affinity; e.g. the sim and the autopilot "
-                        "of one lockstep pair on one CPU, another pair on another)")
-
-
-def apply_cpu(args: argparse.Namespace) -> None:
-    """Pin this process to ``args.cpu`` if given.
-
-    Raises
-    ------
-    ConfigError
-        If the CPU is not one this process may use (or affinity is not supported).
-    """
-    import os
-
-    from ipi_mav.errors import ConfigError
-
-    cpu = getattr(args, "cpu", None)
-    if cpu is None:
-        return
-    if not hasattr(os, "sched_setaffinity"):
-        raise ConfigError("--cpu is not supported on this platform (no sched_setaffinity)")
-    allowed = sorted(os.sched_getaffinity(0))
-    if cpu not in allowed:
-        raise ConfigError(f"--cpu {cpu} is not available: this process may use CPUs "
-                          f"{','.join(map(str, allowed))}")
-    os.sched_setaffinity(0, {cpu})
-
-
 def add_parser(subparsers: Any) -> None:
     """Register ``ipi-mav autopilot``."""
     p = subparsers.add_parser(
         "autopilot", help="the I + PI depth autopilot process (talks to `ipi-mav sim`)",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_argument(p, "ipi_mav.autopilot.setup.AutopilotSetup")
     p.add_argument("--sim", default="udpout:127.0.0.1:4560", metavar="udpout:HOST:PORT",
                    help="the simulator's endpoint (default udpout:127.0.0.1:4560)")
     p.add_argument("--depth-steps", default=None, metavar="T:D,...",
@@ -124,73 +102,44 @@ def add_parser(subparsers: Any) -> None:
                    help="write link and timing statistics here on exit")
     p.add_argument("--ready-file", type=Path, default=None,
                    help="write {pid, local_port} here once the first HEARTBEAT is out")
-    p.set_defaults(func=run)
 
 
-def build_core(args: argparse.Namespace) -> Any:
-    """The :class:`ipi_mav.autopilot.core.AutopilotCore` the options describe."""
-    from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore, SurgeLoopConfig
+def setup_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`ipi_mav.autopilot.setup.AutopilotSetup` the options describe (without
+    ``--config``)."""
+    from ipi_mav.autopilot.core import AutopilotConfig, SurgeLoopConfig
     from ipi_mav.autopilot.modes import mode_from_name
     from ipi_mav.autopilot.schedule import parse_depth_steps
-    from ipi_mav.autopilot.vehicle_state import VehicleState
+    from ipi_mav.autopilot.setup import AutopilotSetup
+    from ipi_mav.autopilot.shell import AutopilotProcConfig
+    from ipi_mav.mavlink.endpoint import parse_endpoint
 
-    schedule = parse_depth_steps(args.depth_steps) if args.depth_steps else None
-    config = AutopilotConfig(depth=depth_loop_from_args(args),
-                             surge=SurgeLoopConfig(speed_m_s=args.speed),
-                             lockstep=not args.realtime)
-    mode = mode_from_name(args.mode)
-    heading = getattr(args, "heading_deg", None)
-    state = VehicleState(mode=mode, armed=not args.disarmed,
-                         heading_target_rad=None if heading is None else math.radians(heading))
-    return AutopilotCore(config, state=state, schedule=schedule)
+    heading = args.heading_deg
+    return AutopilotSetup(
+        config=AutopilotConfig(depth=depth_loop_from_args(args),
+                               surge=SurgeLoopConfig(speed_m_s=args.speed),
+                               lockstep=not args.realtime),
+        mode=mode_from_name(args.mode), armed=not args.disarmed,
+        heading_target_rad=None if heading is None else math.radians(heading),
+        schedule=parse_depth_steps(args.depth_steps) if args.depth_steps else None,
+        process=AutopilotProcConfig(
+            sim=parse_endpoint(args.sim), duration_s=args.duration_s,
+            start_timeout_s=args.start_timeout_s, sim_timeout_s=args.sim_timeout_s,
+            spin_s=args.spin_us * 1e-6, csv_path=args.csv, tlog_path=args.tlog,
+            stats_path=args.stats_json, ready_path=args.ready_file),
+        gcs=tuple(args.gcs), params_path=args.params, cpu=args.cpu)
 
 
-def _gcs_ports(args: argparse.Namespace, core: Any) -> list[Any]:
-    if not args.gcs:
-        # No ground station: a headless GcsCore still applies the mode changes
-        # the failsafes request (surface on the depth limit, ...).
-        from ipi_mav.gcs.port import headless_gcs
+def setup(args: argparse.Namespace) -> Any:
+    """The setup the process runs: the options', or ``--config``'s overlaid with them."""
+    from ipi_mav.autopilot.setup import AutopilotSetup
 
-        return [headless_gcs(core=core, params_path=getattr(args, "params", None))]
-    import importlib
-
-    from ipi_mav.errors import ConfigError
-
-    # The ground-station side (issue 5) provides ``build_gcs_ports(endpoints, *, core)``
-    # returning :class:`ipi_mav.autopilot.shell.SidePort` objects.
-    try:
-        factory = getattr(importlib.import_module("ipi_mav.gcs.port"), "build_gcs_ports", None)
-    except ImportError:
-        factory = None
-    if factory is None:
-        raise ConfigError("--gcs is not available in this build "
-                          "(no ipi_mav.gcs.port.build_gcs_ports)")
-    kwargs: dict[str, Any] = {}
-    if getattr(args, "params", None) is not None:
-        kwargs["params_path"] = args.params
-    ports: list[Any] = factory(list(args.gcs), core=core, **kwargs)
-    return ports
+    return setup_of(args, _add_arguments, setup_from_args, AutopilotSetup)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the autopilot until the duration, a signal, or a link timeout."""
-    from ipi_mav.autopilot.shell import AutopilotProcConfig, AutopilotProcess
-    from ipi_mav.errors import ConfigError
-    from ipi_mav.mavlink.endpoint import parse_endpoint
+    from ipi_mav.autopilot.setup import run_autopilot
 
-    for opt in ("csv", "tlog", "stats_json", "ready_file"):
-        path = getattr(args, opt)
-        if path is not None and not path.parent.is_dir():
-            raise ConfigError(f"--{opt.replace('_', '-')} {path}: directory {path.parent} "
-                              "does not exist; create it first")
-    apply_cpu(args)
-    core = build_core(args)
-    cfg = AutopilotProcConfig(
-        sim=parse_endpoint(args.sim), duration_s=args.duration_s,
-        start_timeout_s=args.start_timeout_s, sim_timeout_s=args.sim_timeout_s,
-        spin_s=args.spin_us * 1e-6,
-        csv_path=args.csv, tlog_path=args.tlog, stats_path=args.stats_json,
-        ready_path=args.ready_file)
-    proc = AutopilotProcess(core, cfg, side_ports=_gcs_ports(args, core))
-    proc.run()
+    run_autopilot(setup(args))
     return 0

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from ipi_mav.autopilot.core import DepthLoopConfig
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.run import execute
-    from ipi_mav.experiments.runner import RunSpec
+    from ipi_mav.experiments.specs import RunSpec
 
     spec = RunSpec(schedule=parse_depth_steps(DEMO_STEPS), duration_s=DEMO_DURATION_S,
                    vehicle="npsauv", lockstep=True, seed=args.seed,

@@ -12,7 +12,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_parser", "build_link_config", "run"]
+from ipi_mav.commands.common import add_config_argument, setup_of
+
+__all__ = ["add_parser", "build_link_config", "run", "setup", "setup_from_args"]
 
 # (option stem, DirectionConfig field, type, scale to SI, help)
 _DIRECTION_OPTIONS: tuple[tuple[str, str, type, float, str], ...] = (
@@ -46,10 +48,17 @@ def add_parser(subparsers: Any) -> None:
         "link", help="UDP link emulator: delay, jitter, loss, duplication, reordering",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--listen", required=True, metavar="udpin:HOST:PORT",
-                   help="where the client sends (port 0: a free port, see --ready-file)")
-    p.add_argument("--forward", required=True, metavar="udpout:HOST:PORT",
-                   help="the server the link forwards to")
+    _add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_argument(p, "ipi_mav.link.setup.LinkSetup")
+    p.add_argument("--listen", default=None, metavar="udpin:HOST:PORT",
+                   help="where the client sends (port 0: a free port, see --ready-file); "
+                        "required without --config")
+    p.add_argument("--forward", default=None, metavar="udpout:HOST:PORT",
+                   help="the server the link forwards to; required without --config")
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime: hold packets to the wall clock; lockstep: delay PX4 HIL "
                         "actuator commands by whole sim steps (default realtime)")
@@ -89,7 +98,6 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--ready-file", type=Path, default=None,
                    help="write {listen_port, forward_local_port, pid} here once bound")
     p.add_argument("--quiet", action="store_true", help="no summary lines on exit")
-    p.set_defaults(func=run)
 
 
 def build_link_config(args: argparse.Namespace) -> Any:
@@ -129,12 +137,17 @@ def _check_out(path: Path | None, option: str) -> None:
                           "create it or choose another path")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the link emulator until SIGTERM/SIGINT or ``--duration-s``; one line per direction."""
+def setup_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`ipi_mav.link.setup.LinkSetup` the options describe (without ``--config``)."""
     from ipi_mav.errors import ConfigError
-    from ipi_mav.link.shell import LinkProcessConfig, run_link
+    from ipi_mav.link.setup import LinkSetup
+    from ipi_mav.link.shell import LinkProcessConfig
     from ipi_mav.mavlink.endpoint import parse_endpoint
 
+    missing = [f"--{n}" for n in ("listen", "forward") if getattr(args, n) is None]
+    if missing:
+        raise ConfigError(f"the following arguments are required: {', '.join(missing)} "
+                          "(or --config FILE.json)")
     listen = parse_endpoint(args.listen)
     forward = parse_endpoint(args.forward)
     if args.mode == "lockstep" and args.step_s is None:
@@ -147,17 +160,33 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--spin-after-us {spin_after_us} is out of range; use 0..10000")
     if args.duration_s is not None and not args.duration_s > 0.0:
         raise ConfigError(f"--duration-s {args.duration_s} is out of range; use > 0")
-    _check_out(args.stats_json, "--stats-json")
-    _check_out(args.ready_file, "--ready-file")
-    config = LinkProcessConfig(
+    return LinkSetup(process=LinkProcessConfig(
         listen=listen, forward=forward, link=build_link_config(args),
         spin_s=args.spin_us * 1e-6, duration_s=args.duration_s,
         stats_json=args.stats_json, ready_file=args.ready_file,
         lockstep_initial=args.lockstep_initial, spin_after_s=spin_after_us * 1e-6,
         kernel_timestamps=args.kernel_timestamps,
-    )
-    result = run_link(config)
-    if not args.quiet:
+    ), quiet=args.quiet)
+
+
+def setup(args: argparse.Namespace) -> Any:
+    """The setup the process runs: the options', or ``--config``'s overlaid with them."""
+    from ipi_mav.link.setup import LinkSetup
+
+    return setup_of(args, _add_arguments, setup_from_args, LinkSetup,
+                    required=("--listen", "udpin:127.0.0.1:0", "--forward",
+                              "udpout:127.0.0.1:1"))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the link emulator until SIGTERM/SIGINT or ``--duration-s``; one line per direction."""
+    from ipi_mav.link.shell import run_link
+
+    chosen = setup(args)
+    _check_out(chosen.process.stats_json, "--stats-json")
+    _check_out(chosen.process.ready_file, "--ready-file")
+    result = run_link(chosen.process)
+    if not chosen.quiet:
         for line in result.stats.summary_lines():
             print(f"ipi-mav link: {line}", file=sys.stdout)
         if result.no_peer_drops:

@@ -90,7 +90,7 @@ _LINK_OPTIONS = ("link_delay_ms", "link_jitter_ms", "link_loss", "link_reorder",
 def link_from_args(args: argparse.Namespace) -> Any:
     """The :class:`ipi_mav.experiments.runner.LinkSpec` the ``--link-*`` options describe (None:
     no link)."""
-    from ipi_mav.experiments.runner import LinkSpec
+    from ipi_mav.experiments.specs import LinkSpec
 
     if all(getattr(args, name, None) is None for name in _LINK_OPTIONS):
         return None
@@ -138,7 +138,7 @@ def spec_from_args(args: argparse.Namespace, *, depth_steps: str) -> Any:
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
     from ipi_mav.errors import ConfigError
-    from ipi_mav.experiments.runner import RunSpec
+    from ipi_mav.experiments.specs import RunSpec
 
     schedule = parse_depth_steps(depth_steps)
     duration = args.duration_s

@@ -26,9 +26,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from ipi_mav.commands.autopilot import add_cpu_argument, apply_cpu
+from ipi_mav.commands.common import add_config_argument, add_cpu_argument, setup_of
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "setup", "setup_from_args"]
 
 
 def add_parser(subparsers: Any) -> None:
@@ -36,6 +36,18 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "sim", help="the vehicle simulator process (NPS AUV II or IPDT) on the sim link",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_argument(p, "sim.setup.SimSetup")
+    _add_link_arguments(p)
+    _add_vehicle_arguments(p)
+    _add_run_arguments(p)
+
+
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
     link = p.add_argument_group("sim link")
     link.add_argument("--host", default="127.0.0.1",
                       help="address to bind (default 127.0.0.1; others are warned about)")
@@ -83,6 +95,9 @@ def add_parser(subparsers: Any) -> None:
                       help="real time: sleep until this long before each step, then busy-poll "
                            "[µs, 0..5000] (default auto: just longer than the recent wake-up "
                            "lateness, 200..5000 µs; 0 = sleep only, for crowded machines)")
+
+
+def _add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
     veh = p.add_argument_group("vehicle")
     veh.add_argument("--vehicle", choices=("npsauv", "ipdt"), default="npsauv",
                      help="NPS AUV II 6-DOF model (default) or the IPDT plant")
@@ -108,6 +123,9 @@ def add_parser(subparsers: Any) -> None:
                           "busier process, and numba makes a run about 1.4x faster for ~1 s "
                           "of start-up and ~110 MB), auto (IPI_MAV_MODEL, else numba when "
                           "installed); all give bit-identical runs")
+
+
+def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     run_g = p.add_argument_group("run")
     run_g.add_argument("--duration-s", type=float, default=None,
                        help="stop after this much sim time [s] (default: until stopped)")
@@ -120,19 +138,6 @@ def add_parser(subparsers: Any) -> None:
                        help="write the summary as JSON here at the end")
     run_g.add_argument("-v", "--verbose", action="store_true", help="log start-up events too")
     add_cpu_argument(run_g)
-    p.set_defaults(func=run)
-
-
-def _speculate(choice: str) -> bool:
-    """``--speculate``: auto = on when this process may run on 2 or more CPUs."""
-    if choice != "auto":
-        return choice == "on"
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0)) >= 2
-    except AttributeError:  # no affinity API: count the machine's CPUs
-        return (os.cpu_count() or 1) >= 2
 
 
 def _spin_us(text: str) -> float | None:
@@ -155,17 +160,20 @@ def _write_json(path: Path, payload: dict[str, Any]) -> None:
     atomic_write_text(path, json.dumps(clean, indent=1) + "\n")
 
 
-def core_configs(args: argparse.Namespace) -> tuple[Any, Any]:
-    """The ``(SimConfig, SitlConfig)`` of the options: the plant and its lockstep or
-    real-time exchange, as the sim process runs them (and :mod:`ipi_mav.experiments.inprocess`)."""
+def setup_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`sim.setup.SimSetup` the options describe (without ``--config``)."""
     from ipi_mav.errors import ConfigError
     from sim.core import SimConfig
     from sim.sensors import SensorConfig
+    from sim.setup import SimSetup
+    from sim.sitl import SimProcessConfig
     from sim.sitl_core import SitlConfig
     from sim.vehicles.npsauv.model_backend import MODEL_BACKEND_ENV
 
     if not math.isfinite(args.heading_deg):
         raise ConfigError(f"--heading-deg {args.heading_deg} is invalid: must be finite")
+    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
+        raise ConfigError(f"--spin-us {args.spin_us} is invalid: use 0..10000 µs")
     sim_cfg = SimConfig(
         vehicle=args.vehicle, physics_dt_s=args.physics_dt_s,
         initial_depth_m=args.initial_depth, heading_rad=math.radians(args.heading_deg),
@@ -180,40 +188,49 @@ def core_configs(args: argparse.Namespace) -> tuple[Any, Any]:
         lockstep_timeout_s=args.lockstep_timeout_s, on_timeout=args.on_timeout,
         silence_action=args.on_silence,
         give_up_s=args.give_up_s, actuator_delay_steps=args.actuator_delay_steps,
-        duration_s=args.duration_s, speculate=_speculate(args.speculate),
+        duration_s=args.duration_s,
     )
-    return sim_cfg, sitl_cfg
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the sim process; 0 on a clean end, raises LinkTimeout (exit 3) on a failed run."""
-    from ipi_mav.errors import ConfigError, LinkTimeout
-    from sim.sitl import SimProcess, SimProcessConfig
-
-    for name in ("ready_file", "truth_csv", "summary_json"):
-        path = getattr(args, name)
-        if path is not None and not Path(path).parent.is_dir():
-            raise ConfigError(f"--{name.replace('_', '-')} {path}: directory "
-                              f"{Path(path).parent} does not exist")
-    apply_cpu(args)
-    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
-        raise ConfigError(f"--spin-us {args.spin_us} is invalid: use 0..10000 µs")
-    sim_cfg, sitl_cfg = core_configs(args)
-    cfg = SimProcessConfig(
+    process = SimProcessConfig(
         host=args.host, port=args.port, sim=sim_cfg, sitl=sitl_cfg, spin_s=args.spin_us * 1e-6,
         connect_timeout_s=None if args.connect_timeout_s == 0 else args.connect_timeout_s,
         ready_file=args.ready_file, truth_csv=args.truth_csv,
         realtime_spin_s=(None if args.realtime_spin_us is None
                          else args.realtime_spin_us * 1e-6),
-        adaptive_speculation=args.speculate == "auto",
     )
+    return SimSetup(process=process, speculate=args.speculate, summary_json=args.summary_json,
+                    cpu=args.cpu, verbose=args.verbose)
+
+
+def setup(args: argparse.Namespace) -> Any:
+    """The setup the process runs: the options', or ``--config``'s overlaid with them."""
+    from sim.setup import SimSetup
+
+    return setup_of(args, _add_arguments, setup_from_args, SimSetup)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sim process; 0 on a clean end, raises LinkTimeout (exit 3) on a failed run."""
+    from ipi_mav.affinity import pin_self
+    from ipi_mav.errors import ConfigError, LinkTimeout
+    from sim.setup import process_config
+    from sim.sitl import SimProcess
+
+    chosen = setup(args)
+    for name, path in (("ready-file", chosen.process.ready_file),
+                       ("truth-csv", chosen.process.truth_csv),
+                       ("summary-json", chosen.summary_json)):
+        if path is not None and not Path(path).parent.is_dir():
+            raise ConfigError(f"--{name} {path}: directory "
+                              f"{Path(path).parent} does not exist")
+    pin_self(chosen.cpu)
+    cfg = process_config(chosen)
     logger = logging.getLogger("ipi_mav")
     if not logger.handlers:
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("ipi-mav sim: %(message)s"))
         logger.addHandler(handler)
         logger.propagate = False
-    logger.setLevel(logging.INFO if args.verbose else logging.WARNING)
+    logger.setLevel(logging.INFO if chosen.verbose else logging.WARNING)
 
     stop_requested: list[int] = []
 
@@ -224,17 +241,18 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         host, port = proc.local_address
-        mode = (f"real time x{args.speedup:g}" if args.realtime else "lockstep")
-        print(f"ipi-mav sim: listening on udpin:{host}:{port} ({mode}, {args.rate_hz:g} Hz, "
-              f"{args.vehicle}); autopilot: --sim {proc.endpoint}", flush=True)
+        sitl = cfg.sitl
+        mode = (f"real time x{sitl.speedup:g}" if sitl.mode == "realtime" else "lockstep")
+        print(f"ipi-mav sim: listening on udpin:{host}:{port} ({mode}, {sitl.rate_hz:g} Hz, "
+              f"{cfg.sim.vehicle}); autopilot: --sim {proc.endpoint}", flush=True)
         summary = proc.run(should_stop=lambda: bool(stop_requested))
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         proc.close()
     print(f"ipi-mav sim: {summary.line()}", flush=True)
-    if args.summary_json is not None:
-        _write_json(args.summary_json, summary.as_dict())
+    if chosen.summary_json is not None:
+        _write_json(chosen.summary_json, summary.as_dict())
     if summary.failed:
         raise LinkTimeout(summary.stop_reason)
     return 0

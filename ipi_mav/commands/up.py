@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
     from ipi_mav.errors import SimulationError
-    from ipi_mav.experiments.runner import RunSpec, SitlProcesses
+    from ipi_mav.experiments.processes import SitlProcesses
+    from ipi_mav.experiments.specs import RunSpec
     from ipi_mav.mavlink.endpoint import parse_endpoint
 
     has_gcs = gcs_available()

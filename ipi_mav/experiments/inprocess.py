@@ -4,9 +4,10 @@ A lockstep run's outputs depend on the sequence of datagrams each program sees a
 on nothing else (the wall clock only paces it; ``tests/test_e2e.py`` shows a run is
 byte-identical with a CPU hog beside it or either process paused). So the same flight
 can be flown without the processes: :func:`run_inprocess` builds the very cores the
-three programs build from the command lines :mod:`ipi_mav.experiments.runner` gives them
-(:func:`ipi_mav.commands.sim.core_configs`, :func:`ipi_mav.commands.autopilot.build_core`,
-:func:`ipi_mav.commands.link.build_link_config`), encodes every message to MAVLink 2
+three programs build from the setups :mod:`ipi_mav.experiments.runner` writes for them
+(:func:`ipi_mav.experiments.specs.flight_configs`, built with the programs' own builders
+:func:`sim.setup.build_cores`, :func:`ipi_mav.autopilot.setup.build_core` and
+:func:`ipi_mav.link.setup.build_link_core`), encodes every message to MAVLink 2
 bytes with each program's own codec, hands the datagrams over in the order the
 programs would read them (the lockstep link core, :class:`ipi_mav.link.core.LockstepLinkCore`,
 between them when the spec has a link) and logs them as the shells do. ``run.csv``,
@@ -28,9 +29,6 @@ its wall clock (no lockstep timeout can fire: every answer is there at once).
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import io
 import json
 import os
 import shutil
@@ -42,17 +40,8 @@ from pathlib import Path
 from typing import Any
 
 from ipi_mav.errors import ConfigError, SimulationError
-from ipi_mav.experiments.runner import (
-    RunResult,
-    RunSpec,
-    _cli,
-    _emulator_summary,
-    autopilot_argv,
-    link_argv,
-    publish_run,
-    sim_argv,
-    spec_summary,
-)
+from ipi_mav.experiments.publish import RunResult, emulator_summary, publish_run, spec_summary
+from ipi_mav.experiments.specs import RunSpec, flight_configs
 from ipi_mav.fileio import atomic_write_text
 
 __all__ = ["run_inprocess"]
@@ -61,26 +50,6 @@ _ID_SENSOR = 107  # HIL_SENSOR
 _ID_TRUTH = 115  # HIL_STATE_QUATERNION
 #: Bound on the datagrams one run may hand over (a guard against a loop that never ends).
 _MAX_DATAGRAMS_PER_SIM_S = 100_000
-
-
-@functools.cache
-def _parser() -> Any:
-    """The ``ipi-mav`` command-line parser, built once per process (a sweep worker flies
-    many points, each parsing three command lines)."""
-    from ipi_mav.cli import build_parser
-
-    return build_parser()
-
-
-def _parse(argv: list[str]) -> Any:
-    """The parsed options of one program's command line (as :mod:`ipi_mav.experiments.runner`
-    gives it)."""
-    err = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err):
-            return _parser().parse_args(argv[len(_cli()):])
-    except SystemExit as exc:  # a bad RunSpec.sim_args / autopilot_args entry
-        raise ConfigError(f"in-process run: {err.getvalue().strip() or exc}") from None
 
 
 def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = True,
@@ -96,7 +65,9 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
     Raises
     ------
     ConfigError
-        ``spec`` is a real-time run, or has no schedule or duration.
+        ``spec`` is a real-time run, has no schedule or duration, or extra command-line
+        arguments for the programs (``sim_args``, ``autopilot_args``: only the programs
+        read a command line).
     SimulationError
         The loop stalled or overran its bound. Nothing is left in ``out_dir`` then.
     """
@@ -107,6 +78,7 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
         raise ConfigError("run_inprocess needs a depth schedule and a duration")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    _refuse_command_lines(spec)
     work = Path(tempfile.mkdtemp(prefix=".ipi-mav-run-", dir=out))
     try:
         t0 = time.perf_counter()
@@ -136,10 +108,19 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
             stats = flight.link.stats().to_dict()
             atomic_write_text(work / "link.json",
                               json.dumps(stats, indent=2, sort_keys=True) + "\n")
-            extra["link"] = _emulator_summary(spec, stats)
+            extra["link"] = emulator_summary(spec, stats)
         return publish_run(spec, work, out, extra=extra, plot=plot, title=title)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _refuse_command_lines(spec: RunSpec) -> None:
+    """Extra program arguments (``sim_args``, ``autopilot_args``) need the programs."""
+    extra_args = (*spec.sim_args, *spec.autopilot_args)
+    if extra_args:
+        raise ConfigError("run_inprocess builds the programs from the RunSpec and reads no "
+                          f"command line: unrecognized arguments: {' '.join(extra_args)} "
+                          "(put the setting in the RunSpec, or fly it with run_sitl)")
 
 
 class _Flight:
@@ -148,40 +129,32 @@ class _Flight:
     def __init__(self, spec: RunSpec, work: Path) -> None:
         from ipi_mav.autopilot.failsafe import FailsafeMonitor
         from ipi_mav.autopilot.runlog import CsvLogWriter
+        from ipi_mav.autopilot.setup import build_core, build_side_ports
         from ipi_mav.autopilot.shell import SidePort, TlogPacker
-        from ipi_mav.commands.autopilot import build_core
-        from ipi_mav.commands.sim import core_configs
         from ipi_mav.experiments.outputs import TlogWriter
-        from ipi_mav.gcs.port import headless_gcs
+        from ipi_mav.link.setup import build_link_core
         from ipi_mav.mavlink import hil
         from ipi_mav.mavlink.codec import MavCodec
-        from sim.core import SimCore
+        from sim.setup import build_cores
         from sim.sitl import TruthCsvWriter  # the sim process's own writer: the same bytes
-        from sim.sitl_core import SitlCore
 
         assert spec.duration_s is not None
         self.spec = spec
-        sim_args = _parse(sim_argv(spec, ready_path=work / "sim.ready",
-                                   summary_path=work / "sim.json",
-                                   truth_path=work / "truth.csv", duration_s=spec.duration_s))
-        # (the ports below only fill the command lines: no socket is ever opened)
-        ap_args = _parse(autopilot_argv(spec, sim_port=1, work=work,
-                                        duration_s=spec.duration_s))
+        # the programs' setups (the ports only fill the endpoints: no socket is ever opened)
+        setups = flight_configs(spec, work=work, duration_s=spec.duration_s)
         # --- the sim process
-        sim_cfg, sitl_cfg = core_configs(sim_args)
-        self.plant = SimCore(sim_cfg)
-        self.sitl = SitlCore(self.plant, sitl_cfg)
+        self.plant, self.sitl = build_cores(setups.sim)
         self.sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
         self.truth_csv = TruthCsvWriter(work / "truth.csv")
         # --- the autopilot process
-        core = build_core(ap_args)
+        core = build_core(setups.autopilot)
         self.core = core
         cfg = core.config
         self.ap_codec = MavCodec(system_id=cfg.system_id, component_id=cfg.component_id)
         self.hello_codec = MavCodec(system_id=cfg.system_id, component_id=cfg.component_id)
         failsafe = FailsafeMonitor(core.state, sensor_count=lambda: core.stats.sensor_messages,
                                    gate=core.gate, on_sim_link=core.set_sim_link_lost)
-        self.side_ports: list[SidePort] = [failsafe, headless_gcs(core=core)]
+        self.side_ports: list[SidePort] = [failsafe, *build_side_ports(setups.autopilot, core)]
         self.csv = CsvLogWriter(work / "run.csv")
         self.tlog = TlogWriter(work / "run.tlog")
         self.packer = TlogPacker()
@@ -193,14 +166,8 @@ class _Flight:
         self._last_answer: list[bytes] = []
         # --- the link emulator process, if any
         self.link: Any = None
-        if spec.link is not None:
-            from ipi_mav.commands.link import build_link_config
-            from ipi_mav.link.core import make_core
-
-            link_args = _parse(link_argv(spec, forward_port=1, ready_path=work / "link.ready",
-                                         stats_path=work / "link.json"))
-            self.link = make_core(build_link_config(link_args),
-                                  initial=link_args.lockstep_initial)
+        if setups.link is not None:
+            self.link = build_link_core(setups.link)
         self.to_sim: deque[bytes] = deque()
         self.to_ap: deque[bytes] = deque()
         self._clock: Callable[[], float] = time.perf_counter  # the module's one clock
