@@ -11,7 +11,6 @@ with its initial mode, arming, heading target and depth schedule),
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from ipi_mav.autopilot.schedule import DepthSchedule
 from ipi_mav.autopilot.shell import AutopilotProcConfig, SidePort
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint, parse_endpoint
+from ipi_mav.validate import finite
 
 __all__ = ["AutopilotSetup", "build_core", "build_side_ports", "run_autopilot"]
 
@@ -68,9 +68,8 @@ class AutopilotSetup:
     cpu: int | None = None
 
     def __post_init__(self) -> None:
-        h = self.heading_target_rad
-        if h is not None and not math.isfinite(h):
-            raise ConfigError(f"heading_target_rad={h!r} is invalid: must be finite")
+        if self.heading_target_rad is not None:
+            finite("heading_target_rad", self.heading_target_rad, "rad")
         for ep in self.gcs:
             parse_endpoint(ep)
         if self.cpu is not None and self.cpu < 0:
