@@ -132,8 +132,8 @@ sys.exit(main(argv))
 #: What each kind of pre-started child imports before it knows its command line.
 _PRESTART_MODULES: dict[str, tuple[str, ...]] = {
     "autopilot": ("ipi_mav.cli", "ipi_mav.autopilot.core", "ipi_mav.autopilot.shell",
-                  "ipi_mav.gcs.port"),
-    "link": ("ipi_mav.cli", "ipi_mav.link.shell"),
+                  "ipi_mav.autopilot.setup", "ipi_mav.configfile", "ipi_mav.gcs.port"),
+    "link": ("ipi_mav.cli", "ipi_mav.link.shell", "ipi_mav.link.setup", "ipi_mav.configfile"),
 }
 
 
