@@ -22,8 +22,8 @@ import pytest
 from ipi_mav.autopilot.params import ParamStore, load_param_file
 from ipi_mav.autopilot.runlog import RunLog
 from ipi_mav.errors import ConfigError
-from ipi_mav.experiments.outputs import read_tlog
 from ipi_mav.fileio import atomic_write_text
+from ipi_mav.mavlink.tlog import read_tlog
 from ipi_mav.mavlink.transport import free_udp_port
 
 _ROOT = Path(__file__).resolve().parents[1]

@@ -21,8 +21,8 @@ from ipi_mav.autopilot.core import DepthLoopConfig
 from ipi_mav.autopilot.runlog import RUNLOG_COLUMNS, RunLog
 from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.errors import ConfigError
-from ipi_mav.experiments.outputs import read_tlog
 from ipi_mav.experiments.runner import RunSpec, SitlProcesses, run_sitl
+from ipi_mav.mavlink.tlog import read_tlog
 
 pytestmark = pytest.mark.integration
 

@@ -110,8 +110,8 @@ def test_run_summary_measures_the_step(tmp_path: Path) -> None:
 def test_tlog_round_trip_and_truncated_tail(tmp_path: Path) -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from ipi_mav.experiments.outputs import TlogWriter, read_tlog
     from ipi_mav.mavlink.codec import MavCodec
+    from ipi_mav.mavlink.tlog import TlogWriter, read_tlog
 
     codec = MavCodec(system_id=1, component_id=1)
     path = tmp_path / "x.tlog"
@@ -132,8 +132,8 @@ def test_tlog_round_trip_and_truncated_tail(tmp_path: Path) -> None:
 def test_tlog_write_frames_is_write_of_each(tmp_path: Path) -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from ipi_mav.experiments.outputs import TlogWriter, read_tlog
     from ipi_mav.mavlink.codec import MavCodec
+    from ipi_mav.mavlink.tlog import TlogWriter, read_tlog
 
     codec = MavCodec(system_id=1, component_id=1)
     frames = [codec.encode(mavlink2.MAVLink_heartbeat_message(12, 3, 0, 0, 3, 3)),

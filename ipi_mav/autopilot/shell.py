@@ -19,7 +19,7 @@ The shell's one clock (``time.monotonic``) is used only to
 
 Outputs (all optional): the streaming CSV (:class:`ipi_mav.autopilot.runlog.CsvLogWriter`,
 one row per control update), the ``.tlog`` of the simulator link with sim-time
-stamps (:class:`ipi_mav.experiments.outputs.TlogWriter`: our HEARTBEAT once at the first
+stamps (:class:`ipi_mav.mavlink.tlog.TlogWriter`: our HEARTBEAT once at the first
 sensor message, then every message received from the simulator after it (its
 HEARTBEATs, paced in sim time, stamped with the latest sensor time) and every
 message sent to it), and a stats JSON written on exit.
@@ -31,7 +31,7 @@ paused or slow: a HIL_SENSOR the simulator *re-sends* (same ``time_usec``,
 after its lockstep timeout or during its start-up phase) is answered by
 re-sending the previous answer byte for byte (same sequence number) and is not
 logged again; the logged frames of each source are numbered contiguously
-(:class:`TlogPacker`: as received, re-packed only after a retransmission broke
+(:class:`ipi_mav.mavlink.tlog.TlogPacker`: as received, re-packed only after a retransmission broke
 the sequence), so a retransmission by the simulator never shifts the sequence
 numbers of later frames; our own frames are logged as sent; and the opening
 heartbeats use a codec of their own.
@@ -63,17 +63,17 @@ from types import FrameType
 from typing import Any, Protocol
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.failsafe import FailsafeMonitor
 from ipi_mav.autopilot.runlog import CsvLogWriter
 from ipi_mav.errors import ConfigError, LinkTimeout
-from ipi_mav.experiments.outputs import TlogWriter, latency_stats
 from ipi_mav.fileio import atomic_write_text
 from ipi_mav.mavlink.codec import EncodedAhead, MavCodec
 from ipi_mav.mavlink.endpoint import Endpoint
+from ipi_mav.mavlink.tlog import TlogPacker, TlogWriter
 from ipi_mav.mavlink.transport import Transport, UdpTransport
+from ipi_mav.stats import latency_stats
 
 #: Wall seconds of silence from the simulator after which the opening HEARTBEAT is repeated.
 _RELINK_AFTER_S = 1.0
@@ -81,43 +81,8 @@ _RELINK_AFTER_S = 1.0
 _MAX_TIMING_SAMPLES = 200_000
 
 __all__ = [
-    "AutopilotProcConfig", "AutopilotProcess", "AutopilotRunStats", "SidePort", "TlogPacker",
+    "AutopilotProcConfig", "AutopilotProcess", "AutopilotRunStats", "SidePort",
 ]
-
-
-class TlogPacker:
-    """Gives the logged frames of each source a contiguous sequence number, 0, 1, 2, ...
-
-    A received frame whose sequence number is already the next one of its source
-    is logged as received (no cost); one that is not (the source re-sent a frame
-    we do not log twice, or a frame was lost) is re-packed with the expected
-    number. So the ``.tlog`` never depends on how many retransmissions went over
-    the wire, and costs nothing extra when none did.
-    """
-
-    def __init__(self) -> None:
-        self._next: dict[tuple[int, int], int] = {}
-        self._mavs: dict[tuple[int, int], Any] = {}
-        self.repacked = 0
-
-    def pack(self, msg: Any) -> bytes:
-        """The frame of ``msg`` to log, with its source's next sequence number."""
-        head = msg.get_header()
-        key = (head.srcSystem, head.srcComponent)
-        nxt = self._next
-        seq = nxt.get(key, 0)
-        nxt[key] = (seq + 1) & 0xFF
-        if head.seq == seq:
-            raw: bytes = bytes(msg.get_msgbuf())
-            return raw
-        mav = self._mavs.get(key)
-        if mav is None:
-            mav = mavlink2.MAVLink(None, srcSystem=key[0], srcComponent=key[1])
-            self._mavs[key] = mav
-        mav.seq = seq
-        self.repacked += 1
-        data: bytes = msg.pack(mav)
-        return data
 
 
 class SidePort(Protocol):

@@ -130,11 +130,11 @@ class _Flight:
         from ipi_mav.autopilot.failsafe import FailsafeMonitor
         from ipi_mav.autopilot.runlog import CsvLogWriter
         from ipi_mav.autopilot.setup import build_core, build_side_ports
-        from ipi_mav.autopilot.shell import SidePort, TlogPacker
-        from ipi_mav.experiments.outputs import TlogWriter
+        from ipi_mav.autopilot.shell import SidePort
         from ipi_mav.link.setup import build_link_core
         from ipi_mav.mavlink import hil
         from ipi_mav.mavlink.codec import MavCodec
+        from ipi_mav.mavlink.tlog import TlogPacker, TlogWriter
         from sim.setup import build_cores
         from sim.sitl import TruthCsvWriter  # the sim process's own writer: the same bytes
 

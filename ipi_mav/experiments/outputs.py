@@ -1,17 +1,9 @@
-"""What a run leaves behind: telemetry log (``.tlog``), figure, ``summary.json``.
+"""What a run leaves behind: figure, ``summary.json`` (and the ``.tlog``, written elsewhere).
 
 Telemetry log
 -------------
-The ``.tlog`` format of MAVProxy / QGroundControl / pymavlink's
-``mavutil.mavlogfile``: a plain concatenation of records, each an 8-byte
-**big-endian** unsigned timestamp in microseconds followed by one raw MAVLink
-frame (``struct.pack(">Q", t_us) + msg.get_msgbuf()``). pymavlink's
-``mavlogdump.py`` reads it.
-
-ipi-mav writes **sim time** as the timestamp (microseconds since the sim's
-t = 0, i.e. since the Unix epoch for tools that print dates: a run starts on
-1970-01-01). Wall-clock stamps would make two runs of the same lockstep
-experiment differ; sim-time stamps keep the log bit-identical for a given seed.
+The ``.tlog`` (sim-time stamps, MAVProxy's format) is written and read by
+:mod:`ipi_mav.mavlink.tlog`; timing summaries are :mod:`ipi_mav.stats`.
 
 Figure
 ------
@@ -34,11 +26,9 @@ from __future__ import annotations
 
 import math
 import os
-import struct
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,127 +37,13 @@ from ipi_mav.autopilot.runlog import RunLog
 from ipi_mav.autopilot.schedule import DepthSchedule
 from ipi_mav.control import metrics
 from ipi_mav.errors import ConfigError
-from ipi_mav.fileio import StreamingFile, atomic_path, atomic_write_json, json_clean
+from ipi_mav.fileio import atomic_path, atomic_write_json, json_clean
 
 __all__ = [
-    "LatencyStats",
-    "TlogWriter",
-    "latency_stats",
-    "read_tlog",
     "run_summary",
     "write_run_plot",
     "write_summary_json",
 ]
-
-_TLOG_STAMP = struct.Struct(">Q")
-
-
-# --------------------------------------------------------------------------- files
-
-
-
-class TlogWriter(StreamingFile):
-    """Append MAVLink frames to a ``.tlog`` with sim-time stamps.
-
-    Parameters
-    ----------
-    path
-        File to create (truncated if it exists).
-
-    Notes
-    -----
-    Records are buffered; the owner calls :meth:`flush` at least once per
-    wall-clock second so that a killed run leaves a log readable up to the last
-    flush (a record cut short at the end is skipped by :func:`read_tlog` and by
-    pymavlink).
-    """
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-        self._fh: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115
-        self.records = 0
-
-    def write(self, time_us: int, frame: bytes) -> None:
-        """Append one record: ``time_us`` (sim time, µs, >= 0) then one raw MAVLink frame."""
-        if self._fh is None:
-            raise ValueError(f"TlogWriter({self.path}) is closed")
-        self._fh.write(_TLOG_STAMP.pack(time_us) + frame)
-        self.records += 1
-
-    def write_frames(self, time_us: int, frames: Sequence[bytes]) -> None:
-        """Append one record per frame, all stamped ``time_us`` (sim time, µs, >= 0).
-
-        The same bytes as :meth:`write` of each, in one call to the file (a sensor
-        message and its answer: one buffered write per lockstep cycle).
-        """
-        if self._fh is None:
-            raise ValueError(f"TlogWriter({self.path}) is closed")
-        if not frames:
-            return
-        stamp = _TLOG_STAMP.pack(time_us)
-        self._fh.write(stamp + stamp.join(frames))
-        self.records += len(frames)
-
-
-
-def read_tlog(path: str | os.PathLike[str]) -> Iterator[tuple[int, Any]]:
-    """Yield ``(time_us, message)`` from a ``.tlog`` written by :class:`TlogWriter`.
-
-    Frames are decoded with :class:`ipi_mav.mavlink.codec.MavCodec`; a truncated last
-    record ends the iteration. Meant for tests and tools (pymavlink's
-    ``mavutil.mavlink_connection(path)`` reads the same files).
-    """
-    from ipi_mav.mavlink.codec import MavCodec
-
-    data = Path(path).read_bytes()
-    codec = MavCodec(system_id=255, component_id=0)
-    pos, n = 0, len(data)
-    while pos + _TLOG_STAMP.size + 1 < n:
-        (t_us,) = _TLOG_STAMP.unpack_from(data, pos)
-        pos += _TLOG_STAMP.size
-        length = _frame_length(data, pos)
-        if length <= 0 or pos + length > n:
-            return
-        msgs = codec.feed(data[pos : pos + length])
-        pos += length
-        for msg in msgs:
-            yield int(t_us), msg
-
-
-def _frame_length(data: bytes, pos: int) -> int:
-    marker = data[pos]
-    if marker == 0xFD and pos + 3 <= len(data):
-        return int(data[pos + 1]) + 12 + (13 if data[pos + 2] & 0x01 else 0)
-    if marker == 0xFE and pos + 2 <= len(data):
-        return int(data[pos + 1]) + 8
-    return -1
-
-
-# --------------------------------------------------------------------------- metrics
-
-
-@dataclass(frozen=True)
-class LatencyStats:
-    """Summary of per-cycle round trips [s]: count, median, p99, max."""
-
-    count: int
-    median_s: float
-    p99_s: float
-    max_s: float
-
-
-def latency_stats(samples_s: Sequence[float] | NDArray[np.float64]) -> LatencyStats:
-    """Median, 99th percentile and maximum of round-trip samples [s] (NaN if none)."""
-    arr = np.asarray(samples_s, dtype=np.float64)
-    arr = arr[np.isfinite(arr)]
-    if arr.size == 0:
-        return LatencyStats(0, math.nan, math.nan, math.nan)
-    return LatencyStats(
-        count=int(arr.size),
-        median_s=float(np.median(arr)),
-        p99_s=float(np.percentile(arr, 99.0)),
-        max_s=float(np.max(arr)),
-    )
 
 
 def run_summary(
