@@ -1,0 +1,70 @@
+"""What one autopilot run measured: counts, sim and wall times, timing samples."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from ipi_mav.stats import latency_stats
+
+__all__ = ["AutopilotRunStats"]
+
+#: Timing samples kept (the most recent), for the median/p99 in the stats file.
+_MAX_TIMING_SAMPLES = 200_000
+
+
+@dataclass
+class AutopilotRunStats:
+    """What the program measured (wall times of the caller's clock)."""
+
+    sensor_messages: int = 0
+    control_updates: int = 0
+    first_sim_time_s: float = math.nan
+    last_sim_time_s: float = math.nan
+    first_sensor_wall_s: float = math.nan
+    last_sensor_wall_s: float = math.nan
+    hellos_sent: int = 0
+    datagrams_in: int = 0
+    duplicate_sensors: int = 0
+    #: answers whose frame was packed ahead (the core repeated its output)
+    answers_packed_ahead: int = 0
+    #: CPU time of the process (user + system) from the first sensor message to the end
+    #: [s] (the shell measures it; NaN in memory)
+    cpu_s: float = math.nan
+    stop_reason: str = ""
+    cycle_s: deque[float] = field(default_factory=lambda: deque(maxlen=_MAX_TIMING_SAMPLES))
+    #: per sensor message: its datagram received -> the answer sent [wall s] (the
+    #: autopilot's share of the lockstep critical path; logging comes after it)
+    processing_s: deque[float] = field(
+        default_factory=lambda: deque(maxlen=_MAX_TIMING_SAMPLES))
+
+    @property
+    def realtime_factor(self) -> float:
+        """Sim seconds per wall second between the first and last sensor message."""
+        wall = self.last_sensor_wall_s - self.first_sensor_wall_s
+        sim = self.last_sim_time_s - self.first_sim_time_s
+        return sim / wall if wall > 0.0 else math.nan
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary (timing in µs: median, p99, max)."""
+        cyc = latency_stats(self.cycle_s)
+        proc = latency_stats(self.processing_s)
+        return {
+            "sensor_messages": self.sensor_messages,
+            "control_updates": self.control_updates,
+            "sim_time_s": [self.first_sim_time_s, self.last_sim_time_s],
+            "wall_time_s": self.last_sensor_wall_s - self.first_sensor_wall_s,
+            "realtime_factor": self.realtime_factor,
+            "hellos_sent": self.hellos_sent,
+            "datagrams_in": self.datagrams_in,
+            "duplicate_sensors": self.duplicate_sensors,
+            "answers_packed_ahead": self.answers_packed_ahead,
+            "cpu_s": self.cpu_s,
+            "stop_reason": self.stop_reason,
+            "sensor_interval_us": {"median": cyc.median_s * 1e6, "p99": cyc.p99_s * 1e6,
+                                   "max": cyc.max_s * 1e6, "count": cyc.count},
+            "processing_us": {"median": proc.median_s * 1e6, "p99": proc.p99_s * 1e6,
+                              "count": proc.count},
+        }
