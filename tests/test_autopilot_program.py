@@ -257,3 +257,12 @@ def test_bad_settings_are_refused() -> None:
         AutopilotProgramConfig(duration_s=-1.0)
     with pytest.raises(ConfigError):
         AutopilotProgramConfig(sim_timeout_s=float("nan"))
+
+
+def test_without_a_tlog_nothing_is_packed_and_no_heartbeat_takes_a_sequence_number() -> None:
+    prog, _ = make(tlog=False)
+    sim = Sim()
+    prog.on_idle(0.0)
+    sent, out = exchange(prog, sim.sensor(0), 0.0)
+    assert out.tlog == [] and len(out.records) == 1
+    assert sim.decode(sent[0])[0].get_seq() == 0  # (with a tlog: 1, after the heartbeat)

@@ -46,7 +46,6 @@ they read) and at least every ``idle_poll_s``, with the sim time and ``now_s``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -55,12 +54,13 @@ from ipi_mav import validate
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.failsafe import FailsafeMonitor
 from ipi_mav.autopilot.run_stats import AutopilotRunStats
-from ipi_mav.errors import ConfigError, LinkTimeout
+from ipi_mav.errors import LinkTimeout
 from ipi_mav.mavlink.codec import EncodedAhead, MavCodec
 from ipi_mav.mavlink.tlog import TlogPacker
 from ipi_mav.program import Address, Output
 
 __all__ = ["AutopilotProgram", "AutopilotProgramConfig", "AutopilotRunStats", "SidePort"]
+
 
 class SidePort(Protocol):
     """Something else the autopilot serves (a ground-station endpoint, the failsafes)."""
@@ -108,15 +108,11 @@ class AutopilotProgramConfig:
     sim_label: str = "(in memory)"
 
     def __post_init__(self) -> None:
-        if self.duration_s is not None and not (
-                math.isfinite(self.duration_s) and self.duration_s > 0.0):
-            raise ConfigError(f"duration_s={self.duration_s!r} is invalid: must be > 0 s")
         for name in ("hello_interval_s", "start_timeout_s", "idle_poll_s", "relink_after_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
-                raise ConfigError(f"{name}={v!r} is invalid: must be a finite time > 0 s")
-        if self.sim_timeout_s is not None:
-            validate.positive("sim_timeout_s", self.sim_timeout_s, "s")
+            validate.positive(name, getattr(self, name), "s")
+        for name in ("duration_s", "sim_timeout_s"):
+            if getattr(self, name) is not None:
+                validate.positive(name, getattr(self, name), "s")
 
 
 class AutopilotProgram:
@@ -352,8 +348,9 @@ class AutopilotProgram:
         st = self.stats
         st.first_sim_time_s = t_us / 1e6
         st.first_sensor_wall_s = now_s
-        # our HEARTBEAT opens the log (encoded before the answer: its sequence number)
-        self._to_log.append((t_us, None, (self.codec.encode(self.core.heartbeat()),)))
+        if self._tlog:  # our HEARTBEAT opens the log (encoded before the answer: it
+            # takes a sequence number of the link's codec, as when it was sent)
+            self._to_log.append((t_us, None, (self.codec.encode(self.core.heartbeat()),)))
 
     def _count_sensors(self, sent_s: float) -> None:
         """The statistics of the new sensor messages of the last datagram, and the next
