@@ -154,13 +154,13 @@ class AutopilotProgram:
         self._out = Output()  # of on_datagram and on_idle
         self._later = Output()  # of after_send
         self._start_s: float | None = None  # the first call: the opening hello
-        self._last_hello_s = self._last_data_s = self._last_side_s = 0.0
+        self._last_hello_s = self._last_side_s = 0.0
         self._started = False
         self._last_sensor_us: int | None = None
         self._last_answer: Sequence[bytes] = ()
         self._ahead: EncodedAhead | None = None
         # what the last on_datagram leaves to after_send
-        self._rx_s = 0.0  # its now_s
+        self._rx_s = 0.0  # its now_s (the last datagram from the simulator; the start before)
         self._sensed = False  # it held a sensor message
         self._new_sensors = 0  # ... that was not a re-send (so many)
         self._prev_sensor_us: int | None = None  # the one before the last new one
@@ -217,9 +217,10 @@ class AutopilotProgram:
             dg.clear()
         if self._start_s is None:
             self._start_s = self._last_hello_s = self._last_side_s = now_s
-        self._rx_s = self._last_data_s = now_s
-        self._sensed = False
+        self._rx_s = now_s
         core, to_log, encode, handle = self.core, self._to_log, self._encode, self._handle
+        sensed = False
+        new = 0
         for msg in self._feed(data):
             if msg.get_type() != "HIL_SENSOR" or msg.id != 0:
                 # ground truth, heartbeats, ...: given to the core, logged as received
@@ -230,7 +231,7 @@ class AutopilotProgram:
                     dg.append((frame, None))
                 to_log.append((t_log, msg, answer))
                 continue
-            self._sensed = True
+            sensed = True
             t_msg: int = msg.time_usec
             if t_msg == self._last_sensor_us:
                 # A retransmission of the sensor message we answered last: repeat our
@@ -242,14 +243,17 @@ class AutopilotProgram:
             if not self._started:
                 self._first_sensor(t_msg, now_s)
             replies = handle(msg)
-            # the frame packed ahead if the core answered with the message it promised
-            # (identity; take_ahead also checks the sequence number)
             ahead = self._ahead
-            frames = self.codec.take_ahead(ahead, replies) if ahead is not None else None
-            self._ahead = None
-            if frames:
-                answer = frames
-                self.stats.answers_packed_ahead += 1
+            if ahead is not None:
+                # the frame packed ahead if the core answered with the message it promised
+                # (identity; take_ahead also checks the sequence number)
+                self._ahead = None
+                frames = self.codec.take_ahead(ahead, replies)
+                if frames:
+                    answer = frames
+                    self.stats.answers_packed_ahead += 1
+                else:
+                    answer = [encode(r) for r in replies]
             else:
                 answer = [encode(r) for r in replies]
             for frame in answer:
@@ -258,9 +262,11 @@ class AutopilotProgram:
             self._last_answer = answer
             self._prev_sensor_us = self._last_sensor_us
             self._last_sensor_us = t_msg
-            self._new_sensors += 1
+            new += 1
             if self._duration_us is not None and t_msg >= self._duration_us:
                 self._done = True
+        self._sensed = sensed
+        self._new_sensors = new
         return out
 
     def after_send(self, now_s: float) -> Output:
@@ -280,12 +286,31 @@ class AutopilotProgram:
                 for t_us, msg, answer in to_log:
                     tlog.append((t_us, [*answer] if msg is None else [pack(msg), *answer]))
             to_log.clear()
-        if self._new_sensors:
-            self._count_sensors(now_s)
-        core = self.core
+        core, rx_s = self.core, self._rx_s
+        n = self._new_sensors
+        if n:  # new sensor messages (1: the simulator sends one message a datagram)
+            self._new_sensors = 0
+            t_new, prev_us = self._last_sensor_us, self._prev_sensor_us
+            assert t_new is not None
+            if prev_us is not None and t_new > prev_us:
+                # the next answer, if the core holds its output, is already packed when
+                # its sensor message arrives (one period on)
+                nxt = core.answer_ahead(2 * t_new - prev_us)
+                if nxt is not None:
+                    self._ahead = self.codec.encode_ahead([nxt])
+            st = self.stats
+            st.sensor_messages += n
+            if n == 1:
+                st.processing_s.append(now_s - rx_s)
+            else:
+                st.processing_s.extend([now_s - rx_s] * n)
+            last_wall = st.last_sensor_wall_s
+            if last_wall == last_wall:  # not NaN: a sensor message came before
+                st.cycle_s.append(rx_s - last_wall)
+            st.last_sensor_wall_s = rx_s
+            st.last_sim_time_s = t_new / 1e6
         if core.records_pending:  # a control update ran (10 Hz)
             records.extend(core.drain_records())
-        rx_s = self._rx_s
         if self._sensed or rx_s - self._last_side_s >= self._idle_poll_s:
             # the side ports, failsafes first (sim time moved, or idle_poll_s passed)
             self._last_side_s = rx_s
@@ -308,7 +333,7 @@ class AutopilotProgram:
         out = self._out.clear()
         cfg = self.config
         if self._start_s is None:  # the first call: speak first
-            self._start_s = self._last_data_s = self._last_side_s = now_s
+            self._start_s = self._rx_s = self._last_side_s = now_s
             self._hello(out, now_s)
             return out
         since_hello = now_s - self._last_hello_s
@@ -321,7 +346,7 @@ class AutopilotProgram:
             if since_hello >= cfg.hello_interval_s:
                 self._hello(out, now_s)
         else:
-            silent_s = now_s - self._last_data_s
+            silent_s = now_s - self._rx_s
             if silent_s > cfg.relink_after_s and since_hello >= cfg.hello_interval_s:
                 # The simulator went quiet (paused, or restarted and waiting for us to
                 # speak first): say hello again. Its own codec: the logged frames' sequence
@@ -351,28 +376,6 @@ class AutopilotProgram:
         if self._tlog:  # our HEARTBEAT opens the log (encoded before the answer: it
             # takes a sequence number of the link's codec, as when it was sent)
             self._to_log.append((t_us, None, (self.codec.encode(self.core.heartbeat()),)))
-
-    def _count_sensors(self, sent_s: float) -> None:
-        """The statistics of the new sensor messages of the last datagram, and the next
-        answer packed ahead if the core will hold its output."""
-        st, rx_s = self.stats, self._rx_s
-        n, self._new_sensors = self._new_sensors, 0
-        t_us, prev_us = self._last_sensor_us, self._prev_sensor_us
-        assert t_us is not None
-        if prev_us is not None and t_us > prev_us:
-            # the next answer, if the core holds its output, is already packed when its
-            # sensor message arrives (one period on)
-            nxt = self.core.answer_ahead(2 * t_us - prev_us)
-            if nxt is not None:
-                self._ahead = self.codec.encode_ahead([nxt])
-        st.sensor_messages += n
-        for _ in range(n):
-            st.processing_s.append(sent_s - rx_s)
-        last_wall = st.last_sensor_wall_s
-        if last_wall == last_wall:  # not NaN: a sensor message came before
-            st.cycle_s.append(rx_s - last_wall)
-        st.last_sensor_wall_s = rx_s
-        st.last_sim_time_s = t_us / 1e6
 
     def _service(self, wall_s: float) -> None:
         self._last_side_s = wall_s

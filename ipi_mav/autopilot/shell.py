@@ -196,7 +196,15 @@ class AutopilotProcess:
             else:
                 for data, addr in on_datagram(got[0], got[1], now).datagrams:
                     send(data, addr)  # the answer first: the critical path
-                self._emit(after_send(clock()), csv, tlog)
+                out = after_send(clock())
+                if tlog is not None:
+                    for t_us, frames in out.tlog:
+                        tlog.write_frames(t_us, frames)
+                if csv is not None and out.records:
+                    for rec in out.records:
+                        csv.write(rec)
+                if out.stop is not None:
+                    self._stop = out.stop
                 if not started and prog.started:
                     started = True
                     self._cpu0_s = time.process_time()
@@ -209,7 +217,8 @@ class AutopilotProcess:
             self.stats.stop_reason = self._stop
 
     def _emit(self, out: Output, csv: CsvLogWriter | None, tlog: TlogWriter | None) -> None:
-        """Do what an output of the program says."""
+        """Do what an output of the program says (inline in the loop after
+        :meth:`AutopilotProgram.after_send`: one call less per datagram)."""
         for data, addr in out.datagrams:
             self.transport.send(data, addr)
         if tlog is not None:
