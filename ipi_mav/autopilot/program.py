@@ -17,13 +17,15 @@ After that it is purely reactive: every ``HIL_SENSOR`` gets one
 ``HIL_ACTUATOR_CONTROLS`` in the output of :meth:`~AutopilotProgram.on_datagram`.
 Nothing in the control path reads a clock: the core runs on the sensor messages'
 sim time, and ``now_s`` (the caller's wall clock) only paces the hellos, the
-timeouts and the side ports, and measures the link.
+timeouts and the side ports, and measures the link. A caller without a clock (an
+in-memory lockstep flight) may pass 0.0 throughout: nothing logged changes, no hello is
+repeated and no timeout fires.
 
 What can wait until the answer is out comes from :meth:`~AutopilotProgram.after_send`
 (so the lockstep critical path is decode, control, encode, send): the ``.tlog``
-frames (our HEARTBEAT once at the first sensor message, then every message received
-after it, stamped with its own or the latest sensor time, and every message sent
-back), the CSV records of the control updates, packing the next answer ahead
+frames (every message received, stamped with its own or the latest sensor time, and
+every message sent back; our HEARTBEAT once, at the first sensor message), the CSV
+records of the control updates, packing the next answer ahead
 (:meth:`AutopilotCore.answer_ahead`, :meth:`MavCodec.encode_ahead`: when the core
 holds its output the next answer is already packed), the side ports, and the stop
 once the duration is reached.
@@ -207,10 +209,8 @@ class AutopilotProgram:
         return min(self._last_side_s + self._idle_poll_s, now_s + self._idle_poll_s)
 
     def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
-        """Decode one datagram from the simulator; the answers to send at once.
-
-        ``source`` is not checked: the autopilot sends to a fixed simulator address.
-        """
+        """Decode one datagram from the simulator; the answers to send at once (``source``
+        is not checked: the autopilot sends to a fixed simulator address)."""
         out = self._out
         dg = out.datagrams
         if dg:
@@ -243,17 +243,15 @@ class AutopilotProgram:
             if not self._started:
                 self._first_sensor(t_msg, now_s)
             replies = handle(msg)
-            ahead = self._ahead
+            # the frame packed ahead if the core answered with the message it promised
+            # (identity; take_ahead also checks the sequence number)
+            ahead, frames = self._ahead, None
             if ahead is not None:
-                # the frame packed ahead if the core answered with the message it promised
-                # (identity; take_ahead also checks the sequence number)
                 self._ahead = None
                 frames = self.codec.take_ahead(ahead, replies)
-                if frames:
-                    answer = frames
-                    self.stats.answers_packed_ahead += 1
-                else:
-                    answer = [encode(r) for r in replies]
+            if frames:
+                answer = frames
+                self.stats.answers_packed_ahead += 1
             else:
                 answer = [encode(r) for r in replies]
             for frame in answer:
