@@ -16,16 +16,30 @@ the delayed input on step ``k`` is ``u_{k−m−1}`` for the first ``f·h`` seco
 A delay line of ``m + 2`` past inputs holds the history (initialised with
 ``initial_input``, i.e. the plant was at rest at that input before t = 0). A dead time
 that is not a whole number of steps is therefore still exact, not rounded.
+
+The vehicle ``"ipdt"`` (profile :data:`ipi_mav.vehicles.IPDT`): :class:`IpdtVehicle`
+is this plant as a :class:`sim.vehicles.base.Plant`, built by :func:`make_plant` with
+``SimConfig.ipdt_kp`` and ``ipdt_dead_time_s``, starting at rest at
+``initial_depth_m`` and ``heading_rad``. Position, attitude and rates stay zero/level;
+the body heave velocity is the depth rate.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from ipi_mav.errors import ConfigError
+from sim.environment import Environment
+from sim.vehicles.base import PlantStart, StepFunction
 
-__all__ = ["IpdtPlant"]
+if TYPE_CHECKING:
+    from sim.config import SimConfig
+
+__all__ = ["IpdtPlant", "IpdtVehicle", "make_plant"]
 
 
 def _finite(name: str, value: float) -> float:
@@ -111,6 +125,12 @@ class IpdtPlant:
         """Number of steps since construction."""
         return self._t_steps
 
+    def copy(self) -> IpdtPlant:
+        """An independent copy (the delay line is its only mutable member)."""
+        dup = copy.copy(self)
+        dup._buf = copy.copy(self._buf)
+        return dup
+
     def step(self, u: float) -> float:
         """Hold input ``u`` for one step h and return the new output.
 
@@ -129,3 +149,63 @@ class IpdtPlant:
         self._y += self._rate * self._dt_s
         self._t_steps += 1
         return self._y
+
+
+class IpdtVehicle:
+    """The IPDT plant as a :class:`sim.vehicles.base.Plant`: the stern-plane position
+    (model input 1) drives the depth (state 2), whose rate is the heave velocity (state 8).
+    """
+
+    def __init__(self, config: SimConfig, dt_s: float) -> None:
+        self._plant = IpdtPlant(kp=config.ipdt_kp, dead_time_s=config.ipdt_dead_time_s,
+                                dt_s=dt_s, initial_output=config.initial_depth_m)
+        x = [0.0] * 12
+        x[2] = config.initial_depth_m
+        x[5] = config.heading_rad
+        self._x0 = x
+
+    @property
+    def backend(self) -> None:
+        """None: one implementation."""
+        return None
+
+    @property
+    def params(self) -> None:
+        """None: the plant is its gain and dead time."""
+        return None
+
+    @property
+    def plant(self) -> IpdtPlant:
+        """The IPDT process."""
+        return self._plant
+
+    def start(self) -> PlantStart:
+        """At rest at the initial depth and heading, planes at zero, no trim rpm."""
+        return list(self._x0), 0.0, None
+
+    def stepper(self) -> StepFunction:
+        """One exact ZOH step of the process (the time, the step and ``env`` are unused)."""
+        return self._step
+
+    def _step(self, t_s: float, x: Sequence[float], u: Sequence[float], dt_s: float,
+              env: Environment) -> list[float]:
+        plant = self._plant
+        out = list(x)
+        out[2] = plant.step(u[1])
+        out[8] = plant.rate
+        return out
+
+    def snapshot(self) -> object:
+        """A copy of the process (its delay line)."""
+        return self._plant.copy()
+
+    def restore(self, snapshot: object) -> None:
+        """Return to a :meth:`snapshot` (a copy of it: the snapshot stays reusable)."""
+        if not isinstance(snapshot, IpdtPlant):
+            raise ConfigError("not a snapshot of an IPDT plant")
+        self._plant = snapshot.copy()
+
+
+def make_plant(config: SimConfig, dt_s: float) -> IpdtVehicle:
+    """The plant factory of ``"ipdt"``: the process of ``config`` with steps of ``dt_s``."""
+    return IpdtVehicle(config, dt_s)
