@@ -66,7 +66,7 @@ its cause goes away:
          sensor); the control side holds ``FS_SURF_PITCH`` nose up from the
          attitude at cruise speed until a climb budget estimated from the last
          good depth is spent, then goes neutral
-         (:meth:`ipi_mav.autopilot.core.AutopilotCore._open_loop_surface`); the
+         (:meth:`ipi_mav.autopilot.surface.OpenLoopSurface.step`); the
          GcsCore reports ``MAV_STATE_EMERGENCY``.
 
     Not armed: warning only. Clears after :data:`SENSOR_RECOVERY_S` (2 s) of

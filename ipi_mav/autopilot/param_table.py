@@ -7,8 +7,9 @@ coerces one value; :func:`tuning_error` is the "parameters" pre-arm check;
 :func:`param_or_default` reads a value with the table's default behind it.
 The protocol and the store are in :mod:`ipi_mav.autopilot.params`.
 
-This module imports nothing of the autopilot: the control side, the failsafes,
-the commander and the ground-station side all read it.
+This module imports nothing of the autopilot (only the vehicle profiles,
+:mod:`ipi_mav.vehicles`): the control side, its configs, the failsafes, the commander
+and the ground-station side all read it.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.vehicles import NPSAUV_II
 
 __all__ = [
     "NPSAUV_DEAD_TIME_S",
@@ -37,10 +39,13 @@ __all__ = [
 #: Identified IPDT depth model of the NPS AUV II at 0.8 m/s held surge: Kp [m/s per rad of
 #: stern plane] and dead time d [s], from ``ipi-mav identify`` (2° stern step, paper §III).
 #: The paper reports Kp = 0.7918. ``tests/test_autopilot_core.py`` re-identifies and checks
-#: these constants so they cannot drift from the simulator. (The defaults of ``IPI_KP`` and
-#: ``IPI_DEAD_T``; :mod:`ipi_mav.autopilot.core` re-exports them.)
-NPSAUV_KP_M_S_PER_RAD = 0.5888
-NPSAUV_DEAD_TIME_S = 11.47
+#: these constants so they cannot drift from the simulator. The values are the vehicle
+#: profile's (:data:`ipi_mav.vehicles.NPSAUV_II`); these names are defined here once, as the
+#: defaults of ``IPI_KP`` and ``IPI_DEAD_T``, and re-exported by
+#: :mod:`ipi_mav.autopilot.config`, :mod:`~ipi_mav.autopilot.core` and
+#: :mod:`~ipi_mav.autopilot.params`.
+NPSAUV_KP_M_S_PER_RAD = NPSAUV_II.depth_kp_m_s_per_rad
+NPSAUV_DEAD_TIME_S = NPSAUV_II.depth_dead_time_s
 
 #: Longest parameter name the protocol carries (``param_id`` is char[16]).
 PARAM_NAME_MAX = 16

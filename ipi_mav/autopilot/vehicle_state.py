@@ -53,7 +53,7 @@ Call :meth:`~ipi_mav.autopilot.commander.Intent.control_kind` on the step's inte
     trusted, so the depth loop is off; the stern plane holds a nose-up pitch
     (``FS_SURF_PITCH``) from the attitude, heading and surge loops run, and
     the climb ends on a time/distance budget estimated from the last good
-    depth (:class:`ipi_mav.autopilot.core.AutopilotCore`).
+    depth (:class:`ipi_mav.autopilot.surface.OpenLoopSurface`).
 
 Tuning parameters: when ``state.params_revision`` differs from the value the
 control side saw last, re-read the values it needs from ``state.params``

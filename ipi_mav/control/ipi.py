@@ -62,8 +62,7 @@ from typing import Protocol, runtime_checkable
 
 from ipi_mav.control.tuning import IpiTuning
 from ipi_mav.errors import ConfigError
-from ipi_mav.validate import finite as _finite
-from ipi_mav.validate import positive as _positive
+from ipi_mav.validate import finite, positive
 
 __all__ = ["Controller", "ControllerStep", "IpiConfig", "IpiController", "IpiState", "IpiStep"]
 
@@ -96,7 +95,7 @@ class Controller(Protocol):
 
 
 def _gain(name: str, value: object) -> float:
-    out = _finite(name, value)
+    out = finite(name, value)
     if out == 0.0:
         raise ConfigError(f"{name} must be finite and non-zero, got 0.0")
     return out
@@ -143,7 +142,7 @@ class IpiConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kc", _gain("kc", self.kc))
-        object.__setattr__(self, "ti_s", _positive("ti_s", self.ti_s))
+        object.__setattr__(self, "ti_s", positive("ti_s", self.ti_s))
         u_min = _limit("u_min", self.u_min)
         u_max = _limit("u_max", self.u_max)
         if not u_min < u_max:
@@ -152,7 +151,7 @@ class IpiConfig:
         object.__setattr__(self, "u_max", u_max)
         if self.rate_limit_per_s is not None:
             object.__setattr__(
-                self, "rate_limit_per_s", _positive("rate_limit_per_s", self.rate_limit_per_s)
+                self, "rate_limit_per_s", positive("rate_limit_per_s", self.rate_limit_per_s)
             )
         if not isinstance(self.anti_windup, bool):
             raise ConfigError(f"anti_windup must be a bool, got {self.anti_windup!r}")
@@ -174,7 +173,7 @@ class IpiConfig:
         overrides ``u_min``/``u_max``.
         """
         if u_limit is not None:
-            lim = _positive("u_limit", u_limit)
+            lim = positive("u_limit", u_limit)
             u_min, u_max = -lim, lim
         return cls(
             kc=tuning.kc,
@@ -331,8 +330,8 @@ class IpiController:
         ConfigError
             ``output`` or ``measurement`` not finite (state unchanged).
         """
-        u0 = self._clip(_finite("output", output))
-        y0 = _finite("measurement", measurement)
+        u0 = self._clip(finite("output", output))
+        y0 = finite("measurement", measurement)
         self._integral = u0 + self._kc * y0
         self._ff_i = 0.0
         self._u_prev = u0
@@ -353,7 +352,7 @@ class IpiController:
             A non-finite argument (state unchanged).
         """
         if setpoint is not None:
-            _finite("setpoint", setpoint)
+            finite("setpoint", setpoint)
         self.reset(output=last_output, measurement=measurement)
         self._enabled = True
 
@@ -375,8 +374,8 @@ class IpiController:
             Bad gain or non-finite measurement (state unchanged).
         """
         kc_new = _gain("kc", kc)
-        ti_new = _positive("ti_s", ti_s)
-        y = self._y_prev if measurement is None else _finite("measurement", measurement)
+        ti_new = positive("ti_s", ti_s)
+        y = self._y_prev if measurement is None else finite("measurement", measurement)
         self._integral += (kc_new - self._kc) * y
         self._kc = kc_new
         self._ti_s = ti_new
@@ -404,11 +403,11 @@ class IpiController:
             ``dt_s`` not finite or <= 0, or ``measurement``/``setpoint`` not finite.
             The state is left exactly as it was; hold :attr:`output`.
         """
-        dt = _finite("dt_s", dt_s)
+        dt = finite("dt_s", dt_s)
         if dt <= 0.0:
             raise ConfigError(f"dt_s must be > 0 s, got {dt!r}")
-        y = _finite("measurement", measurement)
-        r = _finite("setpoint", setpoint)
+        y = finite("measurement", measurement)
+        r = finite("setpoint", setpoint)
         kc = self._kc
         fb_p = -kc * y
         cfg = self._config
