@@ -23,6 +23,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ipi_mav.vehicles import vehicle_names
+
 __all__ = ["add_parser", "add_run_arguments", "cpu_from_args", "format_summary", "link_from_args",
            "run", "spec_from_args"]
 
@@ -37,7 +39,7 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
     p.add_argument("--duration-s", type=float, default=None,
                    help="sim time to fly [s] (default: 240 s after the last step)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--vehicle", choices=("npsauv", "ipdt"), default="npsauv",
+    p.add_argument("--vehicle", choices=vehicle_names(), default="npsauv",
                    help="npsauv (NPS AUV II, default) or ipdt (Kp e^-ds / s; uses --kp, "
                         "--dead-time)")
     p.add_argument("--initial-depth", type=float, default=None,

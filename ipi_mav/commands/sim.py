@@ -27,6 +27,7 @@ from types import FrameType
 from typing import Any
 
 from ipi_mav.commands.common import add_config_argument, add_cpu_argument, setup_of
+from ipi_mav.vehicles import vehicle_names
 
 __all__ = ["add_parser", "run", "setup", "setup_from_args"]
 
@@ -99,7 +100,7 @@ def _add_link_arguments(p: argparse.ArgumentParser) -> None:
 
 def _add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
     veh = p.add_argument_group("vehicle")
-    veh.add_argument("--vehicle", choices=("npsauv", "ipdt"), default="npsauv",
+    veh.add_argument("--vehicle", choices=vehicle_names(), default="npsauv",
                      help="NPS AUV II 6-DOF model (default) or the IPDT plant")
     veh.add_argument("--kp", type=float, default=0.0506,
                      help="IPDT gain [m/s of depth rate per rad of stern plane] (default 0.0506)")

@@ -17,6 +17,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from ipi_mav.vehicles import vehicle_names
+
 __all__ = ["DEFAULT_GCS", "add_parser", "run"]
 
 #: Where the autopilot sends by default (ArduSub SITL / BlueOS: UDP 14550 on the GCS host).
@@ -37,7 +39,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
                    help="ground-station parameter file (loaded if present, saved atomically "
                         "on every change)")
-    p.add_argument("--vehicle", choices=("npsauv", "ipdt"), default="npsauv")
+    p.add_argument("--vehicle", choices=vehicle_names(), default="npsauv")
     p.add_argument("--initial-depth", type=float, default=None,
                    help="depth the vehicle starts at [m] (default 20)")
     p.add_argument("--depth-steps", default=None, metavar="T:D,...",

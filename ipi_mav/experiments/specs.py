@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 from ipi_mav.autopilot.core import DepthLoopConfig
 from ipi_mav.autopilot.schedule import DepthSchedule
 from ipi_mav.errors import ConfigError
+from ipi_mav.vehicles import vehicle_names
 
 if TYPE_CHECKING:
     from ipi_mav.autopilot.setup import AutopilotSetup
@@ -32,7 +33,7 @@ if TYPE_CHECKING:
 __all__ = ["FlightConfigs", "LinkSpec", "RunSpec", "autopilot_setup", "flight_configs",
            "link_argv", "link_setup", "program_command", "sim_setup"]
 
-_VEHICLES = ("npsauv", "ipdt")
+_VEHICLES = vehicle_names()
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,7 @@ def sim_setup(spec: RunSpec, *, work: Path, duration_s: float | None) -> SimSetu
     ipdt = spec.vehicle == "ipdt"
     backend = (spec.model_backend if spec.model_backend is not None and spec.vehicle == "npsauv"
                else "auto" if MODEL_BACKEND_ENV in os.environ else "python")
-    sim = SimConfig(vehicle="ipdt" if ipdt else "npsauv",
+    sim = SimConfig(vehicle=spec.vehicle,
                     initial_depth_m=(20.0 if spec.initial_depth_m is None
                                      else spec.initial_depth_m),
                     u_m_s=spec.surge_speed_m_s,

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.vehicles import vehicle_names
 
 __all__ = ["AXES", "Axis", "axis_named"]
 
@@ -88,7 +89,7 @@ class Axis:
 
 _AXIS_LIST: tuple[Axis, ...] = (
     Axis("vehicle", "str", "simulated vehicle: npsauv (NPS AUV II) or ipdt (Kp e^-ds/s)",
-         choices=("npsauv", "ipdt")),
+         choices=vehicle_names()),
     Axis("mode", "str", "timing: lockstep (deterministic) or realtime (wall clock x speedup)",
          choices=("lockstep", "realtime")),
     Axis("speedup", "float", "real-time speed-up factor (realtime only)", lo=0.0, hi=200.0,
