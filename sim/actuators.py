@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 from ipi_mav.errors import ConfigError
 from ipi_mav.validate import finite, nonnegative, positive
+from ipi_mav.vehicles import NPSAUV_II
 
 __all__ = [
     "DEFAULT_DEFLECTION_LIMIT_RAD",
@@ -51,10 +52,10 @@ __all__ = [
     "Actuators",
 ]
 
-#: ±20° on every control surface (MSS ``npsauv.m``), rad.
-DEFAULT_DEFLECTION_LIMIT_RAD = math.radians(20.0)
-#: ±1500 rpm on the propeller shaft (MSS ``npsauv.m``).
-DEFAULT_PROP_LIMIT_RPM = 1500.0
+#: ±20° on every control surface (MSS ``npsauv.m``; the NPS AUV II's profile), rad.
+DEFAULT_DEFLECTION_LIMIT_RAD = NPSAUV_II.plane_limit_rad
+#: ±1500 rpm on the propeller shaft (MSS ``npsauv.m``; the NPS AUV II's profile).
+DEFAULT_PROP_LIMIT_RPM = NPSAUV_II.prop_max_rpm
 #: First-order lag of every channel (MSS CRAFT ``npsauv.m``), s.
 DEFAULT_TIME_CONSTANT_S = 0.1
 #: Plane/rudder slew limit, 10 °/s (see the module docstring), rad/s.

@@ -41,6 +41,7 @@ from typing import Literal
 
 from ipi_mav.errors import ConfigError
 from ipi_mav.validate import finite, finite_tuple, nonnegative, positive
+from ipi_mav.vehicles import NPSAUV_II
 
 __all__ = ["Convention", "HydroCoefficients", "NpsAuvParams"]
 
@@ -250,8 +251,8 @@ class NpsAuvParams:
     prop_advance_m_rad: float = 0.012
     prop_thrust_coeff: float = 0.008
     hydro: HydroCoefficients = field(default_factory=HydroCoefficients)
-    deflection_limit_rad: float = math.radians(20.0)
-    prop_limit_rpm: float = 1500.0
+    deflection_limit_rad: float = NPSAUV_II.plane_limit_rad
+    prop_limit_rpm: float = NPSAUV_II.prop_max_rpm
     hold_u: bool = True
     u_hold_m_s: float = 0.8
     convention: Convention = "fossen"
