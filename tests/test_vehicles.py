@@ -62,6 +62,8 @@ def test_the_wire_scaling_and_loop_defaults_come_from_the_profile() -> None:
     assert DepthLoopConfig().kp_m_s_per_rad == NPSAUV_II.depth_kp_m_s_per_rad
     assert AutopilotConfig().profile is NPSAUV_II
     assert AutopilotConfig(vehicle="ipdt").profile is IPDT
+    assert AutopilotConfig.for_vehicle("npsauv") == AutopilotConfig()
+    assert AutopilotConfig.for_vehicle("ipdt").depth.kp_m_s_per_rad == 0.0506
     with pytest.raises(ConfigError, match="vehicle"):
         AutopilotConfig(vehicle="remus")
 
@@ -101,3 +103,65 @@ def test_every_vehicle_choice_reads_the_registry() -> None:
                 assert tuple(action.choices) == vehicle_names()
                 found += 1
     assert found == 3
+
+
+class _ToyPlant:
+    """A new vehicle in one place: sinks at a depth rate proportional to the stern plane."""
+
+    def __init__(self, config: object, dt_s: float) -> None:
+        self.depth_m = float(config.initial_depth_m)  # type: ignore[attr-defined]
+
+    backend = None
+    params = None
+
+    def start(self) -> tuple[list[float], float, float | None]:
+        x = [0.0] * 12
+        x[2] = self.depth_m
+        return x, 0.0, None
+
+    def stepper(self):  # type: ignore[no-untyped-def]
+        def step(t_s: float, x: list[float], u: list[float], dt_s: float, env: object
+                 ) -> list[float]:
+            out = list(x)
+            out[8] = 0.1 * u[1]
+            out[2] = x[2] + out[8] * dt_s
+            return out
+        return step
+
+    def snapshot(self) -> object:
+        return None
+
+    def restore(self, snapshot: object) -> None:
+        pass
+
+
+def make_toy_plant(config: object, dt_s: float) -> _ToyPlant:
+    return _ToyPlant(config, dt_s)
+
+
+def test_a_new_vehicle_is_a_plant_and_one_registration() -> None:
+    """What adding a vehicle takes: its plant (here, in this file) and one register call;
+    the sim flies it, the autopilot accepts it and every --vehicle choice offers it."""
+    from ipi_mav.cli import build_parser
+    from ipi_mav.vehicles import register
+    from sim.actuators import ActuatorCommand
+    from sim.config import SimConfig
+    from sim.core import SimCore
+
+    register(VehicleProfile(name="toy", description="a test vehicle",
+                            plant=f"{__name__}:make_toy_plant", plane_limit_rad=0.3,
+                            prop_max_rpm=1000.0, has_attitude=False))
+    try:
+        core = SimCore(SimConfig(vehicle="toy"))
+        core.set_command(ActuatorCommand(stern_rad=0.2))
+        core.advance(10.0)
+        assert core.truth().depth_m > 20.0  # it sank
+        ap = AutopilotConfig.for_vehicle("toy")
+        assert ap.depth.stern_limit_rad == ap.heading.rudder_limit_rad == 0.3
+        assert ap.surge.rpm_limit == 1000.0
+        with pytest.raises(ConfigError, match="stern_limit_rad"):
+            AutopilotConfig(vehicle="toy")  # the NPS AUV II's 20° loops exceed its 0.3 rad
+        args = build_parser().parse_args(["up", "--vehicle", "toy"])
+        assert args.vehicle == "toy"
+    finally:
+        VEHICLES.pop("toy")

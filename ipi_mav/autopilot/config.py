@@ -324,6 +324,29 @@ class AutopilotConfig:
                 open_lo=True)
         _finite("surge.rpm_limit", self.surge.rpm_limit, 0.0, prof.prop_max_rpm, open_lo=True)
 
+    @classmethod
+    def for_vehicle(cls, vehicle: str, **changes: Any) -> AutopilotConfig:
+        """The configuration a vehicle's profile implies, with ``changes`` (whole fields).
+
+        The depth loop is tuned for the profile's identified model and limited to its
+        planes; the heading loop takes its rudder sign and limit; the surge loop its
+        feedforward, cruise speed and propeller limit. ``for_vehicle("npsauv")`` equals
+        ``AutopilotConfig()``.
+        """
+        p = vehicle_profile(vehicle)
+        fields_: dict[str, Any] = {
+            "vehicle": p.name,
+            "depth": DepthLoopConfig(kp_m_s_per_rad=p.depth_kp_m_s_per_rad,
+                                     dead_time_s=p.depth_dead_time_s,
+                                     stern_limit_rad=p.plane_limit_rad),
+            "heading": HeadingLoopConfig(rudder_limit_rad=p.plane_limit_rad,
+                                         sign=p.rudder_sign),
+            "surge": SurgeLoopConfig(speed_m_s=p.cruise_speed_m_s, rpm_per_m_s=p.rpm_per_m_s,
+                                     rpm_limit=p.prop_max_rpm),
+        }
+        fields_.update(changes)
+        return cls(**fields_)
+
     @property
     def profile(self) -> VehicleProfile:
         """The vehicle's profile (:func:`ipi_mav.vehicles.vehicle_profile`)."""
