@@ -9,11 +9,11 @@ built by :func:`sim.vehicles.make_plant`. Importable from :mod:`sim.core` too.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite
 from ipi_mav.vehicles import DEFAULT_VEHICLE, IPDT, vehicle_names, vehicle_profile
 from sim.actuators import ActuatorConfig
 from sim.environment import Environment
@@ -40,11 +40,6 @@ def rpm_for_speed(u_m_s: float) -> float:
     return _rpm_for_speed(u_m_s)
 
 
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name}={value!r} is invalid: must be a finite number")
-    return float(value)
-
 
 @dataclass(frozen=True, slots=True)
 class LoadDisturbance:
@@ -69,14 +64,14 @@ class LoadDisturbance:
     tau_body: tuple[float, float, float, float, float, float] = (0.0,) * 6
 
     def __post_init__(self) -> None:
-        if _finite("start_s", self.start_s) < 0.0:
+        if finite("start_s", self.start_s) < 0.0:
             raise ConfigError(f"start_s={self.start_s!r} is invalid: must be >= 0 s")
-        _finite("stern_offset_rad", self.stern_offset_rad)
+        finite("stern_offset_rad", self.stern_offset_rad)
         if len(self.tau_body) != 6:
             raise ConfigError(f"tau_body={self.tau_body!r} is invalid: needs 6 values "
                               "(X, Y, Z in N; K, M, N in N·m)")
         for i, v in enumerate(self.tau_body):
-            _finite(f"tau_body[{i}]", v)
+            finite(f"tau_body[{i}]", v)
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,25 +162,25 @@ class SimConfig:
                               f"{vehicle_names()}")
         if self.surge not in _SURGE_MODES:
             raise ConfigError(f"surge={self.surge!r} is invalid: must be one of {_SURGE_MODES}")
-        dt = _finite("physics_dt_s", self.physics_dt_s)
+        dt = finite("physics_dt_s", self.physics_dt_s)
         if not 1e-4 <= dt <= 0.1:
             raise ConfigError(f"physics_dt_s={dt!r} is out of range: must be in [1e-4, 0.1] s")
         if abs(dt * _US_PER_S - round(dt * _US_PER_S)) > 1e-6:
             raise ConfigError(f"physics_dt_s={dt!r} is invalid: must be a whole number of µs")
-        _finite("initial_depth_m", self.initial_depth_m)
-        _finite("heading_rad", self.heading_rad)
-        u = _finite("u_m_s", self.u_m_s)
+        finite("initial_depth_m", self.initial_depth_m)
+        finite("heading_rad", self.heading_rad)
+        u = finite("u_m_s", self.u_m_s)
         if not 0.0 < u <= 2.5:
             raise ConfigError(f"u_m_s={u!r} is out of range: must be in (0, 2.5] m/s "
                               "(the model's forward-flight envelope; 1500 rpm ≈ 1.9 m/s)")
         if self.prop_rpm is not None:
-            _finite("prop_rpm", self.prop_rpm)
+            finite("prop_rpm", self.prop_rpm)
         if self.params is not None and not isinstance(self.params, NpsAuvParams):
             raise ConfigError(f"params must be an NpsAuvParams or None, got "
                               f"{type(self.params).__name__}")
-        if _finite("ipdt_kp", self.ipdt_kp) == 0.0:
+        if finite("ipdt_kp", self.ipdt_kp) == 0.0:
             raise ConfigError("ipdt_kp=0.0 is invalid: the IPDT plant needs a non-zero gain")
-        if _finite("ipdt_dead_time_s", self.ipdt_dead_time_s) < 0.0:
+        if finite("ipdt_dead_time_s", self.ipdt_dead_time_s) < 0.0:
             raise ConfigError(f"ipdt_dead_time_s={self.ipdt_dead_time_s!r} is invalid: "
                               "must be >= 0 s")
         for name, typ in (("actuators", ActuatorConfig), ("sensors", SensorConfig),

@@ -286,7 +286,8 @@ def test_non_finite_floats_are_strings_in_the_file() -> None:
     ('{"process": {"sim": {"kind": "tcp", "port": 5}}}', r"process\.sim\.kind: 'tcp'"),
     ('{"process": {"sim": {"kind": "udpout", "port": 0}}}', r"process\.sim: endpoint port"),
     ('{"schedule": {"steps": []}}', r"schedule: depth schedule steps=\(\) is empty"),
-    ('{"config": {"depth": {"rate_hz": -1}}}', r"config\.depth: rate_hz=-1\.0 is invalid"),
+    ('{"config": {"depth": {"rate_hz": -1}}}',
+     r"config\.depth: rate_hz must be > 0 \(finite\), got -1\.0"),
     ('[1]', r"expected AutopilotSetup"),
     ('{', r"not a JSON config"),
 ])

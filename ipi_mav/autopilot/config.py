@@ -57,6 +57,7 @@ from ipi_mav.control.ipi import IpiConfig
 from ipi_mav.control.tuning import IpiTuning, tune_ipi
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.pressure import ATMOSPHERE_HPA, SEAWATER_DENSITY_KG_M3
+from ipi_mav.validate import finite, in_range, positive
 from ipi_mav.vehicles import (
     DEFAULT_VEHICLE,
     NPSAUV_II,
@@ -95,14 +96,10 @@ _PLANE_BOUND_RAD = max_plane_limit_rad()
 _PROP_BOUND_RPM = max(p.prop_max_rpm for p in VEHICLES.values())
 
 
-def _finite(name: str, value: float, lo: float = -math.inf, hi: float = math.inf,
-            *, open_lo: bool = False) -> None:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > lo if open_lo else value >= lo) and value <= hi
-    if not ok:
-        lo_txt = "(" if open_lo else "["
-        raise ConfigError(f"{name}={value!r} is invalid: valid range is {lo_txt}{lo:g}, {hi:g}]")
+def _at_most(name: str, value: object, hi: float) -> float:
+    """``value`` in (0, hi] (:func:`ipi_mav.validate.positive`, then ``in_range``)."""
+    return in_range(name, positive(name, value), 0.0, hi)
+
 
 
 @dataclass(frozen=True)
@@ -140,15 +137,14 @@ class DepthLoopConfig:
     stern_rate_limit_rad_s: float | None = None
 
     def __post_init__(self) -> None:
-        _finite("kp_m_s_per_rad", self.kp_m_s_per_rad)
+        finite("kp_m_s_per_rad", self.kp_m_s_per_rad)
         if self.kp_m_s_per_rad == 0.0:
             raise ConfigError("kp_m_s_per_rad=0.0 is invalid: the process gain must be non-zero")
-        _finite("dead_time_s", self.dead_time_s, 0.0, 1e4)
-        _finite("rate_hz", self.rate_hz, 0.0, 1000.0, open_lo=True)
-        _finite("stern_limit_rad", self.stern_limit_rad, 0.0, _PLANE_BOUND_RAD, open_lo=True)
+        in_range("dead_time_s", self.dead_time_s, 0.0, 1e4)
+        _at_most("rate_hz", self.rate_hz, 1000.0)
+        _at_most("stern_limit_rad", self.stern_limit_rad, _PLANE_BOUND_RAD)
         if self.stern_rate_limit_rad_s is not None:
-            _finite("stern_rate_limit_rad_s", self.stern_rate_limit_rad_s, 0.0, 1e3,
-                    open_lo=True)
+            _at_most("stern_rate_limit_rad_s", self.stern_rate_limit_rad_s, 1e3)
         self.tuning()  # validates zeta, wn_rad_s / k
 
     @property
@@ -239,10 +235,9 @@ class HeadingLoopConfig:
     sign: int = NPSAUV_II.rudder_sign
 
     def __post_init__(self) -> None:
-        _finite("k_psi", self.k_psi, 0.0, 100.0)
-        _finite("k_r_s", self.k_r_s, 0.0, 1000.0)
-        _finite("rudder_limit_rad", self.rudder_limit_rad, 0.0, _PLANE_BOUND_RAD,
-                open_lo=True)
+        in_range("k_psi", self.k_psi, 0.0, 100.0)
+        in_range("k_r_s", self.k_r_s, 0.0, 1000.0)
+        _at_most("rudder_limit_rad", self.rudder_limit_rad, _PLANE_BOUND_RAD)
         if self.sign not in (1, -1):
             raise ConfigError(f"heading sign={self.sign!r} is invalid: use +1 or -1")
 
@@ -275,12 +270,11 @@ class SurgeLoopConfig:
     rpm_limit: float = PROP_LIMIT_RPM
 
     def __post_init__(self) -> None:
-        _finite("speed_m_s", self.speed_m_s, 0.0, 3.0)
-        _finite("rpm_per_m_s", self.rpm_per_m_s, 0.0, 1e5)
-        _finite("kp_rpm_s_m", self.kp_rpm_s_m, 0.0, 1e5)
-        _finite("ki_rpm_per_m", self.ki_rpm_per_m, 0.0, 1e5)
-        _finite("rpm_limit", self.rpm_limit, 0.0, _PROP_BOUND_RPM,
-                open_lo=True)
+        in_range("speed_m_s", self.speed_m_s, 0.0, 3.0)
+        in_range("rpm_per_m_s", self.rpm_per_m_s, 0.0, 1e5)
+        in_range("kp_rpm_s_m", self.kp_rpm_s_m, 0.0, 1e5)
+        in_range("ki_rpm_per_m", self.ki_rpm_per_m, 0.0, 1e5)
+        _at_most("rpm_limit", self.rpm_limit, _PROP_BOUND_RPM)
 
 
 @dataclass(frozen=True)
@@ -313,16 +307,15 @@ class AutopilotConfig:
     vehicle: str = DEFAULT_VEHICLE
 
     def __post_init__(self) -> None:
-        _finite("atmosphere_hpa", self.atmosphere_hpa, 0.0, 2e5)
-        _finite("density_kg_m3", self.density_kg_m3, 0.0, 2e4, open_lo=True)
-        _finite("system_id", self.system_id, 1, 255)
-        _finite("component_id", self.component_id, 0, 255)
+        in_range("atmosphere_hpa", self.atmosphere_hpa, 0.0, 2e5)
+        _at_most("density_kg_m3", self.density_kg_m3, 2e4)
+        in_range("system_id", self.system_id, 1, 255)
+        in_range("component_id", self.component_id, 0, 255)
         prof = self.profile
         plane = prof.plane_limit_rad
-        _finite("depth.stern_limit_rad", self.depth.stern_limit_rad, 0.0, plane, open_lo=True)
-        _finite("heading.rudder_limit_rad", self.heading.rudder_limit_rad, 0.0, plane,
-                open_lo=True)
-        _finite("surge.rpm_limit", self.surge.rpm_limit, 0.0, prof.prop_max_rpm, open_lo=True)
+        _at_most("depth.stern_limit_rad", self.depth.stern_limit_rad, plane)
+        _at_most("heading.rudder_limit_rad", self.heading.rudder_limit_rad, plane)
+        _at_most("surge.rpm_limit", self.surge.rpm_limit, prof.prop_max_rpm)
 
     @classmethod
     def for_vehicle(cls, vehicle: str, **changes: Any) -> AutopilotConfig:

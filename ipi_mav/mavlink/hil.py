@@ -89,6 +89,7 @@ from ipi_mav.mavlink.hil_state import (
     sensor_to_msg,
     truth_to_msg,
 )
+from ipi_mav.validate import positive
 from ipi_mav.vehicles import NPSAUV_II, ChannelMap, VehicleProfile
 
 __all__ = [
@@ -144,10 +145,6 @@ _N_CONTROLS = _NPS_CHANNELS.count
 _MODE_ARMED = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-def _positive_finite(name: str, value: float, unit: str) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-        raise ConfigError(f"{name}={value!r} is invalid: must be finite and > 0 {unit}")
-
 
 @dataclass(frozen=True, slots=True)
 class HilScaling:
@@ -172,8 +169,8 @@ class HilScaling:
     channels: ChannelMap = NPSAUV_II.channels
 
     def __post_init__(self) -> None:
-        _positive_finite("deflection_max_rad", self.deflection_max_rad, "rad")
-        _positive_finite("prop_max_rpm", self.prop_max_rpm, "rpm")
+        positive("deflection_max_rad", self.deflection_max_rad, "rad")
+        positive("prop_max_rpm", self.prop_max_rpm, "rpm")
         if not isinstance(self.channels, ChannelMap):
             raise ConfigError(f"channels must be a ChannelMap, got {self.channels!r}")
 

@@ -12,7 +12,7 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from ipi_mav.errors import ConfigError
+from ipi_mav.validate import in_range
 
 __all__ = [
     "SENSOR_FIELDS_IMU",
@@ -56,10 +56,8 @@ class HilOrigin:
     lon_deg: float = -121.9
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.lat_deg) and -89.0 <= self.lat_deg <= 89.0):
-            raise ConfigError(f"lat_deg={self.lat_deg!r} is out of range; use -89..89 degrees")
-        if not (math.isfinite(self.lon_deg) and -180.0 <= self.lon_deg <= 180.0):
-            raise ConfigError(f"lon_deg={self.lon_deg!r} is out of range; use -180..180 degrees")
+        in_range("lat_deg", self.lat_deg, -89.0, 89.0, "degrees")
+        in_range("lon_deg", self.lon_deg, -180.0, 180.0, "degrees")
 
 
 class SensorLike(Protocol):

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from ipi_mav.errors import ConfigError
+from ipi_mav.validate import finite
 from sim.environment import Environment
 from sim.vehicles.base import PlantStart, StepFunction
 
@@ -41,11 +42,6 @@ if TYPE_CHECKING:
 
 __all__ = ["IpdtPlant", "IpdtVehicle", "make_plant"]
 
-
-def _finite(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name}={value!r} is invalid: must be a finite number")
-    return float(value)
 
 
 class IpdtPlant:
@@ -70,13 +66,13 @@ class IpdtPlant:
 
     def __init__(self, *, kp: float, dead_time_s: float, dt_s: float,
                  initial_output: float = 0.0, initial_input: float = 0.0) -> None:
-        self._kp = _finite("kp", kp)
+        self._kp = finite("kp", kp)
         if self._kp == 0.0:
             raise ConfigError("kp=0.0 is invalid: an IPDT plant needs a non-zero gain")
-        d = _finite("dead_time_s", dead_time_s)
+        d = finite("dead_time_s", dead_time_s)
         if d < 0.0:
             raise ConfigError(f"dead_time_s={d!r} is invalid: must be >= 0 s")
-        h = _finite("dt_s", dt_s)
+        h = finite("dt_s", dt_s)
         if h <= 0.0:
             raise ConfigError(f"dt_s={h!r} is invalid: must be > 0 s")
         ratio = d / h
@@ -89,8 +85,8 @@ class IpdtPlant:
         self._steps = int(m)
         self._frac = frac
         self._dt_s = h
-        self._y = _finite("initial_output", initial_output)
-        u0 = _finite("initial_input", initial_input)
+        self._y = finite("initial_output", initial_output)
+        u0 = finite("initial_input", initial_input)
         self._buf: deque[float] = deque([u0] * (self._steps + 2), maxlen=self._steps + 2)
         self._rate = self._kp * u0
         self._t_steps = 0
