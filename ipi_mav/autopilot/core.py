@@ -320,7 +320,12 @@ class AutopilotCore:
         self._last_t_us = t_us
         self._m.gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
         if int(msg.fields_updated) & _ABS_PRESSURE_UPDATED:
-            self._on_pressure(t_us, float(msg.abs_pressure), float(msg.temperature))
+            tr = self._truth
+            if not self._m.accept_pressure(
+                    t_us / 1e6, float(msg.abs_pressure), float(msg.temperature),
+                    atmosphere_hpa=self._atm_hpa, rho_g=self._rho_g, gate=self.gate,
+                    params=self.state.params, vd_m_s=tr.v_ned_m_s[2] if tr.valid else math.nan):
+                self.stats.rejected_samples += 1  # implausible: the last good depth is kept
         if self._next_update_us is None or t_us >= self._next_update_us:
             self._control_update(t_us)
             period = self._law.depth_config.period_us
@@ -338,14 +343,6 @@ class AutopilotCore:
         return [hil.actuator_command_to_msg(self._cmd, time_usec=t_us,
                                             lockstep=self.config.lockstep, armed=armed,
                                             scaling=self._scaling)]
-
-    def _on_pressure(self, t_us: int, p: float, temperature_c: float) -> None:
-        tr = self._truth
-        if not self._m.accept_pressure(
-                t_us / 1e6, p, temperature_c, atmosphere_hpa=self._atm_hpa, rho_g=self._rho_g,
-                gate=self.gate, params=self.state.params,
-                vd_m_s=tr.v_ned_m_s[2] if tr.valid else math.nan):
-            self.stats.rejected_samples += 1  # implausible: the last good depth is kept
 
     def _check_params(self) -> None:
         st = self.state
