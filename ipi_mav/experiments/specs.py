@@ -33,8 +33,6 @@ if TYPE_CHECKING:
 __all__ = ["FlightConfigs", "LinkSpec", "RunSpec", "autopilot_setup", "flight_configs",
            "link_argv", "link_setup", "program_command", "sim_setup"]
 
-_VEHICLES = vehicle_names()
-
 
 @dataclass(frozen=True)
 class LinkSpec:
@@ -174,8 +172,9 @@ class RunSpec:
                 math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 1e6):
             raise ConfigError(
                 f"duration_s={self.duration_s!r} is invalid: valid range (0, 1e6] s of sim time")
-        if self.vehicle not in _VEHICLES:
-            raise ConfigError(f"vehicle={self.vehicle!r} is invalid: use one of {_VEHICLES}")
+        vehicles = vehicle_names()  # read now: a vehicle may be registered after import
+        if self.vehicle not in vehicles:
+            raise ConfigError(f"vehicle={self.vehicle!r} is invalid: use one of {vehicles}")
         if not (math.isfinite(self.speedup) and 0.0 < self.speedup <= 1000.0):
             raise ConfigError(f"speedup={self.speedup!r} is invalid: valid range (0, 1000]")
         if not (math.isfinite(self.surge_speed_m_s) and 0.0 <= self.surge_speed_m_s <= 3.0):
