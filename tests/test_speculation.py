@@ -207,7 +207,7 @@ def test_speculation_is_undone_by_any_other_message() -> None:
     for loop in (plain, fast):
         loop.run(50)
     t0 = fast.sitl.sim_time_usec
-    assert fast.sitl._spec is not None  # a step is outstanding, taken ahead
+    assert fast.sitl.speculating  # a step is outstanding, taken ahead
     assert fast.plant.time_usec > t0
     # the autopilot says something else first (a heartbeat), then answers
     extra = [fast.ac.encode(fast.ap.heartbeat())]
@@ -231,7 +231,7 @@ def test_speculation_is_undone_by_a_timeout_and_by_stop() -> None:
     (msg,) = fast.ac.feed(resent[-1])
     assert msg.get_type() == "HIL_SENSOR" and msg.time_usec == t0
     # the shell speculated again after the re-send
-    assert fast.sitl._spec is not None and fast.plant.time_usec > t0
+    assert fast.sitl.speculating and fast.plant.time_usec > t0
     fast.sitl.stop("test")
     assert fast.plant.time_usec == t0 == fast.sitl.sim_time_usec
 
@@ -282,7 +282,7 @@ def test_a_diverging_speculative_step_is_left_to_the_real_step() -> None:
     loop.run(30)
     t0 = plant.time_usec
     plant.fail = True
-    assert loop.sitl.speculate() == [] or loop.sitl._spec is None
+    assert loop.sitl.speculate() == [] or not loop.sitl.speculating
     assert plant.time_usec == t0 and math.isfinite(loop.sitl.sim_time_usec)
 
 
@@ -337,7 +337,7 @@ def test_sim_shell_with_speculation_and_predicted_answers_sends_the_same_bytes(
                                            adaptive_speculation=False),
                           transport=link)
         summary = proc.run()
-        results[spec] = (link.received, csv.read_bytes(), summary, proc.codec.stats)
+        results[spec] = (link.received, csv.read_bytes(), summary, proc.program.codec.stats)
     (plain_rx, plain_csv, plain_sum, _), (fast_rx, fast_csv, fast_sum, stats) = (
         results[False], results[True])
     assert fast_rx == plain_rx  # every frame the sim sent, byte for byte

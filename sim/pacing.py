@@ -1,0 +1,141 @@
+"""Real-time pacing of the sim's shell: how long before each step it stops sleeping.
+
+The shell sleeps until :attr:`SpinWindow.window_s` before each real-time step is due,
+then busy-polls to the deadline (:class:`RealtimePacer`); :class:`SpinWindow` keeps
+that window just longer than the recent wake-up lateness of the sleeps. No clock of
+its own: the shell's clock and receive are passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from ipi_mav.errors import ConfigError
+from ipi_mav.program import Address
+
+__all__ = ["PREEMPTED_S", "SPIN_MAX_S", "RealtimePacer", "SpinWindow"]
+
+_SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
+#: Ceiling of a fixed spin window [s] (half of a 100 Hz period).
+SPIN_MAX_S = 0.005
+_SPIN_AUTO_MAX_S = 0.003  # ceiling of the adaptive window; later wake-ups are ignored
+#: A step this late [s] after a timely wake-up: the sim was preempted while spinning.
+PREEMPTED_S = 0.0003
+
+
+class SpinWindow:
+    """How long before each real-time step the sim stops sleeping and busy-polls.
+
+    Fixed (``fixed_s``), or adaptive: ``margin × peak + pad``, clamped to
+    [0.2, 3] ms, where ``peak`` is the largest recent lateness of a sleep (how much
+    later than asked ``select`` came back without data), decaying with a half-life of
+    ``half_life_sleeps`` sleeps (5 s at 100 Hz) so that one late wake-up widens the
+    window for a while and a quiet spell narrows it again. Starts at 2 ms.
+    A sleep later than the 3 ms ceiling is not counted: that is other jobs holding
+    the CPU, which no spin window covers, and widening it then only made things
+    worse in a trial at load 2–3 (a longer spin is preempted more; period error p50
+    1.7 ms against 0.2 ms with a fixed 1 ms). For the same reason a step that comes
+    late although the sim woke in time (:meth:`preempted`: it lost the CPU while
+    spinning) halves the window and holds it from widening for a while.
+    No clock of its own: the shell reports each sleep's lateness.
+    """
+
+    __slots__ = ("_decay", "_fixed", "_hold", "_hold_sleeps", "_margin", "_pad_s", "_peak_s",
+                 "preemptions", "window_s")
+
+    def __init__(self, fixed_s: float | None = None, *, margin: float = 1.5,
+                 pad_s: float = 0.0001, half_life_sleeps: int = 500) -> None:
+        if fixed_s is not None and not (math.isfinite(fixed_s) and 0.0 <= fixed_s <= SPIN_MAX_S):
+            raise ConfigError(f"fixed_s={fixed_s!r} is out of range: use 0..0.005 s")
+        self._fixed = fixed_s
+        self._margin = margin
+        self._pad_s = pad_s
+        self._decay = 0.5 ** (1.0 / half_life_sleeps)
+        self._peak_s = (0.002 - pad_s) / margin
+        self._hold = 0
+        self._hold_sleeps = half_life_sleeps // 2
+        #: steps late although the sim woke in time (preempted while spinning)
+        self.preemptions = 0
+        self.window_s = 0.002 if fixed_s is None else fixed_s
+
+    def observe(self, late_s: float) -> None:
+        """One sleep came back ``late_s`` seconds after the time asked for (>= 0)."""
+        if self._fixed is not None:
+            return
+        peak = self._peak_s * self._decay
+        if self._hold:
+            self._hold -= 1
+        elif peak < late_s <= _SPIN_AUTO_MAX_S:
+            peak = late_s
+        self._peak_s = peak
+        self._set(peak)
+
+    def preempted(self) -> None:
+        """A step came late although the sim woke in time: it lost the CPU while
+        spinning (other jobs want it). Spinning less helps more than spinning longer,
+        so the window halves and does not widen for ``half_life_sleeps / 2`` sleeps."""
+        self.preemptions += 1
+        if self._fixed is not None:
+            return
+        self._peak_s *= 0.5
+        self._hold = self._hold_sleeps
+        self._set(self._peak_s)
+
+    def _set(self, peak: float) -> None:
+        w = self._margin * peak + self._pad_s
+        self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (
+            _SPIN_AUTO_MAX_S if w > _SPIN_AUTO_MAX_S else w)
+
+
+class RealtimePacer:
+    """The real-time wait of the sim's shell: for a datagram or the next step.
+
+    Sleeps in ``recv`` until :attr:`SpinWindow.window_s` before the step is due, then
+    busy-polls (``recv(0)``) to it; reports each sleep's lateness to the window, and a
+    step that came late although the sleep ended in time (the sim lost the CPU while
+    spinning) as :meth:`SpinWindow.preempted`.
+
+    Parameters
+    ----------
+    window
+        The spin window (fixed or adaptive).
+    recv
+        The transport's receive: a datagram and its source, or None after the timeout [s].
+    clock
+        The shell's clock [s].
+    """
+
+    __slots__ = ("_clock", "_recv", "_spun_in_time", "window")
+
+    def __init__(self, window: SpinWindow,
+                 recv: Callable[[float], tuple[bytes, Address] | None],
+                 clock: Callable[[], float]) -> None:
+        self.window = window
+        self._recv = recv
+        self._clock = clock
+        self._spun_in_time = False  # the last sleep ended before its step was due
+
+    def wait(self, now_s: float, due_s: float,
+             max_wait_s: float) -> tuple[tuple[bytes, Address] | None, float]:
+        """Wait from ``now_s`` for a datagram, at most to ``due_s`` (the next step) or
+        ``max_wait_s``; return what arrived (None: nothing) and the clock after."""
+        wait = min(due_s - now_s, max_wait_s)
+        window = self.window.window_s
+        if wait <= window:
+            return self._recv(0.0), self._clock()
+        sleep = wait - window
+        got = self._recv(sleep)
+        after = self._clock()
+        if got is None:
+            late = after - now_s - sleep
+            self.window.observe(late if late > 0.0 else 0.0)
+            # woken in time: from here on it spins to the step
+            self._spun_in_time = after < due_s
+        return got, after
+
+    def stepped(self, now_s: float, due_s: float) -> None:
+        """A step was taken at ``now_s``, due at ``due_s``."""
+        if self._spun_in_time and now_s - due_s > PREEMPTED_S:
+            self.window.preempted()  # woken in time, yet the step is late
+        self._spun_in_time = False
