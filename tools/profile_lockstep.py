@@ -56,8 +56,8 @@ AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("logging (tlog, csv, truth)", ("runlog", "outputs.py", "write", "flush", "repr")),
     ("autopilot control", ("autopilot.py", "ipi.py", "pressure.py")),
     ("failsafe + GCS port", ("failsafe.py", "gcs_port.py", "gcs.py", "vehicle_state.py")),
-    ("sim glue (SimCore, SitlCore, hil)", ("core.py", "sitl_core.py", "hil.py")),
-    ("shell loop", ("sitl.py", "autopilot_proc.py", "codec.py")),
+    ("sim glue (SimCore, SitlCore, hil)", ("core.py", "sitl_", "hil.py")),
+    ("shell loop", ("sitl.py", "program.py", "autopilot_proc.py", "codec.py")),
 )
 
 
