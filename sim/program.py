@@ -173,7 +173,9 @@ class SimProgram:
         msgs += core.poll(now_s=now_s)
         if msgs:
             self._pack(msgs, out)
-        return self._settle(out)
+        if core.has_events or core.finished:
+            self._settle(out)
+        return out
 
     def after_send(self, now_s: float) -> Output:
         """The work the last output's sends deferred: stamp the HIL_SENSOR's send time
@@ -208,20 +210,24 @@ class SimProgram:
         out = self._out.clear()
         if self.latch.peer is None and self._connect_expired(now_s):
             return self._settle(out)
-        msgs = self.core.poll(now_s=now_s)
+        core = self.core
+        msgs = core.poll(now_s=now_s)
         if msgs:
             self._pack(msgs, out)
-        return self._settle(out)
+        if core.has_events or core.finished:
+            self._settle(out)
+        return out
 
     def deadline_s(self, now_s: float) -> float:
         """When [caller's clock s] :meth:`on_idle` is due at the latest (``inf``: only
         datagrams can move the run, e.g. before the autopilot spoke without a timeout)."""
         due = self.core.next_poll_s()
-        timeout = self.config.connect_timeout_s
-        if self.latch.peer is None and timeout is not None:
-            if self._wait_start_s is None:
-                self._wait_start_s = now_s
-            due = min(due, self._wait_start_s + timeout)
+        if self.latch.peer is None:
+            timeout = self.config.connect_timeout_s
+            if timeout is not None:
+                if self._wait_start_s is None:
+                    self._wait_start_s = now_s
+                due = min(due, self._wait_start_s + timeout)
         return due
 
     def stop(self, reason: str) -> None:
@@ -286,6 +292,7 @@ class SimProgram:
                                            src_component=last.get_srcComponent())
 
     def _settle(self, out: Output) -> Output:
+        """Log the core's events; note in ``out`` that the run ended, if it did."""
         core = self.core
         if core.has_events:
             self._log_events()

@@ -128,7 +128,8 @@ class SimProcess:
         cpu0 = math.nan
         ok = False
         try:
-            while not prog.finished:
+            stop = prog.core.stop_reason  # None while the run goes on
+            while stop is None:
                 if should_stop():
                     prog.stop("stopped on request")
                     break
@@ -144,8 +145,9 @@ class SimProcess:
                     out = on_idle(now) if got is None else on_datagram(got[0], got[1], now)
                     if prog.steps != steps:
                         pacer.stepped(now, due)
+                stop = out.stop  # the run ended (after the sends of its last output)
                 if out.datagrams:
-                    peer = prog.peer
+                    peer = prog.latch.peer
                     t_send = clock()  # before sending: the answer may come before sendto returns
                     for data, addr in out.datagrams:
                         send(data, peer if addr is None else addr)
