@@ -12,15 +12,15 @@ HIL_ACTUATOR_CONTROLS and ``down`` HIL_SENSOR; for a ground-station link, the
 autopilot sends to the listen endpoint and the ground station is the forward
 endpoint.
 
-The client (where ``down`` goes) is the first sender; after that, another
-address becomes the client only once the client has been silent for
-``_CLIENT_SILENCE_S`` (1 s) and only with a datagram that holds a valid
-MAVLink frame (pymavlink parses it; CRC and CRC_EXTRA checked), so a restarted
-client (new port; the autopilot repeats its HEARTBEAT after a second of
-silence) is adopted at its first frame. Anything else from another address
-is dropped and counted (``foreign_drops``): it is not relayed and cannot
-hijack the downlink (issue 7; repro ``tools/fuzz_ports.py --target link
---foreign``).
+What each datagram causes (its direction, the client latch, where the core's
+outputs go, the no-peer and foreign drops) is the sans-IO
+:class:`~ipi_mav.link.program.LinkProgram`'s; this shell keeps the sockets, the
+clock, the select/spin holding, the kernel timestamps, the signals and the
+statistics file. A datagram read on the listen socket goes to
+:meth:`~ipi_mav.link.program.LinkProgram.on_up` with its sender, one read on the
+forward socket to :meth:`~ipi_mav.link.program.LinkProgram.on_down`; what the
+program returns is sent at once, a datagram addressed to the forward peer from the
+forward socket, any other (the client) from the listen socket.
 
 The one clock is :func:`time.perf_counter` (monotonic). Holding strategy in
 real time: sleep in ``select`` until ``spin_s`` before the next delivery, then
@@ -45,7 +45,6 @@ statistics JSON atomically and returns them.
 from __future__ import annotations
 
 import gc
-import json
 import math
 import os
 import select
@@ -58,15 +57,15 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
 from ipi_mav.errors import ConfigError, LinkError
-from ipi_mav.fileio import atomic_write_text
-from ipi_mav.link.core import Direction, LinkConfig, LinkStats, LockstepInitial, make_core
+from ipi_mav.fileio import atomic_write_json
+from ipi_mav.link.core import LinkConfig, LinkStats, LockstepInitial
+from ipi_mav.link.program import LinkProgram
 from ipi_mav.mavlink.endpoint import Endpoint
 from ipi_mav.mavlink.transport import UdpTransport
+from ipi_mav.program import Output
 
-__all__ = ["LinkProcessConfig", "LinkRunResult", "run_link", "write_json_atomic"]
+__all__ = ["LinkProcessConfig", "LinkRunResult", "run_link"]
 
 _IDLE_WAIT_S = 0.05  # longest sleep with nothing in flight: how fast a stop request is seen
 
@@ -170,11 +169,6 @@ class LinkRunResult:
         return out
 
 
-def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as JSON to ``path`` via a temporary file and :func:`os.replace`."""
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
-
-
 def run_link(config: LinkProcessConfig, *,
              on_ready: Callable[[int, int], None] | None = None) -> LinkRunResult:
     """Run the link emulator until SIGTERM/SIGINT or ``config.duration_s``.
@@ -200,11 +194,7 @@ def run_link(config: LinkProcessConfig, *,
     LinkError
         If a socket cannot be bound or used.
     """
-    core = make_core(config.link, initial=config.lockstep_initial)
     stop = {"reason": ""}
-    client: list[tuple[str, int] | None] = [None]
-    foreign = [0]
-    client_rx = [-math.inf]
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
         stop["reason"] = "signal"
@@ -222,88 +212,20 @@ def run_link(config: LinkProcessConfig, *,
         raise
     clock = time.perf_counter
     t_start = clock()
-    no_peer = 0
     try:
-        listen_port = lsock.port
+        assert fsock.peer is not None  # a udpout endpoint has its destination
+        program = LinkProgram(config.link, forward=fsock.peer, initial=config.lockstep_initial)
         if config.ready_file is not None:
-            write_json_atomic(config.ready_file, {"listen_port": listen_port,
+            atomic_write_json(config.ready_file, {"listen_port": lsock.port,
                                                   "forward_local_port": fsock.port,
-                                                  "pid": os.getpid()})
+                                                  "pid": os.getpid()}, sort_keys=True)
         if on_ready is not None:
-            on_ready(listen_port, fsock.port)
-        spin_s = config.spin_s
-        spin_after_s = config.spin_after_s
-        fds = [lsock.fileno(), fsock.fileno()]
-        deadline = math.inf if config.duration_s is None else t_start + config.duration_s
-        push = core.push
-        pop_due = core.pop_due
-        next_due = core.next_due_s
-        up, down = Direction.UP, Direction.DOWN
+            on_ready(lsock.port, fsock.port)
         gc.freeze()  # keep the collector's pauses off the held packets
-
-        last_rx = -math.inf
-
-        def take_up(data: bytes, addr: tuple[str, int], now_rx: float) -> None:
-            nonlocal last_rx
-            if addr != client[0]:
-                if client[0] is not None and (now_rx - client_rx[0] < _CLIENT_SILENCE_S
-                                              or not _holds_valid_frame(data)):
-                    foreign[0] += 1  # a stranger: neither relayed nor learned
-                    return
-                client[0] = addr
-            client_rx[0] = last_rx = now_rx
-            push(up, data, now_rx)
-
-        def drain_plain() -> None:
-            nonlocal last_rx
-            for data, addr in lsock.recv_all():
-                take_up(data, addr, clock())
-            for data, _ in fsock.recv_all():
-                last_rx = clock()
-                push(down, data, last_rx)
-
-        def drain_stamped() -> None:
-            # the hold starts at the kernel's arrival time, not at this wake-up
-            nonlocal last_rx
-            for data, addr, t_rx in lsock.recv_all_stamped():
-                take_up(data, addr, t_rx)
-            for data, _, t_rx in fsock.recv_all_stamped():
-                last_rx = t_rx
-                push(down, data, t_rx)
-
-        drain = drain_stamped if stamped else drain_plain
-
-        while not stop["reason"]:
-            now = clock()
-            if now >= deadline:
-                stop["reason"] = "duration"
-                break
-            due = next_due()
-            wait = _IDLE_WAIT_S if due is None else due - now
-            wait = min(wait, deadline - now, _IDLE_WAIT_S + spin_s)
-            if wait > spin_s:
-                if now - last_rx < spin_after_s:  # traffic just passed: an answer is near
-                    drain()
-                    continue
-                try:
-                    ready, _, _ = select.select(fds, [], [], wait - spin_s)
-                except InterruptedError:  # pragma: no cover - PEP 475 retries; a handler may stop
-                    ready = []
-                if ready:
-                    drain()
-                continue
-            while due is not None and clock() < due:  # the short spin, still receiving
-                drain()
-                due = next_due()  # a datagram received meanwhile may be due earlier
-            for direction, data in pop_due(clock()):
-                if direction is up:
-                    fsock.send(data)
-                elif client[0] is None:
-                    no_peer += 1
-                else:
-                    lsock.send(data, client[0])
+        _relay(program, lsock, fsock, config, stamped, stop, t_start)
         result = LinkRunResult(
-            stats=core.stats(), no_peer_drops=no_peer, foreign_drops=foreign[0],
+            stats=program.core.stats(), no_peer_drops=program.no_peer_drops,
+            foreign_drops=program.foreign_drops,
             send_dropped=lsock.stats.send_dropped + fsock.stats.send_dropped,
             wall_s=clock() - t_start, stop_reason=stop["reason"],
         )
@@ -315,23 +237,83 @@ def run_link(config: LinkProcessConfig, *,
             signal.signal(s, handler)
     if config.stats_json is not None:
         try:
-            write_json_atomic(config.stats_json, result.to_dict())
+            atomic_write_json(config.stats_json, result.to_dict(), sort_keys=True)
         except OSError as exc:
             raise LinkError(f"cannot write --stats-json {config.stats_json}: {exc}; "
                             "check that its directory exists and is writable") from exc
     return result
 
 
-#: Wall seconds the client must be silent before another address may take its place.
-_CLIENT_SILENCE_S = 1.0
+def _relay(program: LinkProgram, lsock: UdpTransport, fsock: UdpTransport,
+           config: LinkProcessConfig, stamped: bool, stop: dict[str, str],
+           t_start: float) -> None:
+    """The loop: read both sockets into the program, hold until its deadline, send.
 
+    Sleeps in ``select`` until ``spin_s`` before the program's next delivery, then
+    busy-polls (still reading) until it is due; sets ``stop["reason"]`` to
+    ``"duration"`` at ``config.duration_s``; returns once a reason is set.
+    """
+    clock = time.perf_counter
+    forward = program.forward
+    on_up, on_down, on_idle, deadline_s = (program.on_up, program.on_down, program.on_idle,
+                                           program.deadline_s)
+    lsend, fsend = lsock.send, fsock.send
 
-def _holds_valid_frame(data: bytes) -> bool:
-    """True if ``data`` contains at least one valid MAVLink frame (CRC and CRC_EXTRA checked)."""
-    mav = mavlink2.MAVLink(None)
-    mav.robust_parsing = True
-    try:
-        msgs = mav.parse_buffer(data)
-    except Exception:  # pymavlink raises on some malformed input even when robust
-        return False
-    return any(m.get_type() != "BAD_DATA" for m in msgs or ())
+    def send(out: Output) -> None:
+        for data, addr in out.datagrams:
+            if addr == forward:
+                fsend(data)
+            else:
+                lsend(data, addr)
+
+    def drain_plain() -> None:
+        for data, addr in lsock.recv_all():
+            out = on_up(data, addr, clock())
+            if out.datagrams:
+                send(out)
+        for data, _ in fsock.recv_all():
+            out = on_down(data, clock())
+            if out.datagrams:
+                send(out)
+
+    def drain_stamped() -> None:
+        # the hold starts at the kernel's arrival time, not at this wake-up
+        for data, addr, t_rx in lsock.recv_all_stamped():
+            out = on_up(data, addr, t_rx)
+            if out.datagrams:
+                send(out)
+        for data, _, t_rx in fsock.recv_all_stamped():
+            out = on_down(data, t_rx)
+            if out.datagrams:
+                send(out)
+
+    drain = drain_stamped if stamped else drain_plain
+    spin_s, spin_after_s = config.spin_s, config.spin_after_s
+    fds = [lsock.fileno(), fsock.fileno()]
+    deadline = math.inf if config.duration_s is None else t_start + config.duration_s
+    inf = math.inf
+    while not stop["reason"]:
+        now = clock()
+        if now >= deadline:
+            stop["reason"] = "duration"
+            break
+        due = deadline_s(now)
+        wait = _IDLE_WAIT_S if due == inf else due - now
+        wait = min(wait, deadline - now, _IDLE_WAIT_S + spin_s)
+        if wait > spin_s:
+            if now - program.last_rx_s < spin_after_s:  # traffic just passed: an answer is near
+                drain()
+                continue
+            try:
+                ready, _, _ = select.select(fds, [], [], wait - spin_s)
+            except InterruptedError:  # pragma: no cover - PEP 475 retries; a handler may stop
+                ready = []
+            if ready:
+                drain()
+            continue
+        while due != inf and clock() < due:  # the short spin, still receiving
+            drain()
+            due = deadline_s(clock())  # a datagram received meanwhile may be due earlier
+        out = on_idle(clock())
+        if out.datagrams:
+            send(out)

@@ -1,0 +1,103 @@
+"""The link emulator's program in memory: client latch, routing, drops (no sockets, no clock)."""
+
+from __future__ import annotations
+
+from ipi_mav.link.core import DirectionConfig, LinkConfig
+from ipi_mav.link.program import CLIENT_SILENCE_S, LinkProgram, holds_valid_frame
+from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.program import Address, Output
+
+SERVER: Address = ("127.0.0.1", 14560)
+CLIENT: Address = ("127.0.0.1", 40001)
+STRANGER: Address = ("127.0.0.1", 40002)
+
+
+def _heartbeat(system_id: int = 9) -> bytes:
+    codec = MavCodec(system_id=system_id, component_id=1)
+    return codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 0))
+
+
+def _sent(out: Output) -> list[tuple[bytes, Address | None]]:
+    return list(out.datagrams)
+
+
+def test_up_goes_to_the_forward_peer_and_down_to_the_client() -> None:
+    p = LinkProgram(LinkConfig(), forward=SERVER)
+    assert _sent(p.on_datagram(b"up-1", CLIENT, 1.0)) == []  # real time: only scheduled
+    assert p.deadline_s(1.0) == 1.0
+    assert _sent(p.on_idle(1.0)) == [(b"up-1", SERVER)]
+    assert p.client == CLIENT
+    p.on_datagram(b"down-1", SERVER, 1.1)  # from the forward peer: down
+    assert _sent(p.on_idle(1.1)) == [(b"down-1", CLIENT)]
+    assert p.deadline_s(1.1) == float("inf")
+    assert _sent(p.after_send(1.1)) == []
+    st = p.core.stats()
+    assert (st.up.packets_out, st.down.packets_out) == (1, 1)
+
+
+def test_real_time_holds_until_the_delay_has_passed() -> None:
+    p = LinkProgram(LinkConfig(up=DirectionConfig(delay_s=0.010)), forward=SERVER)
+    p.on_up(b"x", CLIENT, 2.0)
+    assert p.deadline_s(2.0) == 2.01
+    assert _sent(p.on_idle(2.005)) == []
+    assert _sent(p.on_idle(2.010)) == [(b"x", SERVER)]
+
+
+def test_the_first_sender_is_the_client_whatever_it_sends() -> None:
+    p = LinkProgram(LinkConfig(), forward=SERVER)
+    p.on_up(b"not mavlink", CLIENT, 0.0)
+    assert p.client == CLIENT and p.foreign_drops == 0
+    assert _sent(p.on_idle(0.0)) == [(b"not mavlink", SERVER)]
+
+
+def test_a_stranger_is_refused_while_the_client_is_alive() -> None:
+    p = LinkProgram(LinkConfig(), forward=SERVER)
+    p.on_up(b"hello", CLIENT, 0.0)
+    p.on_up(b"garbage", STRANGER, 0.1)
+    p.on_up(_heartbeat(), STRANGER, 0.2)  # even a valid frame: the client spoke 0.2 s ago
+    assert p.foreign_drops == 2 and p.client == CLIENT
+    p.on_up(b"again", CLIENT, 0.9)  # the client keeps itself alive
+    p.on_up(_heartbeat(), STRANGER, 0.9 + CLIENT_SILENCE_S - 0.01)
+    assert p.foreign_drops == 3
+    assert _sent(p.on_idle(5.0)) == [(b"hello", SERVER), (b"again", SERVER)]
+    p.on_down(b"reply", 5.0)
+    assert _sent(p.on_idle(5.0)) == [(b"reply", CLIENT)]  # the downlink stays with the client
+
+
+def test_after_a_silence_only_a_valid_frame_takes_the_client_over() -> None:
+    p = LinkProgram(LinkConfig(), forward=SERVER)
+    p.on_up(b"hello", CLIENT, 0.0)
+    p.on_idle(0.0)
+    p.on_up(b"garbage", STRANGER, 1.5)  # the client is silent, but this is no MAVLink
+    assert p.client == CLIENT and p.foreign_drops == 1
+    frame = _heartbeat()
+    p.on_up(frame, STRANGER, 1.6)  # a restarted client on a new port
+    assert p.client == STRANGER and p.latch.adopted == 2
+    assert _sent(p.on_idle(1.6)) == [(frame, SERVER)]
+    p.on_down(b"reply", 1.7)
+    assert _sent(p.on_idle(1.7)) == [(b"reply", STRANGER)]
+
+
+def test_down_before_any_client_is_dropped_and_counted() -> None:
+    p = LinkProgram(LinkConfig(), forward=SERVER)
+    p.on_down(b"early", 0.0)
+    p.on_down(b"early-2", 0.0)
+    assert _sent(p.on_idle(0.0)) == []
+    assert p.no_peer_drops == 2
+    assert p.core.stats().down.packets_out == 2  # the core released them; nobody to send to
+
+
+def test_lockstep_outputs_come_back_at_once() -> None:
+    """Lockstep: a relayed datagram is due at once, so on_up / on_down return it."""
+    p = LinkProgram(LinkConfig(mode="lockstep", step_s=0.01), forward=SERVER)
+    hb = _heartbeat()
+    assert _sent(p.on_datagram(hb, CLIENT, 0.0)) == [(hb, SERVER)]  # passed through
+    assert _sent(p.on_datagram(hb, SERVER, 0.0)) == [(hb, CLIENT)]
+    assert p.deadline_s(0.0) == float("inf")
+    assert p.core.stats().lockstep is not None
+
+
+def test_holds_valid_frame() -> None:
+    assert holds_valid_frame(_heartbeat())
+    assert not holds_valid_frame(b"")
+    assert not holds_valid_frame(b"\xfd" + bytes(30))
