@@ -5,7 +5,7 @@ sans-IO **program** object that owns everything a datagram causes: decoding, the
 core's answer, answers packed ahead, speculation, tlog frames, CSV records, the
 peer latch and the side ports. A **shell** (a process) gives it the datagrams it
 reads, with the source address and its one clock's time, and does what the
-:class:`Output` says; the in-process router (:mod:`ipi_mav.experiments.router`)
+:class:`Output` says; the in-process router (:mod:`ipi_mav.router`)
 does the same in memory. So the programs and an in-process flight run the very
 same code, speed tricks included.
 

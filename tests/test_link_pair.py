@@ -1,13 +1,15 @@
 """The two sans-IO cores as an in-memory pair: AutopilotCore <-> SitlCore through codec bytes.
 
-No sockets, no sleeps: the "wall clock" handed to the SITL core is a counter, and every
-message crosses as bytes through two :class:`ipi_mav.mavlink.codec.MavCodec` instances, exactly as
-it would over UDP.
+No sockets, no sleeps: the pair is the in-process router (:mod:`ipi_mav.router`) with each
+core wrapped as a program (:class:`ipi_mav.router.CoreProgram`), so every message crosses as
+bytes through two :class:`ipi_mav.mavlink.codec.MavCodec` instances, exactly as it would over
+UDP, and the "wall clock" handed to the SITL core is a counter (1e-4 s per datagram).
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 
 import pytest
@@ -17,38 +19,45 @@ from ipi_mav.autopilot.runlog import RunLog
 from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.control.metrics import step_metrics
 from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.program import Address
+from ipi_mav.router import CoreProgram, Router
 from sim.core import SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
 
+_AP: Address = ("autopilot", 14551)
+_SIM: Address = ("sim", 14560)
+
 
 class LinkPair:
-    """Autopilot and SITL cores wired through bytes (h11's ConnectionPair idea)."""
+    """Autopilot and SITL cores wired through bytes by the router (h11's ConnectionPair idea)."""
 
     def __init__(self, ap: AutopilotCore, sitl: SitlCore) -> None:
         self.ap, self.sitl = ap, sitl
         self.ap_codec = MavCodec(system_id=1, component_id=1)
         self.sim_codec = MavCodec(system_id=1, component_id=25)
-        self.wall_s = 0.0
-        self.to_sim: list[bytes] = [self.ap_codec.encode(m) for m in ap.hello()]
-        self.to_ap: list[bytes] = []
+        wall = itertools.count(1e-4, 1e-4)
+        self.router = Router(clock=lambda: next(wall))
+        sim = CoreProgram(self.sim_codec, lambda msg, now_s: sitl.handle(msg, now_s=now_s),
+                          poll=lambda now_s: sitl.poll(now_s=now_s),
+                          finished=lambda: sitl.stop_reason if sitl.finished else None)
+        self.router.add(sim, _SIM, peer=_AP)  # the sim's queue first, as in-process flights
+        self.router.add(CoreProgram(self.ap_codec, lambda msg, now_s: ap.handle(msg)), _AP,
+                        peer=_SIM)
+        for msg in ap.hello():
+            self.router.send(self.ap_codec.encode(msg), source=_AP, dest=_SIM)
 
-    def pump(self, *, max_rounds: int) -> int:
-        """Deliver datagrams both ways until the SITL finishes (bounded); return rounds."""
-        for rounds in range(max_rounds):
-            if self.sitl.finished:
-                return rounds
-            self.wall_s += 1e-4
-            for data in self.to_sim:
-                for msg in self.sim_codec.feed(data):
-                    self.to_ap += [self.sim_codec.encode(r)
-                                   for r in self.sitl.handle(msg, now_s=self.wall_s)]
-            self.to_sim = []
-            self.to_ap += [self.sim_codec.encode(r) for r in self.sitl.poll(now_s=self.wall_s)]
-            for data in self.to_ap:
-                for msg in self.ap_codec.feed(data):
-                    self.to_sim += [self.ap_codec.encode(r) for r in self.ap.handle(msg)]
-            self.to_ap = []
-        raise AssertionError(f"the pair did not finish in {max_rounds} rounds")
+    def pump(self, *, budget: int) -> int:
+        """Deliver datagrams both ways until the SITL finishes (at most ``budget``); return
+        how many were delivered."""
+        result = self.router.run(budget=budget, until=lambda: self.sitl.finished, idle=True)
+        if result.reason != "until":
+            raise AssertionError(f"the pair did not finish: {result}")
+        return result.delivered
+
+
+def _budget(duration_s: float) -> int:
+    """Datagrams for ``duration_s`` of a 100 Hz exchange, with room to spare."""
+    return round(duration_s * 100) * 4 + 400
 
 
 def _fly(*, vehicle: str, steps: str, duration_s: float, seed: int = 0,
@@ -59,7 +68,7 @@ def _fly(*, vehicle: str, steps: str, duration_s: float, seed: int = 0,
     ap = AutopilotCore(AutopilotConfig(depth=depth or DepthLoopConfig()),
                        schedule=parse_depth_steps(steps))
     pair = LinkPair(ap, sitl)
-    pair.pump(max_rounds=round(duration_s * 100) + 100)
+    pair.pump(budget=_budget(duration_s))
     assert not sitl.failed, sitl.stop_reason
     return ap, sitl, RunLog.from_records(ap.drain_records())
 
@@ -108,7 +117,7 @@ def _free_surge(*, loop: bool) -> RunLog:
     sitl = SitlCore(SimCore(SimConfig(surge="free", u_m_s=0.8)), SitlConfig(duration_s=80.0))
     ap = AutopilotCore(AutopilotConfig(surge=SurgeLoopConfig(enabled=loop)),
                        schedule=parse_depth_steps("0:20,5:30"))
-    LinkPair(ap, sitl).pump(max_rounds=80 * 100 + 100)
+    LinkPair(ap, sitl).pump(budget=_budget(80.0))
     return RunLog.from_records(ap.drain_records())
 
 
@@ -131,7 +140,7 @@ def test_heading_loop_turns_the_6dof_model_to_a_new_heading() -> None:
     sitl = SitlCore(SimCore(SimConfig()), SitlConfig(duration_s=60.0))
     state = VehicleState(mode=Mode.ALT_HOLD, armed=True, heading_target_rad=math.radians(10.0))
     ap = AutopilotCore(AutopilotConfig(), state=state, schedule=parse_depth_steps("0:20"))
-    LinkPair(ap, sitl).pump(max_rounds=60 * 100 + 100)
+    LinkPair(ap, sitl).pump(budget=_budget(60.0))
     log = RunLog.from_records(ap.drain_records())
     assert math.degrees(log.heading_rad[-1]) == pytest.approx(10.0, abs=0.3)
     assert math.degrees(max(log.heading_rad)) < 11.5  # < 15 % overshoot

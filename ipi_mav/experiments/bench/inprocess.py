@@ -29,58 +29,95 @@ def _inprocess_trial(sim_s: float, *, codec: bool, seed: int,
                      model_backend: ModelBackend = "auto") -> tuple[float, list[float], float]:
     """Fly ``sim_s`` in one process with the vehicle model ``model_backend``.
 
-    Returns (RTF in sim s per wall s, autopilot latencies [s] (codec path only),
-    sim s per CPU second of this process: what a free core would give).
+    What it measures: the bare cores (:class:`sim.core.SimCore` +
+    :class:`sim.sitl_core.SitlCore`, NPS AUV II, lockstep at ``RATE_HZ``, and
+    :class:`ipi_mav.autopilot.core.AutopilotCore`, the default depth loop) and, with
+    ``codec``, the MAVLink codec: each core is wrapped as a program
+    (:class:`ipi_mav.router.CoreProgram`: ``MavCodec.feed``, the core, ``MavCodec.encode``)
+    and the in-process router (:class:`ipi_mav.router.Router`, the one that flies
+    in-process runs) moves the bytes, the sim's queue first; the autopilot's records are
+    drained after each datagram and discarded. No tlog, no CSV, no truth rows, no
+    answers ahead or speculation (the programs' logs and tricks are not in this figure).
+    Without ``codec`` the message objects are handed over directly (no bytes, no router).
+
+    Returns (RTF in sim s per wall s, autopilot latencies [s] (codec path only: one
+    ``on_datagram`` of the autopilot, i.e. feed, core, encode), sim s per CPU second of
+    this process: what a free core would give).
     """
     from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore
     from ipi_mav.autopilot.schedule import parse_depth_steps
-    from ipi_mav.mavlink import hil
-    from ipi_mav.mavlink.codec import MavCodec
     from sim.core import SimConfig, SimCore
     from sim.sitl_core import SitlConfig, SitlCore
 
     plant = SimCore(SimConfig(seed=seed, model_backend=model_backend))
     sitl = SitlCore(plant, SitlConfig(duration_s=sim_s, rate_hz=RATE_HZ))
     ap = AutopilotCore(AutopilotConfig(), schedule=parse_depth_steps("0:20,5:30"))
-    sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
-    ap_codec = MavCodec(system_id=1, component_id=1)
-    clock = time.perf_counter
     lat: list[float] = []
     cpu0 = time.process_time()
-    t0 = clock()
+    t0 = time.perf_counter()
     if codec:
-        s_enc, s_feed, a_enc, a_feed = (sim_codec.encode, sim_codec.feed, ap_codec.encode,
-                                        ap_codec.feed)
-        to_sim = [a_enc(m) for m in ap.hello()]
-        while not sitl.finished:
-            to_ap: list[bytes] = []
-            for data in to_sim:
-                for msg in s_feed(data):
-                    to_ap += [s_enc(m) for m in sitl.handle(msg, now_s=0.0)]
-            to_sim = []
-            for data in to_ap:
-                ta = clock()
-                for msg in a_feed(data):
-                    to_sim += [a_enc(m) for m in ap.handle(msg)]
-                lat.append(clock() - ta)
-                ap.drain_records()
-            if not to_sim and not sitl.finished:
-                raise SimulationError("in-process loop stalled (no message to the sim)")
+        _inprocess_routed(sitl, ap, sim_s, lat)
     else:
-        pending: list[Any] = list(ap.hello())
-        while not sitl.finished:
-            replies: list[Any] = []
-            for msg in pending:
-                for m in sitl.handle(msg, now_s=0.0):
-                    replies += ap.handle(m)
-            ap.drain_records()
-            pending = replies
-            if not pending and not sitl.finished:
-                raise SimulationError("in-process loop stalled (no message to the sim)")
-    wall = clock() - t0
+        _inprocess_direct(sitl, ap)
+    wall = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
     sim_done_s = plant.time_usec / 1e6
     return sim_done_s / wall, lat, sim_done_s / cpu if cpu > 0.0 else math.nan
+
+
+class _Timed:
+    """A program whose ``on_datagram`` calls are timed into ``samples`` [s]."""
+
+    def __init__(self, program: Any, samples: list[float]) -> None:
+        self._on_datagram = program.on_datagram
+        self.after_send = program.after_send
+        self.on_idle = program.on_idle
+        self.deadline_s = program.deadline_s
+        self._samples = samples
+
+    def on_datagram(self, data: bytes, source: tuple[str, int], now_s: float) -> Any:
+        clock = time.perf_counter
+        t = clock()
+        out = self._on_datagram(data, source, now_s)
+        self._samples.append(clock() - t)
+        return out
+
+
+def _inprocess_routed(sitl: Any, ap: Any, sim_s: float, lat: list[float]) -> None:
+    """The codec path of :func:`_inprocess_trial`: the bare cores as programs, routed."""
+    from ipi_mav.mavlink import hil
+    from ipi_mav.mavlink.codec import MavCodec
+    from ipi_mav.router import CoreProgram, Router
+
+    sim_at, ap_at = ("sim", 14560), ("autopilot", 14551)
+    sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
+    ap_codec = MavCodec(system_id=1, component_id=1)
+    router = Router()
+    router.add(CoreProgram(sim_codec, lambda msg, now_s: sitl.handle(msg, now_s=now_s)),
+               sim_at, peer=ap_at)
+    router.add(_Timed(CoreProgram(ap_codec, lambda msg, now_s: ap.handle(msg),
+                                  drain=ap.drain_records), lat), ap_at, peer=sim_at)
+    for msg in ap.hello():
+        router.send(ap_codec.encode(msg), source=ap_at, dest=sim_at)
+    budget = round(sim_s * RATE_HZ) * 4 + 400
+    result = router.run(budget=budget, until=lambda: bool(sitl.finished))
+    if result.reason != "until":
+        raise SimulationError(f"in-process loop stalled ({result.reason} after "
+                              f"{result.delivered} datagrams, the sim not finished)")
+
+
+def _inprocess_direct(sitl: Any, ap: Any) -> None:
+    """The direct path of :func:`_inprocess_trial`: message objects handed over."""
+    pending: list[Any] = list(ap.hello())
+    while not sitl.finished:
+        replies: list[Any] = []
+        for msg in pending:
+            for m in sitl.handle(msg, now_s=0.0):
+                replies += ap.handle(m)
+        ap.drain_records()
+        pending = replies
+        if not pending and not sitl.finished:
+            raise SimulationError("in-process loop stalled (no message to the sim)")
 
 
 def measure_inprocess(cfg: BenchConfig) -> dict[str, Any]:
