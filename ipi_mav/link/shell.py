@@ -195,14 +195,7 @@ def run_link(config: LinkProcessConfig, *,
         If a socket cannot be bound or used.
     """
     stop = {"reason": ""}
-
-    def _on_signal(signum: int, frame: FrameType | None) -> None:
-        stop["reason"] = "signal"
-
-    # signal handlers can only be installed from the main thread; elsewhere (a
-    # test harness thread) the run ends by duration_s only
-    previous = ({s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-                if threading.current_thread() is threading.main_thread() else {})
+    previous = _on_signals(stop)
     stamped = config.kernel_timestamps and config.link.mode == "realtime"
     lsock = UdpTransport.open(config.listen, kernel_timestamps=stamped)
     try:
@@ -210,24 +203,18 @@ def run_link(config: LinkProcessConfig, *,
     except BaseException:
         lsock.close()
         raise
-    clock = time.perf_counter
-    t_start = clock()
+    t_start = time.perf_counter()
     try:
         assert fsock.peer is not None  # a udpout endpoint has its destination
         program = LinkProgram(config.link, forward=fsock.peer, initial=config.lockstep_initial)
-        if config.ready_file is not None:
-            atomic_write_json(config.ready_file, {"listen_port": lsock.port,
-                                                  "forward_local_port": fsock.port,
-                                                  "pid": os.getpid()}, sort_keys=True)
-        if on_ready is not None:
-            on_ready(lsock.port, fsock.port)
+        _announce(config.ready_file, on_ready, lsock.port, fsock.port)
         gc.freeze()  # keep the collector's pauses off the held packets
         _relay(program, lsock, fsock, config, stamped, stop, t_start)
         result = LinkRunResult(
             stats=program.core.stats(), no_peer_drops=program.no_peer_drops,
             foreign_drops=program.foreign_drops,
             send_dropped=lsock.stats.send_dropped + fsock.stats.send_dropped,
-            wall_s=clock() - t_start, stop_reason=stop["reason"],
+            wall_s=time.perf_counter() - t_start, stop_reason=stop["reason"],
         )
     finally:
         gc.unfreeze()
@@ -236,12 +223,42 @@ def run_link(config: LinkProcessConfig, *,
         for s, handler in previous.items():
             signal.signal(s, handler)
     if config.stats_json is not None:
-        try:
-            atomic_write_json(config.stats_json, result.to_dict(), sort_keys=True)
-        except OSError as exc:
-            raise LinkError(f"cannot write --stats-json {config.stats_json}: {exc}; "
-                            "check that its directory exists and is writable") from exc
+        _write_stats(config.stats_json, result)
     return result
+
+
+def _announce(ready_file: Path | None, on_ready: Callable[[int, int], None] | None,
+              listen_port: int, forward_local_port: int) -> None:
+    """Both sockets are bound: write the ready file (atomically), call ``on_ready``."""
+    if ready_file is not None:
+        atomic_write_json(ready_file, {"listen_port": listen_port,
+                                       "forward_local_port": forward_local_port,
+                                       "pid": os.getpid()}, sort_keys=True)
+    if on_ready is not None:
+        on_ready(listen_port, forward_local_port)
+
+
+def _on_signals(stop: dict[str, str]) -> dict[int, Any]:
+    """Make SIGTERM and SIGINT set ``stop["reason"]``; the handlers they had before.
+
+    Signal handlers can only be installed from the main thread; elsewhere (a test
+    harness thread) nothing is installed and the run ends by ``duration_s`` only.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        stop["reason"] = "signal"
+
+    return {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+
+
+def _write_stats(path: Path, result: LinkRunResult) -> None:
+    try:
+        atomic_write_json(path, result.to_dict(), sort_keys=True)
+    except OSError as exc:
+        raise LinkError(f"cannot write --stats-json {path}: {exc}; "
+                        "check that its directory exists and is writable") from exc
 
 
 def _relay(program: LinkProgram, lsock: UdpTransport, fsock: UdpTransport,
@@ -254,9 +271,47 @@ def _relay(program: LinkProgram, lsock: UdpTransport, fsock: UdpTransport,
     ``"duration"`` at ``config.duration_s``; returns once a reason is set.
     """
     clock = time.perf_counter
+    drain, send = _io(program, lsock, fsock, stamped=stamped)
+    on_idle, deadline_s = program.on_idle, program.deadline_s
+    spin_s, spin_after_s = config.spin_s, config.spin_after_s
+    fds = [lsock.fileno(), fsock.fileno()]
+    deadline = math.inf if config.duration_s is None else t_start + config.duration_s
+    inf = math.inf
+    while not stop["reason"]:
+        now = clock()
+        if now >= deadline:
+            stop["reason"] = "duration"
+            break
+        due = deadline_s(now)
+        wait = _IDLE_WAIT_S if due == inf else due - now
+        wait = min(wait, deadline - now, _IDLE_WAIT_S + spin_s)
+        if wait > spin_s:
+            if now - program.last_rx_s < spin_after_s:  # traffic just passed: an answer is near
+                drain()
+                continue
+            try:
+                ready, _, _ = select.select(fds, [], [], wait - spin_s)
+            except InterruptedError:  # pragma: no cover - PEP 475 retries; a handler may stop
+                ready = []
+            if ready:
+                drain()
+            continue
+        while due != inf and clock() < due:  # the short spin, still receiving
+            drain()
+            due = deadline_s(clock())  # a datagram received meanwhile may be due earlier
+        out = on_idle(clock())
+        if out.datagrams:
+            send(out)
+
+
+def _io(program: LinkProgram, lsock: UdpTransport, fsock: UdpTransport, *, stamped: bool,
+        ) -> tuple[Callable[[], None], Callable[[Output], None]]:
+    """``drain()``: read both sockets into the program (sending what it answers at once);
+    ``send(out)``: a datagram to the forward peer from the forward socket, any other from
+    the listen socket. ``stamped``: each datagram's time is the kernel's arrival stamp."""
+    clock = time.perf_counter
     forward = program.forward
-    on_up, on_down, on_idle, deadline_s = (program.on_up, program.on_down, program.on_idle,
-                                           program.deadline_s)
+    on_up, on_down = program.on_up, program.on_down
     lsend, fsend = lsock.send, fsock.send
 
     def send(out: Output) -> None:
@@ -287,33 +342,4 @@ def _relay(program: LinkProgram, lsock: UdpTransport, fsock: UdpTransport,
             if out.datagrams:
                 send(out)
 
-    drain = drain_stamped if stamped else drain_plain
-    spin_s, spin_after_s = config.spin_s, config.spin_after_s
-    fds = [lsock.fileno(), fsock.fileno()]
-    deadline = math.inf if config.duration_s is None else t_start + config.duration_s
-    inf = math.inf
-    while not stop["reason"]:
-        now = clock()
-        if now >= deadline:
-            stop["reason"] = "duration"
-            break
-        due = deadline_s(now)
-        wait = _IDLE_WAIT_S if due == inf else due - now
-        wait = min(wait, deadline - now, _IDLE_WAIT_S + spin_s)
-        if wait > spin_s:
-            if now - program.last_rx_s < spin_after_s:  # traffic just passed: an answer is near
-                drain()
-                continue
-            try:
-                ready, _, _ = select.select(fds, [], [], wait - spin_s)
-            except InterruptedError:  # pragma: no cover - PEP 475 retries; a handler may stop
-                ready = []
-            if ready:
-                drain()
-            continue
-        while due != inf and clock() < due:  # the short spin, still receiving
-            drain()
-            due = deadline_s(clock())  # a datagram received meanwhile may be due earlier
-        out = on_idle(clock())
-        if out.datagrams:
-            send(out)
+    return (drain_stamped if stamped else drain_plain), send
