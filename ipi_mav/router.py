@@ -32,7 +32,8 @@ exited): datagrams to it are taken from its queue and dropped (counted in
 
 Bounded: :meth:`Router.run` delivers at most ``budget`` datagrams, stops as soon as
 ``until()`` is true, and when no datagram is queued it either stops (``"quiet"``) or,
-with ``idle=True``, gives :meth:`~ipi_mav.program.Program.on_idle` to every running
+with ``idle=True``, gives :meth:`~ipi_mav.program.Program.on_idle` (then
+:meth:`~ipi_mav.program.Program.after_send`, as after every output) to every running
 program whose :meth:`~ipi_mav.program.Program.deadline_s` has come and stops if that
 sent nothing. The router never sleeps. Its time ``now_s`` is ``clock()`` if a clock
 is given, else 0.0 (lockstep: the programs' time comes from the messages).
@@ -205,8 +206,10 @@ class Router:
         """Give on_idle to the running programs whose deadline has come; True if any sent."""
         now_s = 0.0 if self._clock is None else self._clock()
         for node in self._nodes:
-            if node.stop is None and node.program.deadline_s(now_s) <= now_s:
-                self._take(node, node.program.on_idle(now_s))
+            program = node.program
+            if node.stop is None and program.deadline_s(now_s) <= now_s:
+                self._take(node, program.on_idle(now_s))
+                self._take(node, program.after_send(now_s))
         return any(n.queue for n in self._nodes)
 
     def _take(self, node: _Node, out: Output) -> None:

@@ -42,6 +42,8 @@ class Toy:
 
     def after_send(self, now_s: float) -> Output:
         out = self._out.clear()
+        if not self.journal or not self.journal[-1].startswith(self.name + ":"):
+            return out  # nothing of its own to log (after an idle call)
         out.tlog.append((len(self.journal), [self.journal[-1].encode()]))
         out.records.append(self.journal[-1])
         return out
