@@ -175,32 +175,30 @@ class Router:
         for delivered in range(budget):
             if until is not None and until():
                 return RouteResult(delivered, "until")
-            node = self._first_queued(nodes)
-            if node is None:
+            for node in nodes:  # the first program in priority order with a datagram
+                if node.queue:
+                    break
+            else:
                 if not (idle and self._idle()):
                     return RouteResult(delivered, "quiet")
-                node = self._first_queued(nodes)
-                assert node is not None
+                node = next(n for n in nodes if n.queue)
             data, source = node.queue.popleft()
             if node.stop is not None:
                 self.dropped += 1
                 continue
             now_s = 0.0 if clock is None else clock()
             program = node.program
-            take(node, program.on_datagram(data, source, now_s))
-            take(node, program.after_send(now_s))
+            out = program.on_datagram(data, source, now_s)
+            if out.datagrams or out.tlog or out.records or out.stop is not None:
+                take(node, out)
+            out = program.after_send(now_s)
+            if out.datagrams or out.tlog or out.records or out.stop is not None:
+                take(node, out)
         if until is not None and until():
             return RouteResult(budget, "until")
         if not idle and not self.pending():
             return RouteResult(budget, "quiet")
         return RouteResult(budget, "budget")
-
-    @staticmethod
-    def _first_queued(nodes: list[_Node]) -> _Node | None:
-        for node in nodes:
-            if node.queue:
-                return node
-        return None
 
     def _idle(self) -> bool:
         """Give on_idle to the running programs whose deadline has come; True if any sent."""
