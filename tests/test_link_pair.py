@@ -63,7 +63,7 @@ def _budget(duration_s: float) -> int:
 def _fly(*, vehicle: str, steps: str, duration_s: float, seed: int = 0,
          depth: DepthLoopConfig | None = None, initial_depth_m: float = 20.0,
          ) -> tuple[AutopilotCore, SitlCore, RunLog]:
-    sim_cfg = SimConfig(vehicle=vehicle, seed=seed, initial_depth_m=initial_depth_m)  # type: ignore[arg-type]
+    sim_cfg = SimConfig(vehicle=vehicle, seed=seed, initial_depth_m=initial_depth_m)
     sitl = SitlCore(SimCore(sim_cfg), SitlConfig(duration_s=duration_s))
     ap = AutopilotCore(AutopilotConfig(depth=depth or DepthLoopConfig()),
                        schedule=parse_depth_steps(steps))
