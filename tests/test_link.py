@@ -124,7 +124,8 @@ def _jitter_samples(dist: str, n: int = 4000, delay_s: float = 0.050,
                           jitter_distribution=dist)  # type: ignore[arg-type]
     # 1 s apart: far more than any jitter, so the FIFO clamp never acts.
     sent, out, _ = one_way(cfg, n, spacing_s=1.0)
-    return np.array([t - sent[_seq(d)] for t, _, d in out]) - delay_s
+    jitter: np.ndarray = np.array([t - sent[_seq(d)] - delay_s for t, _, d in out])
+    return jitter
 
 
 def test_normal_jitter_is_a_normal_truncated_at_three_sigma() -> None:
