@@ -1,16 +1,16 @@
-"""What the link-emulator process is started with (:class:`LinkSetup`) and the builder of its
-core, shared by ``ipi-mav link`` (from its options or ``--config FILE.json``) and the
-in-process flight (:mod:`ipi_mav.experiments.inprocess`, from a ``RunSpec``)."""
+"""What the link-emulator process is started with (:class:`LinkSetup`), shared by
+``ipi-mav link`` (from its options or ``--config FILE.json``) and the in-process flight
+(:mod:`ipi_mav.experiments.inprocess`, from a ``RunSpec``); both build the same
+:class:`ipi_mav.link.program.LinkProgram` from its ``process`` config."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from ipi_mav.errors import ConfigError
-from ipi_mav.link.core import LinkCore, LockstepLinkCore, make_core
 from ipi_mav.link.shell import LinkProcessConfig
 
-__all__ = ["LinkSetup", "build_link_core"]
+__all__ = ["LinkSetup"]
 
 
 @dataclass(frozen=True)
@@ -33,8 +33,3 @@ class LinkSetup:
         if self.process.link.mode == "lockstep" and self.process.link.step_s is None:
             raise ConfigError("--mode lockstep needs --step-s, the sim step in seconds "
                               "(e.g. --step-s 0.01 for a 100 Hz sim)")
-
-
-def build_link_core(setup: LinkSetup) -> LinkCore | LockstepLinkCore:
-    """The link core of ``setup`` (:func:`ipi_mav.link.core.make_core`), as the process runs it."""
-    return make_core(setup.process.link, initial=setup.process.lockstep_initial)
