@@ -46,11 +46,11 @@ class Module:
     imports_all: set[str] = field(default_factory=set)
 
 
-def _modules() -> dict[str, Module]:
+def _modules(root: Path) -> dict[str, Module]:
     mods: dict[str, Module] = {}
     for pkg in PACKAGES:
-        for path in sorted((ROOT / pkg).rglob("*.py")):
-            rel = path.relative_to(ROOT).with_suffix("")
+        for path in sorted((root / pkg).rglob("*.py")):
+            rel = path.relative_to(root).with_suffix("")
             parts = list(rel.parts)
             if parts[-1] == "__init__":
                 parts = parts[:-1]
@@ -144,9 +144,9 @@ def _sccs(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def report(max_module: int, max_function: int) -> dict[str, object]:
+def report(max_module: int, max_function: int, root: Path = ROOT) -> dict[str, object]:
     """Everything the report prints, as plain data."""
-    mods = _modules()
+    mods = _modules(root)
     big_modules = sorted(((m.lines, n) for n, m in mods.items() if m.lines > max_module),
                          reverse=True)
     long_functions: list[tuple[int, str]] = []
@@ -193,9 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-module-lines", type=int, default=400)
     p.add_argument("--max-function-lines", type=int, default=60)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--root", type=Path, default=ROOT,
+                   help="the checkout to read (default: this one)")
     p.add_argument("--check", action="store_true")
     a = p.parse_args(argv)
-    r = report(a.max_module_lines, a.max_function_lines)
+    r = report(a.max_module_lines, a.max_function_lines, a.root)
     if a.json:
         print(json.dumps(r, indent=2))
     else:
