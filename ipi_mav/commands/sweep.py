@@ -88,22 +88,9 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
               f"{_fmt(r.get('iae')):>8} {_fmt(r.get('pred_iae')):>8}  {status}")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the sweep and/or draw its plot; 0 if every point ran, 1 if some failed."""
+def _check_options(args: argparse.Namespace) -> None:
     from ipi_mav.errors import ConfigError
-    from ipi_mav.experiments.sweep import (
-        AXES,
-        SweepGrid,
-        load_grid_toml,
-        parse_set,
-        run_sweep,
-        stability_boundary,
-    )
 
-    if args.list_axes:
-        for axis in AXES.values():
-            print(f"{axis.name:18} {axis.help}; {axis.valid()}")
-        return 0
     if args.out is None and args.plot is None:
         raise ConfigError("give --out DIR to run a sweep (with --set/--grid), or --plot DIR "
                           "to draw an earlier one")
@@ -114,58 +101,86 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers and --scheduler are exclusive: the cluster has its own "
                           "workers")
-    code = 0
-    if args.out is not None:
-        grid = load_grid_toml(args.grid) if args.grid is not None else SweepGrid()
-        grid = grid.merged(parse_set(args.set_items))
-        if not grid.axes:
-            raise ConfigError("empty grid: give --set AXIS=V1,V2,... or --grid FILE "
-                              "(ipi-mav sweep --list-axes lists the axes)")
-        points = grid.points()  # validates every point before anything runs
-        print(f"ipi-mav sweep: {len(points)} points -> {args.out}", file=sys.stderr)
-        executor = None
-        if args.executor == "processes":
-            import functools
 
-            from ipi_mav.experiments.sweep import run_point_sitl
 
-            executor = functools.partial(run_point_sitl, plot=args.plots)
-        result = run_sweep(grid, args.out, executor=executor, workers=args.workers,
-                           scheduler=args.scheduler,
-                           progress=None if args.no_progress else sys.stderr,
-                           plots=args.plots)
-        keys = [p.key() for p in points]
-        rows = [result.rows[k] for k in keys if k in result.rows]
-        _print_table(rows)
-        for b in stability_boundary(rows):
-            if b["estimate"] is None:
-                verdict = "all stable" if b["all_stable"] else (
-                    "all unstable" if b["all_unstable"] else "no stable->unstable transition")
-                print(f"boundary: {verdict} over the swept link delays "
-                      f"(predicted {_fmt(b['predicted'], '.4g')} s)")
-                continue
-            rel = b["rel_error"]
-            print(f"boundary: stable at {b['stable_below']:g} s, unstable at "
-                  f"{b['unstable_from']:g} s of link delay; estimate {b['estimate']:.3g} s, "
-                  f"predicted {_fmt(b['predicted'], '.4g')} s"
-                  + ("" if rel is None else f" ({100 * rel:+.1f} %)"))
-        print(f"results: {result.csv_path} ({result.ran} ran, {result.skipped} skipped, "
-              f"{len([r for r in rows if r.get('status') != 'ok'])} failed)")
-        if any(r.get("status") != "ok" for r in rows):
-            code = 1
+def _print_boundaries(rows: list[dict[str, Any]]) -> None:
+    from ipi_mav.experiments.sweep import stability_boundary
+
+    for b in stability_boundary(rows):
+        if b["estimate"] is None:
+            verdict = "all stable" if b["all_stable"] else (
+                "all unstable" if b["all_unstable"] else "no stable->unstable transition")
+            print(f"boundary: {verdict} over the swept link delays "
+                  f"(predicted {_fmt(b['predicted'], '.4g')} s)")
+            continue
+        rel = b["rel_error"]
+        print(f"boundary: stable at {b['stable_below']:g} s, unstable at "
+              f"{b['unstable_from']:g} s of link delay; estimate {b['estimate']:.3g} s, "
+              f"predicted {_fmt(b['predicted'], '.4g')} s"
+              + ("" if rel is None else f" ({100 * rel:+.1f} %)"))
+
+
+def _run_grid(args: argparse.Namespace) -> int:
+    """Fly the grid of ``--set``/``--grid`` into ``--out``; 1 if a point failed."""
+    from ipi_mav.errors import ConfigError
+    from ipi_mav.experiments.sweep import SweepGrid, load_grid_toml, parse_set, run_sweep
+
+    grid = load_grid_toml(args.grid) if args.grid is not None else SweepGrid()
+    grid = grid.merged(parse_set(args.set_items))
+    if not grid.axes:
+        raise ConfigError("empty grid: give --set AXIS=V1,V2,... or --grid FILE "
+                          "(ipi-mav sweep --list-axes lists the axes)")
+    points = grid.points()  # validates every point before anything runs
+    print(f"ipi-mav sweep: {len(points)} points -> {args.out}", file=sys.stderr)
+    executor = None
+    if args.executor == "processes":
+        import functools
+
+        from ipi_mav.experiments.sweep import run_point_sitl
+
+        executor = functools.partial(run_point_sitl, plot=args.plots)
+    result = run_sweep(grid, args.out, executor=executor, workers=args.workers,
+                       scheduler=args.scheduler,
+                       progress=None if args.no_progress else sys.stderr,
+                       plots=args.plots)
+    keys = [p.key() for p in points]
+    rows = [result.rows[k] for k in keys if k in result.rows]
+    _print_table(rows)
+    _print_boundaries(rows)
+    failed = len([r for r in rows if r.get("status") != "ok"])
+    print(f"results: {result.csv_path} ({result.ran} ran, {result.skipped} skipped, "
+          f"{failed} failed)")
+    return 1 if failed else 0
+
+
+def _plot(args: argparse.Namespace) -> None:
+    from ipi_mav.errors import ConfigError
+    from ipi_mav.experiments.sweep_plot import plot_results
+
+    if len(args.plot) == 1:
+        path = plot_results(args.plot[0])
+    else:
+        from ipi_mav.experiments.sweep import SweepResult
+        from ipi_mav.experiments.sweep_plot import plot_sweep
+
+        rows = [r for d in args.plot for r in SweepResult.load(d).rows.values()]
+        if not rows:
+            raise ConfigError(f"no sweep results in {', '.join(map(str, args.plot))}; "
+                              "run a sweep with --out first")
+        path = plot_sweep(rows, args.plot[0] / "sweep.png")
+    print(f"plot: {path}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sweep and/or draw its plot; 0 if every point ran, 1 if some failed."""
+    from ipi_mav.experiments.sweep import AXES
+
+    if args.list_axes:
+        for axis in AXES.values():
+            print(f"{axis.name:18} {axis.help}; {axis.valid()}")
+        return 0
+    _check_options(args)
+    code = _run_grid(args) if args.out is not None else 0
     if args.plot is not None:
-        from ipi_mav.experiments.sweep_plot import plot_results
-
-        if len(args.plot) == 1:
-            path = plot_results(args.plot[0])
-        else:
-            from ipi_mav.experiments.sweep import SweepResult
-            from ipi_mav.experiments.sweep_plot import plot_sweep
-
-            rows = [r for d in args.plot for r in SweepResult.load(d).rows.values()]
-            if not rows:
-                raise ConfigError(f"no sweep results in {', '.join(map(str, args.plot))}; "
-                                  "run a sweep with --out first")
-            path = plot_sweep(rows, args.plot[0] / "sweep.png")
-        print(f"plot: {path}")
+        _plot(args)
     return code

@@ -101,9 +101,8 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
             "executor": "in-process",
             "realtime_factor": sim_s / fly_s if fly_s > 0.0 else None,
             "realtime_factor_source": (
-                "sim seconds / wall seconds of the in-process loop (the sim, link and autopilot "
-                "programs through the router in one process, MAVLink bytes, no sockets; "
-                "set-up excluded)"),
+                "sim s / wall s of the in-process loop (sim, link and autopilot programs "
+                "through the router, MAVLink bytes, no sockets; set-up excluded)"),
             "flight_wall_time_s": fly_s,
             "cpu_s": cpu_s,
             **{f"sim_{k}": v for k, v in flight.sim_stats().items()},
