@@ -192,7 +192,6 @@ def test_saved_file_wins_over_overrides_and_unknown_names_are_kept_aside(tmp_pat
 @pytest.mark.parametrize("content, match", [
     ("IPI_ZETA\n", "expected 'NAME VALUE'"),
     ("IPI_ZETA abc\n", "not a number"),
-    ("IPI_ZETA 99\n", "out of range"),
 ])
 def test_bad_parameter_file_is_a_config_error_naming_the_line(tmp_path: Path, content: str,
                                                                match: str) -> None:
@@ -200,6 +199,15 @@ def test_bad_parameter_file_is_a_config_error_naming_the_line(tmp_path: Path, co
     path.write_text("# header\n" + content)
     with pytest.raises(ConfigError, match=match):
         ParamStore(path=path)
+
+
+def test_an_out_of_range_file_value_is_refused_and_the_rest_loads(tmp_path: Path) -> None:
+    """Issue 14: a bad entry is refused (reported), the vehicle starts with the rest."""
+    path = tmp_path / "bad.parm"
+    path.write_text("# header\nIPI_ZETA 99\nFS_GCS_TIMEOUT 7\n")
+    s = ParamStore(path=path)
+    assert s.get("IPI_ZETA") == ParamStore().get("IPI_ZETA") and s.get("FS_GCS_TIMEOUT") == 7.0
+    assert len(s.refused) == 1 and "IPI_ZETA" in s.refused[0] and "out of range" in s.refused[0]
 
 
 def test_bad_overrides_and_unwritable_file(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
-from ipi_mav.control.tuning import IpiTuning, settling_time_spec_s, tune_ipi
+from ipi_mav.control.tuning import IpiTuning, gains_error, settling_time_spec_s, tune_ipi
 from ipi_mav.errors import ConfigError
 
 
@@ -37,16 +37,25 @@ def test_k_form_on_the_benchmark() -> None:
 
 
 def test_design_matches_the_second_order_polynomial() -> None:
-    """eq. (9): Kp Kc = 2 zeta wn and Kp Kc / Ti = wn^2, for any valid input."""
+    """eq. (9): Kp Kc = 2 zeta wn and Kp Kc / Ti = wn^2, for any valid input.
+
+    (Inputs whose gains fall outside the bound of ``gains_error`` are refused.)"""
     rng = np.random.default_rng(2)
+    flown = 0
     for _ in range(200):
         kp = float(rng.choice([-1, 1]) * 10 ** rng.uniform(-3, 2))
         zeta = float(10 ** rng.uniform(-1.5, 1))
         wn = float(10 ** rng.uniform(-3, 1))
+        if gains_error(2 * zeta * wn / kp, 2 * zeta / wn):
+            with pytest.raises(ConfigError, match="tuning refused"):
+                tune_ipi(IpdtModel(kp=kp, dead_time_s=1.0), zeta=zeta, wn_rad_s=wn)
+            continue
+        flown += 1
         t = tune_ipi(IpdtModel(kp=kp, dead_time_s=1.0), zeta=zeta, wn_rad_s=wn)
         assert kp * t.kc == pytest.approx(2 * zeta * wn, rel=1e-12)
         assert kp * t.kc / t.ti_s == pytest.approx(wn**2, rel=1e-12)
         assert math.copysign(1.0, t.kc) == math.copysign(1.0, kp)
+    assert flown > 150
 
 
 def test_result_is_frozen() -> None:

@@ -130,7 +130,7 @@ class ParamSpec:
         """The value as stored: rounded to an integer or to float32 (no range check)."""
         if self.is_integer:
             return float(round(value))
-        return f32(value)
+        return f32(value) + 0.0  # + 0.0: -0.0 is stored (and echoed) as 0.0
 
     def check(self, value: float) -> str:
         """Empty string if ``value`` may be stored, else a short reason."""

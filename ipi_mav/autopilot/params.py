@@ -28,7 +28,11 @@ Protocol semantics (MAVLink parameter microservice; ArduPilot's
   MAVProxy sends REAL32 for every set);
 * PARAM_SET of a known parameter is **always answered with PARAM_VALUE**: the
   new value if accepted, the unchanged value if refused (out of range,
-  non-finite, not an integer for an INT type), plus a STATUSTEXT saying why;
+  non-finite, not an integer for an INT type, or an ``IPI_*`` value whose
+  resulting I + PI gains the rule of :func:`tuning_error` refuses: not
+  finite, not float32, outside the bound of
+  :func:`ipi_mav.control.tuning.gains_error`), plus a STATUSTEXT saying why;
+  nothing refused is persisted;
 * an unknown name or index gets no PARAM_VALUE (there is no NACK in the
   protocol) but a STATUSTEXT naming it.
 
@@ -72,6 +76,7 @@ __all__ = [
 ]
 
 _SEV_WARNING = mavlink2.MAV_SEVERITY_WARNING
+_TUNING_NAMES = ("IPI_KP", "IPI_DEAD_T", "IPI_ZETA", "IPI_WN", "IPI_K")
 
 
 @dataclass(frozen=True)
@@ -145,8 +150,10 @@ class ParamStore:
     Raises
     ------
     ConfigError
-        Duplicate names, an unknown override name, an out-of-range override or
-        file value, an unreadable/malformed file, or a file in a missing directory.
+        Duplicate names, an unknown override name, an override out of range or
+        giving a refused tuning, an unreadable/malformed file, or a file in a
+        missing directory. A file *value* out of range or giving a refused tuning
+        does not raise: it is refused (kept in :attr:`refused`, the caller warns).
     """
 
     def __init__(self, specs: Iterable[ParamSpec] = PARAM_SPECS, *,
@@ -167,21 +174,66 @@ class ParamStore:
             raise ConfigError(f"parameter file {self._path}: directory {self._path.parent} "
                               "does not exist; create it first")
         self.ignored: list[str] = []
+        #: Why entries of the parameter file were refused (the vehicle starts with the rest).
+        self.refused: list[str] = []
         for name, value in (overrides or {}).items():
-            self._initial(name, float(value), origin="override")
+            why = self._initial(name, float(value))
+            if why:
+                raise ConfigError(f"override: parameter {name}: {why}")
         if self._path is not None and self._path.exists():
-            for name, value in load_param_file(self._path).items():
-                if name not in self._index:
-                    self.ignored.append(name)
-                    continue
-                self._initial(name, value, origin=str(self._path))
+            self._load_file(self._path)
 
-    def _initial(self, name: str, value: float, *, origin: str) -> None:
+    def _initial(self, name: str, value: float) -> str:
+        """Store ``name`` = ``value`` unless refused (range or resulting tuning); "" or why."""
         spec = self.spec(name)
-        why = spec.check(value)
-        if why:
-            raise ConfigError(f"{origin}: parameter {name}: {why}")
-        self._values[name] = spec.coerce(value)
+        why = spec.check(value) or self._tuning_refusal(name, spec.coerce(value))
+        if not why:
+            self._values[name] = spec.coerce(value)
+        return why
+
+    def _load_file(self, path: Path) -> None:
+        """Load a saved file: bad entries are refused (:attr:`refused`), the rest apply.
+
+        The tuning entries (``IPI_*``) are applied together (a file may switch from the
+        wn form to the k form in two lines); if together they give a tuning the rule of
+        :func:`tuning_error` refuses, all of them are refused and the previous tuning kept.
+        """
+        tuning: dict[str, float] = {}
+        for name, value in load_param_file(path).items():
+            if name not in self._index:
+                self.ignored.append(name)
+                continue
+            spec = self.spec(name)
+            why = spec.check(value)
+            if why:
+                self.refused.append(f"{path.name}: {name} refused: {why}")
+            elif name.startswith("IPI_"):
+                tuning[name] = spec.coerce(value)
+            else:
+                self._values[name] = spec.coerce(value)
+        if tuning:
+            candidate = {**self._values, **tuning}
+            why = tuning_error(candidate) if self._checks_tuning() else ""
+            if why and not tuning_error(self._values):
+                self.refused.append(f"{path.name}: {', '.join(sorted(tuning))} refused: {why}")
+            else:
+                self._values.update(tuning)
+
+    def _checks_tuning(self) -> bool:
+        return all(n in self._index for n in _TUNING_NAMES)
+
+    def _tuning_refusal(self, name: str, new: float) -> str:
+        """Why setting ``name`` to ``new`` gives a tuning the rule refuses ("" if it does not).
+
+        Only a change that turns a valid tuning into an invalid one is refused, so a
+        tuning that is invalid already (a custom table) can still be repaired step by step.
+        """
+        if not name.startswith("IPI_") or not self._checks_tuning():
+            return ""
+        why = tuning_error({**self._values, name: new})
+        if why and not tuning_error(self._values):
+            return why
+        return ""
 
     # --- lookup ---------------------------------------------------------------------------
     @property
@@ -237,7 +289,7 @@ class ParamStore:
             return ParamSetResult(name, False, math.nan, f"unknown parameter {name!r}")
         spec = self.spec(name)
         old = self._values[name]
-        why = spec.check(value)
+        why = spec.check(value) or self._tuning_refusal(name, spec.coerce(value))
         if why:
             return ParamSetResult(name, False, old, f"{name} refused: {why}")
         new = spec.coerce(value)

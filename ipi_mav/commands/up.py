@@ -76,9 +76,12 @@ def run(args: argparse.Namespace) -> int:
             ap_args += ["--gcs", ep]
         if args.params is not None:
             ap_args += ["--params", str(Path(args.params).resolve())]
+    depth_loop = depth_loop_from_args(args)
+    if has_gcs and args.params is not None:
+        _warn_params_file(Path(args.params), depth_loop)
     spec = RunSpec(schedule=parse_depth_steps(args.depth_steps) if args.depth_steps else None,
                    duration_s=None, vehicle=args.vehicle, lockstep=False, speedup=args.speedup,
-                   seed=args.seed, depth_loop=depth_loop_from_args(args),
+                   seed=args.seed, depth_loop=depth_loop,
                    surge_speed_m_s=args.speed, initial_depth_m=args.initial_depth,
                    autopilot_args=tuple(ap_args))
     fresh_out = args.out is not None and not Path(args.out).exists()
@@ -124,3 +127,21 @@ def run(args: argparse.Namespace) -> int:
         if args.out is None:
             shutil.rmtree(work, ignore_errors=True)
     return 0
+
+
+def _warn_params_file(path: Path, depth_loop: Any) -> None:
+    """The ``--params`` file's refused entries, one warning line each on stderr, up front.
+
+    The autopilot refuses them too (and says so in its log and by STATUSTEXT) and starts
+    with the rest; this is so the user of ``up`` sees it (issue 14).
+    """
+    import sys
+
+    from ipi_mav.autopilot.params import ParamStore
+    from ipi_mav.gcs.port import params_from_depth_loop
+
+    if not path.is_file():
+        return
+    store = ParamStore(overrides=params_from_depth_loop(depth_loop), path=path)
+    for text in store.refused:
+        print(f"ipi-mav up: warning: parameter file {text}", file=sys.stderr)

@@ -27,13 +27,37 @@ fourteen ``equation`` environments; numbered in order of appearance they are
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.errors import ConfigError
 from ipi_mav.validate import positive
 
-__all__ = ["IpiTuning", "settling_time_spec_s", "tune_ipi"]
+__all__ = [
+    "KC_MAX_RAD_PER_M",
+    "KC_MIN_RAD_PER_M",
+    "TI_MAX_S",
+    "TI_MIN_S",
+    "IpiTuning",
+    "gains_error",
+    "settling_time_spec_s",
+    "tune_ipi",
+]
+
+#: The physical bound on the gains a tuning may produce (issue 14, item 1). A tuning is
+#: accepted only if ``Kc`` and ``Ti`` are finite, representable as float32 (every message
+#: that carries them: NAMED_VALUE_FLOAT, PARAM_VALUE, PID_TUNING) and within these bounds.
+#: ``|Kc| <= 100 rad/m``: a full 45 deg plane deflection (0.785 rad) for no less than
+#: 7.9 mm of depth error (the default 20 deg limit: 3.5 mm); ``|Kc| >= 1e-6 rad/m``: below,
+#: a full deflection would need kilometres of error (and the gain underflows float32 to
+#: zero long before the protocol's range does). ``Ti`` in [0.1, 1e5] s: from ten times the
+#: fastest loop period (100 Hz) to about a day. The default tuning (Kc 0.053 rad/m,
+#: Ti 46.7 s) and the paper's benchmark (Kc 1.27, Ti 30.5 s) are well inside.
+KC_MAX_RAD_PER_M = 100.0
+KC_MIN_RAD_PER_M = 1e-6
+TI_MIN_S = 0.1
+TI_MAX_S = 1e5
 
 
 @dataclass(frozen=True)
@@ -67,6 +91,22 @@ class IpiTuning:
     def ki_per_s(self) -> float:
         """Integral gain ``Kc/Ti`` (feedforward I gain, eq. (13)), input per output units per s."""
         return self.kc / self.ti_s
+
+
+def gains_error(kc: float, ti_s: float) -> str:
+    """Empty if the gains ``Kc`` [rad/m] and ``Ti`` [s] may be flown, else why not.
+
+    The one rule (:data:`KC_MAX_RAD_PER_M` and neighbours) shared by the command line,
+    the parameter protocol and a loaded ``--params`` file (through :func:`tune_ipi`).
+    """
+    if not (math.isfinite(kc) and math.isfinite(ti_s)):
+        return f"gains not finite (Kc {kc!r}, Ti {ti_s!r})"
+    if not KC_MIN_RAD_PER_M <= abs(kc) <= KC_MAX_RAD_PER_M:
+        return (f"Kc {kc:.3g} rad/m outside |Kc| in [{KC_MIN_RAD_PER_M:g}, "
+                f"{KC_MAX_RAD_PER_M:g}] rad/m")
+    if not TI_MIN_S <= ti_s <= TI_MAX_S:
+        return f"Ti {ti_s:.3g} s outside [{TI_MIN_S:g}, {TI_MAX_S:g}] s"
+    return ""
 
 
 def settling_time_spec_s(model: IpdtModel) -> float:
@@ -128,7 +168,8 @@ def tune_ipi(
     ------
     ConfigError
         ``zeta``, ``wn_rad_s`` or ``k`` not finite or <= 0; both or neither of
-        ``wn_rad_s`` and ``k`` given; ``Ts + d <= 0`` in the ``k`` form.
+        ``wn_rad_s`` and ``k`` given; ``Ts + d <= 0`` in the ``k`` form; the
+        resulting gains outside the bound of :func:`gains_error`.
 
     Examples
     --------
@@ -154,6 +195,9 @@ def tune_ipi(
         wn = _wn_of_k(model, z, k_used, ts_s)
     kc = 2.0 * z * wn / model.kp
     ti_s = 2.0 * z / wn
+    why = gains_error(kc, ti_s)
+    if why:
+        raise ConfigError(f"tuning refused: {why}")
     return IpiTuning(kc=kc, ti_s=ti_s, wn_rad_s=wn, zeta=z, k=k_used, ts_s=ts_s)
 
 

@@ -159,6 +159,9 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin):
     def _on_heartbeat(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         if msg.type == _M.MAV_TYPE_GCS:
             self.state.gcs_heartbeat_s[src[0]] = now_s
+            if src not in self.gcs_seen:  # a new ground station: what the file had refused
+                for text in self.params.refused:
+                    self._text(out, WARNING, text)
             self.gcs_seen[src] = now_s
 
     def _on_set_mode(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:

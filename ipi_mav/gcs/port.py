@@ -313,6 +313,7 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
                            component_id=int(getattr(ap_cfg, "component_id", 1)),
                            unix_epoch_s=time.time())
     gcs = GcsCore(state, params, config=config)
+    warn_refused_params(params)
     state.params_revision += 1  # the control side re-reads the tuning (a saved file may differ)
     return [GcsPort(gcs, parsed, signing=signing)]
 
@@ -352,4 +353,17 @@ def headless_gcs(*, core: Any, params_path: str | Path | None = None) -> Headles
     config = GcsConfig(system_id=int(getattr(ap_cfg, "system_id", 1)),
                        component_id=int(getattr(ap_cfg, "component_id", 1)),
                        unix_epoch_s=0.0)
-    return HeadlessGcs(GcsCore(state, params, config=config))
+    gcs = GcsCore(state, params, config=config)
+    warn_refused_params(params)
+    return HeadlessGcs(gcs)
+
+
+def warn_refused_params(params: ParamStore) -> None:
+    """The refused entries of a loaded ``--params`` file: a warning on stderr each.
+
+    The vehicle starts with the rest (issue 14): each refusal is logged at WARNING
+    (stderr); :class:`~ipi_mav.gcs.core.GcsCore` sends them as STATUSTEXT (WARNING)
+    to each ground station on its first heartbeat (one posted now would reach none).
+    """
+    for text in params.refused:
+        _log.warning("parameter file: %s", text)

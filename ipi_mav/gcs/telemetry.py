@@ -37,13 +37,32 @@ from ipi_mav.gcs.wire import (
     wrap_pi,
 )
 
-__all__ = ["TELEMETRY", "Builder", "TelemetryMixin"]
+__all__ = ["FLT32_MAX", "TELEMETRY", "Builder", "TelemetryMixin"]
 
 _M = mavlink2
 
 
+#: The largest finite float32: a larger value cannot be packed in a float field.
+FLT32_MAX = 3.4028234663852886e38
+
+
 class TelemetryMixin(GcsBase):
-    """HEARTBEAT, SYS_STATUS and the streamed telemetry (:data:`TELEMETRY`)."""
+    """HEARTBEAT, SYS_STATUS and the streamed telemetry (:data:`TELEMETRY`).
+
+    :attr:`telemetry_clipped` counts the float fields that could not be packed as
+    float32 (beyond +-:data:`FLT32_MAX`) and were clipped to it: a value the wire
+    cannot carry must never end the process (issue 14).
+    """
+
+    telemetry_clipped: int = 0
+
+    def f32_field(self, v: float) -> float:
+        """``v`` for a float32 field: NaN/inf as 0 (as :func:`fin`), beyond float32 clipped."""
+        v = fin(v)
+        if abs(v) > FLT32_MAX:
+            self.telemetry_clipped += 1
+            return math.copysign(FLT32_MAX, v)
+        return v
 
     def heartbeat(self) -> Msg:
         """The HEARTBEAT describing the current mode, arming and status."""
@@ -248,7 +267,7 @@ def _named_value_float(g: TelemetryMixin, tel: Telemetry, now_s: float,
               ("DEP_FFI", tel.ff_i), ("DEP_FBP", tel.fb_p), ("DEP_FBI", tel.fb_i),
               ("DEP_U", tel.output))
     boot_ms = _boot_ms(now_s)
-    return [_M.MAVLink_named_value_float_message(boot_ms, n.encode(), fin(v))
+    return [_M.MAVLink_named_value_float_message(boot_ms, n.encode(), g.f32_field(v))
             for n, v in values]
 
 
@@ -256,8 +275,8 @@ def _pid_tuning(g: TelemetryMixin, tel: Telemetry, now_s: float, forced: bool) -
     if not int(g.params.get("GCS_PID_MASK")) & 8 and not forced:
         return []
     return [_M.MAVLink_pid_tuning_message(
-        _M.PID_TUNING_ACCZ, fin(tel.setpoint_m), fin(tel.measurement_m),
-        fin(tel.ff_i), fin(tel.fb_p), fin(tel.fb_i), 0.0, 0.0, 0.0)]
+        _M.PID_TUNING_ACCZ, g.f32_field(tel.setpoint_m), g.f32_field(tel.measurement_m),
+        g.f32_field(tel.ff_i), g.f32_field(tel.fb_p), g.f32_field(tel.fb_i), 0.0, 0.0, 0.0)]
 
 
 #: Every telemetry message the vehicle streams or sends on request, by name.
