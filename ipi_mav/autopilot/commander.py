@@ -25,6 +25,12 @@ and that rule lives in one place, ``Commander._hold`` (used on mode entry, on ar
 on the first depth of a scripted run and on a mission start). SURFACE
 holds ``SURFACE_DEPTH``; the modes that hold no depth drop the target.
 
+**A failsafe-commanded mode holds** (as ArduSub): a mode a failsafe asked for
+(:meth:`Commander.request_mode`, :meth:`Commander.begin_open_loop_surface`) keeps
+its depth target against the scripted schedule, missions, setpoints and the
+pilot's heave stick until a ground station changes the mode
+(:meth:`Commander.set_mode`), which clears the hold (:attr:`Commander.held_by`).
+
 Sans-IO: no sockets, no clocks; times are sim-time seconds passed in.
 """
 
@@ -104,6 +110,7 @@ class Commander:
         self._latches: dict[str, str] = {}
         self._listeners: list[Callable[[Event], None]] = []
         self._schedule: DepthSchedule | None = None
+        self._held_by = ""
         #: Read-only view of the active failsafes (name -> reason).
         self.failsafes: Mapping[str, str] = MappingProxyType(self._latches)
 
@@ -127,12 +134,24 @@ class Commander:
         self._listeners.append(listener)
 
     # ------------------------------------------------------------------ modes
+    @property
+    def held_by(self) -> str:
+        """The failsafe whose commanded mode holds the targets ("" if none; module docstring)."""
+        return self._held_by
+
     def set_mode(self, target: int, facts: VehicleFacts, *, reason: str = "") -> Decision:
         """Switch to mode number ``target`` if the rules allow it (:func:`check_mode_change`).
 
+        A ground station's mode change: an allowed one also clears a failsafe's hold.
         ``facts.depth_m`` is the current depth, held when the new mode holds depth.
         Emits :class:`ModeChanged` (only if the mode changes) or :class:`ModeRefused`.
         """
+        decision = self._change_mode(target, facts, reason)
+        if decision.allowed:
+            self._held_by = ""
+        return decision
+
+    def _change_mode(self, target: int, facts: VehicleFacts, reason: str) -> Decision:
         decision = check_mode_change(target, facts)
         if not decision.allowed:
             self._emit(ModeRefused(int(target), decision))
@@ -146,10 +165,15 @@ class Commander:
 
         The rules for the modes a failsafe asks for (ALT_HOLD, SURFACE, MANUAL) need
         only the depth sensor; ``depth_m`` is the current depth (NaN if unknown).
+        An allowed request holds the mode's target until a ground station changes
+        the mode (:attr:`held_by`).
         """
         facts = VehicleFacts(mode=int(self._intent.mode), armed=self._intent.armed,
                              depth_sensor_ok=depth_sensor_ok, depth_m=depth_m)
-        return self.set_mode(int(mode), facts, reason=reason)
+        decision = self._change_mode(int(mode), facts, reason)
+        if decision.allowed:
+            self._held_by = reason or "failsafe"
+        return decision
 
     def force_mode(self, mode: Mode, *, depth_m: float = math.nan, reason: str = "") -> None:
         """Switch to ``mode`` without the rules (a failsafe's emergency action, tests)."""
@@ -163,6 +187,7 @@ class Commander:
         """
         self._replace(open_loop_surface=True)
         self._enter(Mode.SURFACE, math.nan, "")
+        self._held_by = "depth sensor failsafe"
 
     def end_open_loop_surface(self) -> None:
         """The depth sensor is plausible again: SURFACE (if still in it) continues closed loop."""
@@ -227,7 +252,11 @@ class Commander:
         return ""
 
     def set_depth_target(self, depth_m: float) -> str:
-        """Hold ``depth_m`` [m, down] if it may be flown; return "" or the refusal reason."""
+        """Hold ``depth_m`` [m, down] if it may be flown; return "" or the refusal reason.
+
+        Refused while a failsafe holds its mode (:attr:`held_by`)."""
+        if self._held_by:
+            return f"{self._held_by} holds {self._intent.mode.name}: change mode to clear"
         why = self.depth_refusal(depth_m)
         if not why:
             self._target(depth_m)
@@ -236,11 +265,15 @@ class Commander:
     def move_depth_target(self, delta_m: float) -> None:
         """Move the depth target by ``delta_m`` [m, + = deeper], kept within 0..FS_DEPTH_MAX."""
         target = self._intent.depth_target_m
-        if target is not None:
+        if target is not None and not self._held_by:
             self._target(min(max(target + delta_m, 0.0), self._param("FS_DEPTH_MAX")))
 
     def hold_depth_target(self, depth_m: float) -> None:
-        """Hold the current depth ``depth_m`` [m] (a mission start): the mode-entry rule."""
+        """Hold the current depth ``depth_m`` [m] (a mission start): the mode-entry rule.
+
+        While a failsafe holds its mode, only a missing target is set (the entry rule)."""
+        if self._held_by and self._intent.depth_target_m is not None:
+            return
         self._target(self._hold(depth_m))
 
     def set_heading_target(self, heading_rad: float | None) -> None:
@@ -262,12 +295,13 @@ class Commander:
     def advance(self, now_s: float, depth_m: float) -> Intent:
         """The intent for the control update at sim time ``now_s`` [s], depth ``depth_m`` [m].
 
-        Applies the time-driven rules first: the schedule's target (if any), and the
+        Applies the time-driven rules first: the schedule's target (if any, and no
+        failsafe holds its mode), and the
         mode-entry rule for an armed depth-hold mode that has no target yet (a
         scripted start, or a mode entered before the first depth).
         """
         schedule = self._schedule
-        if schedule is not None:
+        if schedule is not None and not self._held_by:
             target = schedule.target_at(now_s)
             if target is not None:
                 self._target(target)

@@ -115,6 +115,11 @@ def setup_from_args(args: argparse.Namespace) -> Any:
     from ipi_mav.mavlink.endpoint import parse_endpoint
 
     heading = args.heading_deg
+    if args.depth_steps:
+        from ipi_mav.autopilot.depth_limit import check_schedule_depth
+
+        check_schedule_depth((s.depth_m for s in parse_depth_steps(args.depth_steps).steps),
+                             args.params)
     return AutopilotSetup(
         config=AutopilotConfig(depth=depth_loop_from_args(args),
                                surge=SurgeLoopConfig(speed_m_s=args.speed),

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ipi_mav.autopilot.core import DepthLoopConfig
+from ipi_mav.autopilot.depth_limit import check_schedule_depth
 from ipi_mav.autopilot.schedule import DepthSchedule
 from ipi_mav.errors import ConfigError
 from ipi_mav.vehicles import vehicle_names
@@ -198,6 +199,10 @@ class RunSpec:
                               "'numba', 'auto' or None (the simulator's default)")
         if self.link is not None and self.lockstep:
             self.link.check_lockstep()
+        if self.schedule is not None:
+            args = list(self.autopilot_args)
+            path = args[args.index("--params") + 1] if "--params" in args[:-1] else None
+            check_schedule_depth((step.depth_m for step in self.schedule.steps), path)
 
     def wall_budget_s(self) -> float:
         """The wall-clock bound used when ``wall_timeout_s`` is None."""
