@@ -153,7 +153,7 @@ def test_bumpless_engage_from_stabilize() -> None:
     for k in range(10):
         core.handle(_sensor(100_000 * k, 10.0))
     held = core.command.stern_rad
-    assert held == pytest.approx(0.25 * PLANE_LIMIT_RAD)
+    assert held == pytest.approx(-0.25 * PLANE_LIMIT_RAD)  # pitch up: nose up (issue 15)
     state.commander.force_mode(Mode.ALT_HOLD)
     state.commander.set_depth_target(10.0)
     core.handle(_sensor(1_000_000, 10.0))
@@ -172,7 +172,7 @@ def test_disarmed_is_neutral_and_manual_maps_sticks() -> None:
     state.commander.force_mode(Mode.MANUAL)
     state.manual = ManualInputs(pitch=0.5, heave=-1.0, yaw=0.5, forward=1.0, time_s=0.0)
     out = core.handle(_sensor(100_000, 10.0))[0]
-    assert out.controls[0] == pytest.approx(0.5)  # stern: nose down
+    assert out.controls[0] == pytest.approx(-0.5)  # pitch +0.5 = nose up: stern negative
     assert out.controls[2] == out.controls[3] == pytest.approx(-1.0)  # bow planes: down
     assert out.controls[1] == pytest.approx(-0.5)  # turn right: negative rudder
     assert out.controls[4] == pytest.approx(1.0)  # full ahead

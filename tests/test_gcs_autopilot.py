@@ -148,7 +148,8 @@ def test_manual_control_drives_the_planes_and_disarm_is_neutral(rig: Rig) -> Non
     rig.send(M.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0, 0, 1, 500, 0))  # pitch 0.5
     rig.fly(0.5)
     assert rig.state.mode == Mode.MANUAL
-    assert rig.sterns[-1] == pytest.approx(0.5 * PLANE_LIMIT_RAD, rel=1e-3)
+    # Nose up (issue 15 item 1): a negative stern plane on the NPS AUV II.
+    assert rig.sterns[-1] == pytest.approx(-0.5 * PLANE_LIMIT_RAD, rel=1e-3)
     assert rig.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == 0
     rig.fly(0.5)
     assert rig.sterns[-1] == 0.0

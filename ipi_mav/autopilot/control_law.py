@@ -7,7 +7,7 @@ it only reads: mode, arming and targets are written by the
 
 * ``DEPTH_HOLD``: the depth loop on the stern plane (engaged bumplessly from the plane in
   force; with no depth yet, the last plane is held), heading and surge loops;
-* ``STABILIZE``: the pilot's pitch stick on the stern plane, heading and surge loops;
+* ``STABILIZE``: the pilot's pitch stick (+ = nose up) on the stern plane, heading and surge loops;
 * ``MANUAL``: the sticks on every actuator (full deflection = the vehicle's plane limit);
 * ``OPEN_LOOP_SURFACE``: the pitch hold of :mod:`ipi_mav.autopilot.surface`, heading and
   surge loops, everything neutral when the climb is over;
@@ -46,7 +46,16 @@ from ipi_mav.control.loops import DepthHold, HeadingHold, SurgeHold, clip
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.hil import HilCommand
 
-__all__ = ["STEERING", "ControlLaw"]
+__all__ = ["PILOT_PITCH_TO_STERN", "STEERING", "ControlLaw"]
+
+#: Stern plane [per unit of plane limit] per unit of the pilot's pitch input. The
+#: pilot's pitch (ManualInputs.pitch, from RC channel 1 or MANUAL_CONTROL ``s``) is
+#: +1 = nose up, as in ArduSub: ArduSub/joystick.cpp overrides channel 1 with
+#: ``s + pitchTrim + 1500`` and ArduSub/mode_stabilize.cpp turns channel 1 above trim
+#: into a positive (nose-up) target pitch. On the NPS AUV II a positive stern-plane
+#: deflection pitches the nose down, hence the minus sign (issue 15 item 1: ch1 = 1900
+#: gave -16.5 deg, a dive, before this sign).
+PILOT_PITCH_TO_STERN = -1.0
 
 #: The control kinds in which the heading and surge loops run.
 STEERING = frozenset({ControlKind.DEPTH_HOLD, ControlKind.STABILIZE,
@@ -116,13 +125,13 @@ class ControlLaw:
         if kind is ControlKind.MANUAL:
             man = st.manual.effective(now_s)
             lim = self._plane_limit_rad
-            stern = clip(man.pitch, 1.0) * lim
+            stern = PILOT_PITCH_TO_STERN * clip(man.pitch, 1.0) * lim
             bow = clip(man.heave, 1.0) * lim
             rudder = -self._config.heading.sign * clip(man.yaw, 1.0) * lim
             rpm = clip(man.forward, 1.0) * self._config.surge.rpm_limit
         elif kind is ControlKind.STABILIZE:
             man = st.manual.effective(now_s)
-            stern = clip(man.pitch, 1.0) * self._plane_limit_rad
+            stern = PILOT_PITCH_TO_STERN * clip(man.pitch, 1.0) * self._plane_limit_rad
         if kind is ControlKind.OPEN_LOOP_SURFACE:
             stern_ol = self.surface.step(st, intent, truth, start_depth_m=start_depth_m,
                                          pitch_rate_rad_s=gyro[1], now_s=now_s, dt_s=dt_s)

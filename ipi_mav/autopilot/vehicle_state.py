@@ -35,7 +35,7 @@ Call :meth:`~ipi_mav.autopilot.commander.Intent.control_kind` on the step's inte
 ``ControlKind.MANUAL``
     MANUAL (and ACRO): actuators straight from the pilot, ``state.manual``
     (:class:`ManualInputs`, each axis normalised to -1..1):
-    stern plane <- ``pitch``, bow planes <- ``heave``, rudder <- ``yaw``,
+    stern plane <- ``-pitch`` (nose up), bow planes <- ``heave``, rudder <- ``yaw``,
     propeller <- ``forward``. Stale input (older than
     ``ManualInputs.stale_after_s`` at ``now_s``) counts as neutral.
 ``ControlKind.STABILIZE``
@@ -93,7 +93,8 @@ class ManualInputs:
     """Pilot inputs from MANUAL_CONTROL or RC_CHANNELS_OVERRIDE, normalised.
 
     Every axis is dimensionless in [-1, 1], 0 = neutral. Signs follow the
-    pilot's stick: ``pitch`` +1 = nose down (push), ``heave`` +1 = up,
+    pilot's intent: ``pitch`` +1 = nose up (RC channel 1 above trim, MANUAL_CONTROL
+    ``s`` > 0, as in ArduSub/joystick.cpp and mode_stabilize.cpp), ``heave`` +1 = up,
     ``yaw`` +1 = turn right, ``forward`` +1 = full ahead, ``roll`` and
     ``lateral`` +1 = right. ArduSub's MANUAL_CONTROL ``z`` (0..1000, 500
     neutral) and RC PWM (1100..1900 us, 1500 neutral) are converted by the
