@@ -100,6 +100,17 @@ class SetpointsMixin(GcsBase):
 
     def _on_manual_control(self, msg: Msg, src: tuple[int, int], now_s: float,
                            out: Out) -> None:
+        """MANUAL_CONTROL, from SYSID_MYGCS only and aimed at our system id only.
+
+        ArduSub/GCS_MAVLink_Sub.cpp (handle_message, MANUAL_CONTROL): ``if (msg.sysid !=
+        gcs().sysid_gcs()) break;`` and ``if (packet.target != gcs().sysid_this_mav())
+        break;``: anything else is dropped silently, before it can count as the GCS's
+        heartbeat. ``s`` > 0 is nose up (ArduSub/joystick.cpp: channel 1 = s + trim + 1500).
+        """
+        if src[0] != int(self.params.get("SYSID_MYGCS")) or int(msg.target) != \
+                self.config.system_id:
+            return
+
         def axis(v: int, scale: float = 1000.0) -> float:
             return 0.0 if int(v) == INT16_MAX else clip1(float(v) / scale)
 
