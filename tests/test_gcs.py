@@ -525,7 +525,7 @@ def upload(link: GcsLink, depths: list[float], hold_s: float = 0.0) -> None:
     n = len(depths) + 1
     r = link.send(M.MAVLink_mission_count_message(1, 1, n, 0))
     for seq in range(n):
-        (req,) = of_type(r, "MISSION_REQUEST_INT")
+        (req,) = of_type(r, "MISSION_REQUEST")
         assert req.seq == seq
         z = 0.0 if seq == 0 else -depths[seq - 1]
         r = link.send(M.MAVLink_mission_item_int_message(

@@ -42,7 +42,7 @@ def upload(proto: MissionProtocol, items: list[Any], *, mtype: int = 0, now_s: f
                            now_s).messages
     out = list(replies)
     for it in items:
-        req = [r for r in replies if r.get_type() == "MISSION_REQUEST_INT"]
+        req = [r for r in replies if r.get_type() == "MISSION_REQUEST"]
         if not req:
             break
         assert req[-1].seq == it.seq and req[-1].mission_type == mtype
@@ -70,7 +70,7 @@ def test_upload_then_download_round_trips_every_field() -> None:
     out = upload(proto, PROFILE)
     acks = of_type(out, "MISSION_ACK")
     assert [(a.type, a.target_system, a.target_component) for a in acks] == [(0, 255, 190)]
-    assert [r.seq for r in of_type(out, "MISSION_REQUEST_INT")] == [0, 1, 2, 3]
+    assert [r.seq for r in of_type(out, "MISSION_REQUEST")] == [0, 1, 2, 3]
     stored = proto.items()
     assert [it.depth_m for it in stored] == [0.0, 5.0, 12.0, 2.0]
     assert [it.hold_s for it in stored] == [0.0, 10.0, 5.0, 0.0]
@@ -87,8 +87,12 @@ def test_upload_then_download_round_trips_every_field() -> None:
                                  0).messages
         assert legacy.get_type() == "MISSION_ITEM"
         assert math.isclose(legacy.x, 36.7, abs_tol=1e-6) and legacy.z == sent.z
-    (bad,) = proto.handle(wire(M.MAVLink_mission_request_int_message(1, 1, 9, 0)), 0).messages
-    assert (bad.get_type(), bad.type) == ("MISSION_ACK", M.MAV_MISSION_INVALID_SEQUENCE)
+    # Past the end: MISSION_COUNT, then MISSION_ACK ERROR (ArduPilot's
+    # MissionItemProtocol_Waypoints.cpp get_item).
+    count, bad = proto.handle(wire(M.MAVLink_mission_request_int_message(1, 1, 9, 0)),
+                              0).messages
+    assert (count.get_type(), count.count) == ("MISSION_COUNT", len(PROFILE))
+    assert (bad.get_type(), bad.type) == ("MISSION_ACK", M.MAV_MISSION_ERROR)
 
 
 def test_a_bad_item_refuses_the_upload_and_keeps_the_old_mission() -> None:
@@ -149,7 +153,7 @@ def test_duplicates_other_partners_and_out_of_order_items() -> None:
     proto.handle(wire(M.MAVLink_mission_count_message(1, 1, 3, 0)), 0)
     proto.handle(wire(PROFILE[0]), 0)
     again = proto.handle(wire(PROFILE[0]), 0).messages  # duplicate: ask for 1 again
-    assert [(r.get_type(), r.seq) for r in again] == [("MISSION_REQUEST_INT", 1)]
+    assert [(r.get_type(), r.seq) for r in again] == [("MISSION_REQUEST", 1)]
     assert proto.handle(wire(PROFILE[2]), 0).messages == []  # skipped ahead: ignored
     assert proto.handle(wire(PROFILE[1], OTHER), 0).messages == []  # not our partner
     proto.handle(wire(PROFILE[1]), 0)

@@ -5,7 +5,10 @@ Two sans-IO objects (the items in :mod:`ipi_mav.autopilot.mission_items`, the ru
 
 * :class:`MissionProtocol` answers the mission microservice for all three
   ``mission_type`` values (mission, fence, rally): upload (MISSION_COUNT ->
-  MISSION_REQUEST_INT ... MISSION_ITEM_INT -> MISSION_ACK), download
+  MISSION_REQUEST ... MISSION_ITEM(_INT) -> MISSION_ACK; ArduPilot asks with the
+  legacy MISSION_REQUEST whatever the GCS uses, ``queued_request_send`` in
+  libraries/GCS_MAVLink/MissionItemProtocol.cpp, and clients such as dronekit only
+  answer that one), download
   (MISSION_REQUEST_LIST -> MISSION_COUNT, MISSION_REQUEST(_INT) ->
   MISSION_ITEM(_INT)), MISSION_CLEAR_ALL and MISSION_SET_CURRENT. Fence and
   rally items are stored and returned on download (accepted, not enforced).
@@ -17,7 +20,11 @@ Conventions (ArduPilot's, so MAVProxy ``wp load`` files, MAVSDK's
 ``mission_raw`` and pymavlink scripts written for ArduSub work unchanged):
 
 * **Item 0 is home**. It is stored and downloaded like any item but never
-  flown; AUTO starts at item 1 (so a flyable mission has >= 2 items).
+  flown; AUTO starts at item 1 (so a flyable mission has >= 2 items). As in
+  ArduPilot (AP_Mission keeps home at index 0, so ``num_commands()`` is never 0),
+  a mission that is empty (never uploaded, cleared, or uploaded with count 0)
+  downloads as one item, the ``home`` item given to :class:`MissionProtocol`
+  (when one is given), so MISSION_COUNT says 1 and seq 0 is answered.
 * **Depth from an item** (:func:`item_depth_m`), depth positive down:
   ``GLOBAL``/``GLOBAL_INT`` (alt above MSL, the surface is MSL 0) and
   ``GLOBAL_RELATIVE_ALT``/``_INT`` (alt above home, home at the surface):
@@ -118,10 +125,15 @@ class MissionProtocol:
         Items accepted per mission type (more -> MAV_MISSION_NO_SPACE).
     upload_timeout_s : float
         An upload idle for longer than this (in ``now_s`` time) is cancelled.
+    home : MissionItem, optional
+        Item 0 that an empty mission downloads as (ArduPilot's home); None: an
+        empty mission downloads as count 0.
     """
 
     def __init__(self, *, validate: Callable[[MissionItem], tuple[int, str]] | None = None,
-                 max_items: int = 700, upload_timeout_s: float = 30.0) -> None:
+                 max_items: int = 700, upload_timeout_s: float = 30.0,
+                 home: MissionItem | None = None) -> None:
+        self._home = home
         self._validate = validate or (lambda item: check_item(item, max_depth_m=math.inf))
         self._max_items = max_items
         self._timeout_s = upload_timeout_s
@@ -132,6 +144,13 @@ class MissionProtocol:
     def items(self, mission_type: int = MISSION) -> tuple[MissionItem, ...]:
         """The stored items of ``mission_type`` (home first for a mission)."""
         return self._store.get(mission_type, ())
+
+    def download_items(self, mission_type: int = MISSION) -> tuple[MissionItem, ...]:
+        """What a download returns: the stored items, or home alone for an empty mission."""
+        items = self.items(mission_type)
+        if not items and mission_type == MISSION and self._home is not None:
+            return (self._home,)
+        return items
 
     @property
     def uploading(self) -> bool:
@@ -162,10 +181,10 @@ class MissionProtocol:
                 reply.messages.append(self._ack(src, _M.MAV_MISSION_UNSUPPORTED, mtype))
             else:
                 reply.messages.append(_M.MAVLink_mission_count_message(
-                    src[0], src[1], len(self._store[mtype]), mtype))
+                    src[0], src[1], len(self.download_items(mtype)), mtype))
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             mtype = int(msg.mission_type)
-            items = self._store.get(mtype, ())
+            items = self.download_items(mtype)
             seq = int(msg.seq)
             if 0 <= seq < len(items):
                 item = items[seq]
@@ -173,6 +192,12 @@ class MissionProtocol:
                     item = replace(item, current=int(seq == self._current))
                 reply.messages.append(item.to_msg(target_system=src[0], target_component=src[1],
                                                   legacy=kind == "MISSION_REQUEST"))
+            elif mtype == MISSION:
+                # MissionItemProtocol_Waypoints.cpp get_item: past the end, ArduPilot
+                # "educates the GCS" with MISSION_COUNT, then MISSION_ACK ERROR.
+                reply.messages.append(_M.MAVLink_mission_count_message(
+                    src[0], src[1], len(items), mtype))
+                reply.messages.append(self._ack(src, _M.MAV_MISSION_ERROR, mtype))
             else:
                 reply.messages.append(self._ack(src, _M.MAV_MISSION_INVALID_SEQUENCE, mtype))
         elif kind == "MISSION_CLEAR_ALL":
@@ -233,7 +258,7 @@ class MissionProtocol:
             return
         self._upload = _Upload(partner=src, mission_type=mtype, count=count, items=[],
                                last_progress_s=now_s)
-        reply.messages.append(_M.MAVLink_mission_request_int_message(src[0], src[1], 0, mtype))
+        reply.messages.append(_M.MAVLink_mission_request_message(src[0], src[1], 0, mtype))
 
     def _on_item(self, msg: mavlink2.MAVLink_message, src: tuple[int, int], now_s: float,
                  reply: MissionReply) -> None:
@@ -246,7 +271,7 @@ class MissionProtocol:
         seq = int(msg.seq)
         if seq != expected:
             if seq < expected:  # a duplicate (our request crossed its resend): ask again
-                reply.messages.append(_M.MAVLink_mission_request_int_message(
+                reply.messages.append(_M.MAVLink_mission_request_message(
                     src[0], src[1], expected, up.mission_type))
             return
         item = MissionItem.from_msg(msg)
@@ -259,7 +284,7 @@ class MissionProtocol:
         up.items.append(item)
         up.last_progress_s = now_s
         if len(up.items) < up.count:
-            reply.messages.append(_M.MAVLink_mission_request_int_message(
+            reply.messages.append(_M.MAVLink_mission_request_message(
                 src[0], src[1], len(up.items), up.mission_type))
             return
         self._upload = None

@@ -42,6 +42,7 @@ from ipi_mav.gcs.wire import (
     Msg,
     Out,
     Stream,
+    i32,
 )
 
 __all__ = ["GcsBase"]
@@ -61,7 +62,12 @@ class GcsBase:
         self._params_check: Callable[[Mapping[str, float]], str] = (
             params_check if params_check is not None else tuning_error)
         self.state.params = self.params.values
-        self.mission = MissionProtocol(validate=self._validate_item)
+        cfg = self.config
+        # Home is item 0 of every mission, an empty one included (ArduPilot's AP_Mission).
+        home = MissionItem(seq=0, frame=_M.MAV_FRAME_GLOBAL, command=_M.MAV_CMD_NAV_WAYPOINT,
+                           x=i32(cfg.home_lat_deg * 1e7), y=i32(cfg.home_lon_deg * 1e7),
+                           z=cfg.home_alt_msl_m)
+        self.mission = MissionProtocol(validate=self._validate_item, home=home)
         self._runner: MissionRunner | None = None
         self._streams: dict[str, Stream] = {
             name: Stream(1.0 / hz if hz > 0.0 else None) for name, hz in DEFAULT_RATES_HZ.items()
