@@ -113,3 +113,19 @@ def test_telemetry_never_fails_to_pack() -> None:
             codec.encode(msg)  # raised OverflowError before the guard
     assert link.core.telemetry_clipped == 4
     assert FLT32_MAX < 3.41e38
+
+
+def test_overrides_are_judged_together_so_the_k_form_can_be_set() -> None:
+    # the k form of a DepthLoopConfig (params_from_depth_loop) sets IPI_WN = 0 and IPI_K
+    # in one go; one at a time, IPI_WN = 0 beside the default IPI_K = 0 would be refused
+    from ipi_mav.autopilot.config import DepthLoopConfig
+    from ipi_mav.gcs.port import params_from_depth_loop
+
+    k_form = params_from_depth_loop(DepthLoopConfig(kp_m_s_per_rad=0.0506, dead_time_s=6.0,
+                                                    wn_rad_s=None, k=1.0))
+    assert k_form["IPI_WN"] == 0.0 and k_form["IPI_K"] == 1.0
+    store = ParamStore(overrides=k_form)
+    assert store.get("IPI_WN") == 0.0 and store.get("IPI_K") == 1.0
+    # a group that gives a refused tuning is still refused, naming the parameters
+    with pytest.raises(ConfigError, match="IPI_K, IPI_WN"):
+        ParamStore(overrides={"IPI_WN": 0.0, "IPI_K": 0.0})

@@ -176,20 +176,28 @@ class ParamStore:
         self.ignored: list[str] = []
         #: Why entries of the parameter file were refused (the vehicle starts with the rest).
         self.refused: list[str] = []
-        for name, value in (overrides or {}).items():
-            why = self._initial(name, float(value))
-            if why:
-                raise ConfigError(f"override: parameter {name}: {why}")
+        self._apply_overrides(overrides or {})
         if self._path is not None and self._path.exists():
             self._load_file(self._path)
 
-    def _initial(self, name: str, value: float) -> str:
-        """Store ``name`` = ``value`` unless refused (range or resulting tuning); "" or why."""
-        spec = self.spec(name)
-        why = spec.check(value) or self._tuning_refusal(name, spec.coerce(value))
-        if not why:
-            self._values[name] = spec.coerce(value)
-        return why
+    def _apply_overrides(self, overrides: Mapping[str, float]) -> None:
+        """Store the overrides; each in range, and the ``IPI_*`` ones judged together (the k
+        form sets ``IPI_WN = 0`` and ``IPI_K`` in one go, like a file may), else ConfigError."""
+        tuning: dict[str, float] = {}
+        for name, value in overrides.items():
+            spec = self.spec(name)
+            why = spec.check(float(value))
+            if why:
+                raise ConfigError(f"override: parameter {name}: {why}")
+            if name.startswith("IPI_"):
+                tuning[name] = spec.coerce(float(value))
+            else:
+                self._values[name] = spec.coerce(float(value))
+        if tuning and self._checks_tuning():
+            why = tuning_error({**self._values, **tuning})
+            if why and not tuning_error(self._values):
+                raise ConfigError(f"override: parameters {', '.join(sorted(tuning))}: {why}")
+        self._values.update(tuning)
 
     def _load_file(self, path: Path) -> None:
         """Load a saved file: bad entries are refused (:attr:`refused`), the rest apply.
