@@ -21,7 +21,7 @@ from ipi_mav.mavlink.codec import MavCodec
 from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 from ipi_mav.program import Output, Program
 
-SIM = ("127.0.0.1", 4560)
+SIM = ("sim.in-memory", 0)  # an address label only: no socket is opened
 PERIOD_US = 10_000  # a 100 Hz exchange
 
 
@@ -200,11 +200,11 @@ def test_no_sensor_message_within_the_start_timeout_raises() -> None:
 
 
 def test_a_silent_simulator_raises_the_sim_timeout() -> None:
-    prog, _ = make(sim_timeout_s=3.0, sim_label="udpout:127.0.0.1:4560")
+    prog, _ = make(sim_timeout_s=3.0, sim_label="udpout:sim.in-memory:0")
     prog.on_idle(0.0)
     exchange(prog, Sim().sensor(0), 0.1)
     prog.on_idle(3.1)
-    with pytest.raises(LinkTimeout, match=r"udpout:127\.0\.0\.1:4560 sent nothing for 3 s"):
+    with pytest.raises(LinkTimeout, match=r"udpout:sim\.in-memory:0 sent nothing for 3 s"):
         prog.on_idle(3.11)
     assert prog.stats.stop_reason == "sim timeout"
 

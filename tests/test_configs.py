@@ -38,16 +38,16 @@ ROOTS: tuple[type, ...] = (SimSetup, AutopilotSetup, LinkSetup, RunSpec)
 _SCHEDULE = parse_depth_steps("0:20,60:30")
 #: Valid instances of the classes that have fields without defaults.
 _BASES: dict[type, Any] = {
-    Endpoint: Endpoint("udpout", "127.0.0.1", 4560),
+    Endpoint: Endpoint("udpout", "127.0.0.1", 45601),
     LinkProcessConfig: LinkProcessConfig(listen=Endpoint("udpin"),
-                                         forward=Endpoint("udpout", port=5760),
+                                         forward=Endpoint("udpout", port=45602),
                                          link=LinkConfig()),
     DepthStep: DepthStep(0.0, 20.0),
     DepthSchedule: _SCHEDULE,
     RunSpec: RunSpec(schedule=_SCHEDULE, duration_s=30.0),
-    AutopilotProcConfig: AutopilotProcConfig(sim=Endpoint("udpout", "127.0.0.1", 4560)),
+    AutopilotProcConfig: AutopilotProcConfig(sim=Endpoint("udpout", "127.0.0.1", 45601)),
     LinkSetup: LinkSetup(process=LinkProcessConfig(listen=Endpoint("udpin"),
-                                                   forward=Endpoint("udpout", port=5760),
+                                                   forward=Endpoint("udpout", port=45602),
                                                    link=LinkConfig())),
 }
 #: Fields that can only change together with another (the class's cross-field rules).
@@ -304,7 +304,7 @@ def test_a_missing_required_field_is_named() -> None:
 
 
 def test_overlay_takes_what_the_options_change() -> None:
-    base = AutopilotSetup(armed=False, gcs=("udpout:127.0.0.1:14550",))
+    base = AutopilotSetup(armed=False, gcs=("udpout:127.0.0.1:45603",))
     default = AutopilotSetup()
     changed = dataclasses.replace(default, config=dataclasses.replace(
         default.config, depth=DepthLoopConfig(zeta=0.9)))

@@ -24,8 +24,9 @@ from ipi_mav.router import CoreProgram, Router
 from sim.core import SimConfig, SimCore
 from sim.sitl_core import SitlConfig, SitlCore
 
-_AP: Address = ("autopilot", 14551)
-_SIM: Address = ("sim", 14560)
+# address labels of the router (no socket is opened)
+_AP: Address = ("autopilot", 0)
+_SIM: Address = ("sim", 0)
 
 
 class LinkPair:

@@ -7,9 +7,10 @@ from ipi_mav.link.program import CLIENT_SILENCE_S, LinkProgram, holds_valid_fram
 from ipi_mav.mavlink.codec import MavCodec
 from ipi_mav.program import Address, Output
 
-SERVER: Address = ("127.0.0.1", 14560)
-CLIENT: Address = ("127.0.0.1", 40001)
-STRANGER: Address = ("127.0.0.1", 40002)
+# address labels only (the program is driven in memory; no socket is opened)
+SERVER: Address = ("server.in-memory", 0)
+CLIENT: Address = ("client.in-memory", 0)
+STRANGER: Address = ("stranger.in-memory", 0)
 
 
 def _heartbeat(system_id: int = 9) -> bytes:

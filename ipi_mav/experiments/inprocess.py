@@ -127,10 +127,10 @@ def _refuse_command_lines(spec: RunSpec) -> None:
 
 
 #: The programs' addresses in memory (the router's; no socket is ever opened).
-_SIM_AT: Address = ("sim", 4560)
-_AP_AT: Address = ("autopilot", 14551)
-_LINK_LISTEN_AT: Address = ("link", 14560)  # where the autopilot sends (the link's listen side)
-_LINK_FORWARD_AT: Address = ("link", 14561)  # the link's forward socket, as the sim sees it
+_SIM_AT: Address = ("sim", 0)
+_AP_AT: Address = ("autopilot", 0)
+_LINK_LISTEN_AT: Address = ("link", 0)  # where the autopilot sends (the link's listen side)
+_LINK_FORWARD_AT: Address = ("link", 1)  # the link's forward socket, as the sim sees it
 
 
 class _Flight:

@@ -89,7 +89,7 @@ def _inprocess_routed(sitl: Any, ap: Any, sim_s: float, lat: list[float]) -> Non
     from ipi_mav.mavlink.codec import MavCodec
     from ipi_mav.router import CoreProgram, Router
 
-    sim_at, ap_at = ("sim", 14560), ("autopilot", 14551)
+    sim_at, ap_at = ("sim", 0), ("autopilot", 0)  # router labels: no socket is opened
     sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
     ap_codec = MavCodec(system_id=1, component_id=1)
     router = Router()
