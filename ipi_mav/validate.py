@@ -48,12 +48,14 @@ def nonnegative(name: str, value: object, unit: str = "") -> float:
     return out
 
 
-def in_range(name: str, value: object, lo: float, hi: float, unit: str = "") -> float:
-    """``value`` as a finite float in ``[lo, hi]``, or :class:`ConfigError` giving the range."""
+def in_range(name: str, value: object, lo: float, hi: float, unit: str = "", *,
+             lo_open: bool = False) -> float:
+    """``value`` as a finite float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``), or
+    :class:`ConfigError` giving the range."""
     out = finite(name, value, unit)
-    if not lo <= out <= hi:
-        u = f" {unit}" if unit else ""
-        raise ConfigError(f"{name}={out!r} is out of range: use {lo:g}..{hi:g}{u}")
+    if not ((lo < out) if lo_open else (lo <= out)) or not out <= hi:
+        lo_s = f"above {lo:g} up to " if lo_open else f"{lo:g}.."
+        raise ConfigError(f"{name}={out!r} is out of range: use {lo_s}{hi:g}{_unit(unit)}")
     return out
 
 

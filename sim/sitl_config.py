@@ -6,13 +6,13 @@ described in :mod:`sim.sitl_core`, the state machine that follows them.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
 
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink import hil
+from ipi_mav.validate import in_range
 
 __all__ = ["OnTimeout", "SilenceAction", "SitlConfig", "SitlMode", "SitlStats"]
 
@@ -23,16 +23,6 @@ _MODES = ("lockstep", "realtime")
 _ON_TIMEOUT = ("wait", "hold", "stop")
 _US_PER_S = 1_000_000
 _MAX_SAMPLES = 20_000
-
-
-def _check(name: str, value: float, lo: float, hi: float, unit: str, *,
-           lo_open: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        lo_s = f"({lo}" if lo_open else f"[{lo}"
-        raise ConfigError(f"{name}={value!r} is out of range: must be in {lo_s}, {hi}] {unit}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,16 +104,16 @@ class SitlConfig:
         if self.on_timeout not in _ON_TIMEOUT:
             raise ConfigError(f"on_timeout={self.on_timeout!r} is invalid: "
                               f"must be one of {_ON_TIMEOUT}")
-        _check("rate_hz", self.rate_hz, 1.0, 1000.0, "Hz")
+        in_range("rate_hz", self.rate_hz, 1.0, 1000.0, "Hz")
         if abs(_US_PER_S / self.rate_hz - round(_US_PER_S / self.rate_hz)) > 1e-6:
             raise ConfigError(f"rate_hz={self.rate_hz!r} is invalid: its period must be a "
                               "whole number of µs (e.g. 50, 100, 200, 250, 500)")
-        _check("truth_rate_hz", self.truth_rate_hz, 0.0, self.rate_hz, "Hz")
-        _check("heartbeat_rate_hz", self.heartbeat_rate_hz, 0.0, 10.0, "Hz")
-        _check("speedup", self.speedup, 0.0, 1000.0, "(sim s per wall s)", lo_open=True)
-        _check("lockstep_timeout_s", self.lockstep_timeout_s, 0.0, 60.0, "s", lo_open=True)
-        _check("give_up_s", self.give_up_s, self.lockstep_timeout_s, 3600.0, "s")
-        _check("freewheel_resend_s", self.freewheel_resend_s, 0.0, 10.0, "s", lo_open=True)
+        in_range("truth_rate_hz", self.truth_rate_hz, 0.0, self.rate_hz, "Hz")
+        in_range("heartbeat_rate_hz", self.heartbeat_rate_hz, 0.0, 10.0, "Hz")
+        in_range("speedup", self.speedup, 0.0, 1000.0, "(sim s per wall s)", lo_open=True)
+        in_range("lockstep_timeout_s", self.lockstep_timeout_s, 0.0, 60.0, "s", lo_open=True)
+        in_range("give_up_s", self.give_up_s, self.lockstep_timeout_s, 3600.0, "s")
+        in_range("freewheel_resend_s", self.freewheel_resend_s, 0.0, 10.0, "s", lo_open=True)
         k = self.actuator_delay_steps
         if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 10_000:
             raise ConfigError(f"actuator_delay_steps={k!r} is out of range: must be an "
@@ -132,7 +122,7 @@ class SitlConfig:
             raise ConfigError("actuator_delay_steps is lockstep-only; in real time the link "
                               "latency is the delay (use the link emulator to add more)")
         if self.duration_s is not None:
-            _check("duration_s", self.duration_s, 0.0, 1e9, "s", lo_open=True)
+            in_range("duration_s", self.duration_s, 0.0, 1e9, "s", lo_open=True)
         m = self.max_catchup_steps
         if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= 1000:
             raise ConfigError(f"max_catchup_steps={m!r} is out of range: must be an "
