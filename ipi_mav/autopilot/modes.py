@@ -16,7 +16,8 @@ no vertical thrusters), for the depth axis:
 ========== ==== ============================================================
 mode       no.  depth axis
 ========== ==== ============================================================
-STABILIZE  0    open loop; stern plane from the pilot's pitch stick
+STABILIZE  0    open loop; stern plane from the pilot's pitch stick (the yaw
+                stick a yaw rate on the rudder, forward the speed target)
 ACRO       1    as MANUAL
 ALT_HOLD   2    I + PI holds the depth target (current depth on entry);
                 setpoints accepted; the pilot's heave stick moves the target

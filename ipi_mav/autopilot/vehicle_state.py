@@ -39,8 +39,11 @@ Call :meth:`~ipi_mav.autopilot.commander.Intent.control_kind` on the step's inte
     propeller <- ``forward``. Stale input (older than
     ``ManualInputs.stale_after_s`` at ``now_s``) counts as neutral.
 ``ControlKind.STABILIZE``
-    STABILIZE: heading and surge speed held by the autopilot's simple loops;
-    the depth axis is open loop, the stern plane from ``manual.pitch``.
+    STABILIZE: heading and surge speed held by the autopilot's simple loops, the
+    pilot's ``manual.yaw`` a yaw-rate target on the rudder and ``manual.forward``
+    the surge-speed target (ArduSub/mode_stabilize.cpp; see
+    :mod:`ipi_mav.autopilot.control_law`); the depth axis is open loop, the stern
+    plane from ``manual.pitch``.
 ``ControlKind.DEPTH_HOLD``
     ALT_HOLD, GUIDED, AUTO, POSHOLD, CIRCLE, SURFACE: the I + PI depth loop
     holds ``intent.depth_target_m`` (metres, positive down, always finite when
