@@ -53,6 +53,9 @@ class AutopilotSetup:
         Ground-station endpoints (``udpin:`` / ``udpout:`` strings); empty: headless.
     params_path
         Ground-station parameter file (loaded if it exists, rewritten on every change).
+    gcs_tlog_path
+        Log both directions of every ground-station link here (wall-clock stamps,
+        :mod:`ipi_mav.gcs.tlog`); None: not logged.
     cpu
         Run on this CPU only (Linux affinity); None: the scheduler's choice.
     """
@@ -66,6 +69,7 @@ class AutopilotSetup:
     gcs: tuple[str, ...] = ()
     params_path: Path | None = None
     cpu: int | None = None
+    gcs_tlog_path: Path | None = None
 
     def __post_init__(self) -> None:
         if self.heading_target_rad is not None:
@@ -106,6 +110,8 @@ def build_side_ports(setup: AutopilotSetup, core: AutopilotCore) -> list[SidePor
     kwargs: dict[str, Any] = {}
     if setup.params_path is not None:
         kwargs["params_path"] = setup.params_path
+    if setup.gcs_tlog_path is not None:
+        kwargs["tlog_path"] = setup.gcs_tlog_path
     ports: list[SidePort] = factory(list(setup.gcs), core=core, **kwargs)
     return ports
 
@@ -123,6 +129,7 @@ def run_autopilot(setup: AutopilotSetup) -> None:
 
     p = setup.process
     for opt, path in (("csv", p.csv_path), ("tlog", p.tlog_path),
+                      ("gcs-tlog", setup.gcs_tlog_path),
                       ("stats-json", p.stats_path), ("ready-file", p.ready_path)):
         if path is not None and not path.parent.is_dir():
             raise ConfigError(f"--{opt} {path}: directory {path.parent} "

@@ -98,6 +98,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--csv", type=Path, default=None, help="write the run CSV here (streamed)")
     p.add_argument("--tlog", type=Path, default=None,
                    help="write the simulator link's .tlog here (sim-time stamps)")
+    p.add_argument("--gcs-tlog", type=Path, default=None, metavar="FILE",
+                   help="write both directions of every ground-station link here (a "
+                        "MAVProxy-style .tlog, wall-clock stamps)")
     p.add_argument("--stats-json", type=Path, default=None,
                    help="write link and timing statistics here on exit")
     p.add_argument("--ready-file", type=Path, default=None,
@@ -132,7 +135,8 @@ def setup_from_args(args: argparse.Namespace) -> Any:
             start_timeout_s=args.start_timeout_s, sim_timeout_s=args.sim_timeout_s,
             spin_s=args.spin_us * 1e-6, csv_path=args.csv, tlog_path=args.tlog,
             stats_path=args.stats_json, ready_path=args.ready_file),
-        gcs=tuple(args.gcs), params_path=args.params, cpu=args.cpu)
+        gcs=tuple(args.gcs), params_path=args.params, cpu=args.cpu,
+        gcs_tlog_path=args.gcs_tlog)
 
 
 def setup(args: argparse.Namespace) -> Any:

@@ -46,7 +46,8 @@ def add_parser(subparsers: Any) -> None:
                    help="optional depth schedule in sim time (default: hold the start depth)")
     p.add_argument("--seed", type=int, default=0, help="simulator noise seed")
     p.add_argument("--out", type=Path, default=None,
-                   help="keep the logs (run.csv, run.tlog, process logs) in this directory")
+                   help="keep the logs (run.csv, run.tlog, gcs.tlog: the ground-station "
+                        "links, process logs) in this directory")
     add_depth_loop_arguments(p)
     p.set_defaults(func=run)
 
@@ -76,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
             ap_args += ["--gcs", ep]
         if args.params is not None:
             ap_args += ["--params", str(Path(args.params).resolve())]
+        if args.out is not None:  # beside run.tlog (the simulator link's)
+            ap_args += ["--gcs-tlog", str(Path(args.out).resolve() / "gcs.tlog")]
     depth_loop = depth_loop_from_args(args)
     if has_gcs and args.params is not None:
         _warn_params_file(Path(args.params), depth_loop)

@@ -56,6 +56,7 @@ from ipi_mav.autopilot.params import ParamStore
 from ipi_mav.autopilot.vehicle_state import VehicleState
 from ipi_mav.errors import ConfigError, LinkError
 from ipi_mav.gcs.core import GcsConfig, GcsCore
+from ipi_mav.gcs.tlog import GcsTlog
 from ipi_mav.mavlink.codec import MavCodec, SigningHook
 from ipi_mav.mavlink.endpoint import Endpoint, parse_endpoint
 from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
@@ -96,6 +97,10 @@ class GcsPort:
         MAVLink 2 signing for every ground-station link (e.g.
         :class:`ipi_mav.mavlink.signing.MavSigning`), installed on each link's codec:
         incoming frames are verified there, outgoing ones signed.
+    tlog : GcsTlog, optional
+        Records every frame decoded from a ground station and every frame sent (once per
+        link), stamped in wall time (``gcs.tlog``, :mod:`ipi_mav.gcs.tlog`); closed with
+        the port.
     stall_after_s, stall_interval_s : float
         Wall seconds without sim-time progress before HEARTBEAT and SYS_STATUS
         are sent in wall time, and their interval then (module docstring).
@@ -116,7 +121,7 @@ class GcsPort:
                  transports: Sequence[Transport] | None = None,
                  peer_timeout_s: float = 30.0, signing: SigningHook | None = None,
                  max_datagrams: int = 200, stall_after_s: float = 1.5,
-                 stall_interval_s: float = 1.0) -> None:
+                 stall_interval_s: float = 1.0, tlog: GcsTlog | None = None) -> None:
         for name, value in (("stall_after_s", stall_after_s),
                             ("stall_interval_s", stall_interval_s)):
             if not (isinstance(value, int | float) and math.isfinite(value)
@@ -137,6 +142,7 @@ class GcsPort:
         if not (math.isfinite(peer_timeout_s) and peer_timeout_s > 0.0):
             raise ConfigError(f"peer_timeout_s={peer_timeout_s!r} is invalid: must be > 0 s")
         self.core = core
+        self._tlog = tlog
         self._peer_timeout_s = peer_timeout_s
         self._links: list[_Link] = []
         sysid, compid = core.config.system_id, core.config.component_id
@@ -181,6 +187,8 @@ class GcsPort:
                     self._remember(link, addr, wall_s)
                 for msg in msgs:
                     stats["messages_in"] += 1
+                    if self._tlog is not None:
+                        self._tlog.record(msg.get_msgbuf(), wall_s)
                     try:
                         out.extend(core.handle(msg, sim_time_s))
                     except Exception:  # one bad message must never stop the autopilot
@@ -199,6 +207,8 @@ class GcsPort:
             _log.exception("ground-station tick failed")
         if out:
             self._broadcast(out, wall_s)
+        if self._tlog is not None:
+            self._tlog.tick(wall_s)
 
     def _wall_status(self, sim_time_s: float, wall_s: float, out: list[Any]) -> None:
         """Sim time stands still: HEARTBEAT and SYS_STATUS at 1 Hz of wall time."""
@@ -234,8 +244,11 @@ class GcsPort:
                     continue
             else:
                 dests = [None]
+            tlog = self._tlog
             for msg in msgs:
                 data = link.codec.encode(msg)
+                if tlog is not None:
+                    tlog.record(data, wall_s)
                 for dest in dests:
                     try:
                         link.transport.send(data, dest)
@@ -250,6 +263,8 @@ class GcsPort:
         """Close every socket (idempotent)."""
         for link in self._links:
             link.transport.close()
+        if self._tlog is not None:
+            self._tlog.close()
         self._closed = True
 
 
@@ -276,7 +291,8 @@ def params_from_depth_loop(depth: Any) -> dict[str, float]:
 def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
                     params_path: str | Path | None = None,
                     config: GcsConfig | None = None,
-                    signing: SigningHook | None = None) -> list[GcsPort]:
+                    signing: SigningHook | None = None,
+                    tlog_path: str | Path | None = None) -> list[GcsPort]:
     """The ground-station side for an autopilot process (hook of ``ipi-mav autopilot --gcs``).
 
     Parameters
@@ -293,6 +309,8 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
         taken from the wall clock now.
     signing : SigningHook, optional
         MAVLink 2 signing for the ground-station links (see :class:`GcsPort`).
+    tlog_path : path, optional
+        Log both directions of every link here (``gcs.tlog``, :class:`GcsTlog`).
 
     Raises
     ------
@@ -315,7 +333,8 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
     gcs = GcsCore(state, params, config=config)
     warn_refused_params(params)
     state.params_revision += 1  # the control side re-reads the tuning (a saved file may differ)
-    return [GcsPort(gcs, parsed, signing=signing)]
+    tlog = GcsTlog(tlog_path) if tlog_path is not None else None
+    return [GcsPort(gcs, parsed, signing=signing, tlog=tlog)]
 
 
 class HeadlessGcs:
