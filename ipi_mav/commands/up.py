@@ -28,6 +28,7 @@ DEFAULT_GCS = "udpout:127.0.0.1:14550"
 def add_parser(subparsers: Any) -> None:
     """Register ``ipi-mav up``."""
     from ipi_mav.commands.autopilot import add_depth_loop_arguments
+    from ipi_mav.commands.up_link import add_gcs_link_arguments
 
     p = subparsers.add_parser(
         "up", help="sim + autopilot in real time until Ctrl-C; prints the GCS endpoint",
@@ -49,6 +50,7 @@ def add_parser(subparsers: Any) -> None:
                    help="keep the logs (run.csv, run.tlog, gcs.tlog: the ground-station "
                         "links, process logs) in this directory")
     add_depth_loop_arguments(p)
+    add_gcs_link_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -71,9 +73,10 @@ def run(args: argparse.Namespace) -> int:
         from ipi_mav.errors import ConfigError
 
         raise ConfigError("--gcs is not available in this build (no ground-station side)")
+    relays = _gcs_link_relays(args, endpoints, has_gcs)
     ap_args: list[str] = []
     if has_gcs:
-        for ep in endpoints:
+        for ep in [r.vehicle_endpoint for r in relays] or endpoints:
             ap_args += ["--gcs", ep]
         if args.params is not None:
             ap_args += ["--params", str(Path(args.params).resolve())]
@@ -97,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     procs = SitlProcesses(spec, Path(work), duration_s=None)
     try:
+        for relay in relays:
+            relay.start()
         try:
             procs.start()
         except BaseException:
@@ -107,15 +112,7 @@ def run(args: argparse.Namespace) -> int:
         pids = procs.pids()
         print(f"ipi-mav up: sim pid {pids['sim']} on udpin:127.0.0.1:{procs.sim_port} "
               f"(real time x{args.speedup:g}), autopilot pid {pids['autopilot']}", flush=True)
-        if has_gcs:
-            for ep in endpoints:
-                peer = parse_endpoint(ep).peer_string()
-                print(f"ipi-mav up: ground station: the autopilot serves {ep}; connect with "
-                      f"mavutil.mavlink_connection('{peer}') or "
-                      f"mavproxy.py --master={peer}", flush=True)
-        else:
-            print("ipi-mav up: ground station: not available in this build (the ground-station "
-                  f"side would serve {endpoints[0]})", flush=True)
+        _print_ground_stations(endpoints, has_gcs, relays)
         print(f"ipi-mav up: logs in {work}; Ctrl-C stops both", flush=True)
         while not stop:
             for child in (procs.sim, procs.autopilot):
@@ -125,11 +122,58 @@ def run(args: argparse.Namespace) -> int:
         print("ipi-mav up: stopping both processes", file=sys.stderr, flush=True)
     finally:
         procs.stop()
+        for relay in relays:
+            relay.stop(Path(work) / "gcs-link.json" if args.out is not None else None)
         for s, h in old.items():
             signal.signal(s, h)
         if args.out is None:
             shutil.rmtree(work, ignore_errors=True)
     return 0
+
+
+def _gcs_link_relays(args: argparse.Namespace, endpoints: list[str], has_gcs: bool) -> list[Any]:
+    """The bad link's relays, one per ground-station endpoint (none without
+    ``--gcs-link-*``); their sockets are bound, their threads not started."""
+    from ipi_mav.commands.up_link import gcs_link_config
+
+    config = gcs_link_config(args)
+    if config is None:
+        return []
+    from ipi_mav.errors import ConfigError
+    from ipi_mav.link.gcs_shell import GcsLinkRelay
+    from ipi_mav.mavlink.endpoint import parse_endpoint
+
+    if not has_gcs:
+        raise ConfigError("--gcs-link-* needs the ground-station side, which this build lacks")
+    relays: list[Any] = []
+    try:
+        for ep in endpoints:
+            relays.append(GcsLinkRelay(parse_endpoint(ep), config))
+    except BaseException:
+        for r in relays:
+            r.stop()
+        raise
+    return relays
+
+
+def _print_ground_stations(endpoints: list[str], has_gcs: bool, relays: list[Any]) -> None:
+    """The lines telling the user where to connect a ground station."""
+    from ipi_mav.mavlink.endpoint import parse_endpoint
+
+    if not has_gcs:
+        print("ipi-mav up: ground station: not available in this build (the ground-station "
+              f"side would serve {endpoints[0]})", flush=True)
+        return
+    for ep in endpoints:
+        peer = parse_endpoint(ep).peer_string()
+        print(f"ipi-mav up: ground station: the autopilot serves {ep}; connect with "
+              f"mavutil.mavlink_connection('{peer}') or "
+              f"mavproxy.py --master={peer}", flush=True)
+    if relays:
+        from ipi_mav.commands.up_link import describe
+
+        print(f"ipi-mav up: bad ground-station link on {', '.join(endpoints)}: "
+              f"{describe(relays[0].program.config)} (wall time)", flush=True)
 
 
 def _warn_params_file(path: Path, depth_loop: Any) -> None:
