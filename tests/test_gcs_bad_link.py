@@ -126,6 +126,8 @@ class Up:
         self.output = ""
 
     def stop(self) -> None:
+        if self.proc.returncode is not None:
+            return  # stopped (and its output read) already
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:

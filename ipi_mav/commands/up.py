@@ -46,6 +46,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--depth-steps", default=None, metavar="T:D,...",
                    help="optional depth schedule in sim time (default: hold the start depth)")
     p.add_argument("--seed", type=int, default=0, help="simulator noise seed")
+    p.add_argument("--surge", choices=("hold", "free"), default="hold",
+                   help="surge speed held at --speed (default), or driven by the propeller "
+                        "(the pilot's forward stick then changes the speed)")
     p.add_argument("--out", type=Path, default=None,
                    help="keep the logs (run.csv, run.tlog, gcs.tlog: the ground-station "
                         "links, process logs) in this directory")
@@ -89,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
                    duration_s=None, vehicle=args.vehicle, lockstep=False, speedup=args.speedup,
                    seed=args.seed, depth_loop=depth_loop,
                    surge_speed_m_s=args.speed, initial_depth_m=args.initial_depth,
-                   autopilot_args=tuple(ap_args))
+                   autopilot_args=tuple(ap_args),
+                   sim_args=("--surge", "free") if args.surge == "free" else ())
     fresh_out = args.out is not None and not Path(args.out).exists()
     work = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="ipi-mav-up-"))
     stop: list[int] = []
