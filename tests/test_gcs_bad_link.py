@@ -58,6 +58,11 @@ def test_each_ground_station_gets_its_own_session_and_seed() -> None:
     ups = p.due(0.15)
     assert all(d is Direction.UP for _, d, _ in ups)
     assert p.due(0.25) == [(1, Direction.DOWN, b"back")]
+    # a slot silent for idle_s (30 s) goes to a newcomer (a restarted client), fresh seed
+    assert p.from_ground(b"w", c, 20.0) is None  # both heard within 30 s: refused
+    p.from_ground(b"y", b, 25.0)
+    assert p.from_ground(b"w", c, 40.0) == 0 and p.replaced == 1  # a, silent since 0
+    assert p.sessions[0].ground == c and p.sessions[0].seed == 9
     # the same seed and the same traffic: the same losses (reproducible)
     q = GcsLinkProgram(cfg)
     r = GcsLinkProgram(cfg)
@@ -331,3 +336,72 @@ def _until(pred: Callable[[], bool], timeout_s: float) -> bool:
             return True
         time.sleep(0.1)
     return pred()
+
+
+# ------------------------------------------------------------------ the runner, on sockets
+def _recv(t: Any, timeout_s: float = 5.0) -> tuple[bytes, Any]:
+    got = t.recv(timeout_s)
+    assert got is not None, "nothing relayed"
+    return got  # type: ignore[no-any-return]
+
+
+@pytest.mark.integration
+def test_relay_udpin_gives_each_ground_station_its_own_socket_towards_the_vehicle() -> None:
+    from ipi_mav.link.gcs_shell import GcsLinkRelay
+    from ipi_mav.mavlink.endpoint import parse_endpoint
+    from ipi_mav.mavlink.transport import UdpTransport
+
+    (port,) = free_ports(1)
+    relay = GcsLinkRelay(parse_endpoint(f"udpin:127.0.0.1:{port}"),
+                         LinkConfig(up=DirectionConfig(delay_s=0.05),
+                                    down=DirectionConfig(delay_s=0.05)))
+    kind, _, vport = relay.vehicle_endpoint.split(":")
+    assert kind == "udpin"
+    vehicle = UdpTransport(port=int(vport), learn_peer=False)  # the autopilot's udpin port
+    gcs1, gcs2 = UdpTransport(port=0), UdpTransport(port=0)
+    relay.start()
+    try:
+        t0 = time.monotonic()
+        gcs1.send(b"one", ("127.0.0.1", port))
+        data, src1 = _recv(vehicle)
+        assert data == b"one" and time.monotonic() - t0 >= 0.05  # held
+        gcs2.send(b"two", ("127.0.0.1", port))
+        data, src2 = _recv(vehicle)
+        assert data == b"two" and src2 != src1  # one peer per ground station
+        vehicle.send(b"to-two", src2)
+        vehicle.send(b"to-one", src1)
+        assert _recv(gcs2)[0] == b"to-two" and _recv(gcs1)[0] == b"to-one"
+    finally:
+        stats = relay.stop()
+        for t in (vehicle, gcs1, gcs2):
+            t.close()
+    assert len(stats["sessions"]) == 2 and stats["strangers"] == 0
+
+
+@pytest.mark.integration
+def test_relay_udpout_pushes_to_the_listening_ground_station() -> None:
+    from ipi_mav.link.gcs_shell import GcsLinkRelay
+    from ipi_mav.mavlink.endpoint import parse_endpoint
+    from ipi_mav.mavlink.transport import UdpTransport
+
+    gcs = UdpTransport(port=0)  # a MAVProxy on udpin:127.0.0.1:PORT
+    relay = GcsLinkRelay(parse_endpoint(f"udpout:127.0.0.1:{gcs.port}"), LinkConfig())
+    kind, _, vport = relay.vehicle_endpoint.split(":")
+    assert kind == "udpout"
+    vehicle = UdpTransport(port=0, peer=("127.0.0.1", int(vport)))  # the autopilot pushes
+    stranger = UdpTransport(port=0)
+    relay.start()
+    try:
+        vehicle.send(b"heartbeat")
+        data, relay_addr = _recv(gcs)
+        assert data == b"heartbeat"
+        gcs.send(b"command", relay_addr)
+        assert _recv(vehicle)[0] == b"command"
+        stranger.send(b"hijack", relay_addr)  # not the ground station: dropped
+        gcs.send(b"again", relay_addr)
+        assert _recv(vehicle)[0] == b"again"
+    finally:
+        stats = relay.stop()
+        for t in (vehicle, gcs, stranger):
+            t.close()
+    assert stats["strangers"] == 1

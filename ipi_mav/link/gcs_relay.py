@@ -7,7 +7,8 @@ duplicate and reordered PARAM_VALUE. Every ground station gets its own **session
 own :class:`~ipi_mav.link.realtime.LinkCore` (the emulator's real-time pipeline:
 bandwidth, loss, delay and jitter, FIFO, reordering, duplication; ``docs/link.md``) with
 its own random streams, so a second client neither shares nor shifts the first one's
-draws. Session *i* (0, 1, ... in order of first contact) uses the seed ``seed + i``.
+draws. The *n*-th ground station heard (n = 0, 1, ...) uses the seed ``seed + n``. At
+most ``max_sessions`` (16) at a time; a slot silent for 30 s goes to a newcomer.
 
 Directions: ``up`` = ground station -> vehicle, ``down`` = vehicle -> ground station.
 
@@ -30,10 +31,14 @@ from ipi_mav.link.config import Direction, LinkConfig
 from ipi_mav.link.realtime import LinkCore
 from ipi_mav.program import Address
 
-__all__ = ["MAX_SESSIONS", "GcsLinkProgram", "GcsSession"]
+__all__ = ["MAX_SESSIONS", "SESSION_IDLE_S", "GcsLinkProgram", "GcsSession"]
 
-#: Most ground stations (distinct addresses) one bad link serves; more are refused.
+#: Most ground stations (distinct addresses) one bad link serves at a time.
 MAX_SESSIONS = 16
+#: A session silent this long [s] may be given to a new ground station when all are taken
+#: (a restarted client comes back from a new port; the autopilot forgets a udpin peer
+#: after 30 s too).
+SESSION_IDLE_S = 30.0
 
 
 @dataclass
@@ -43,7 +48,9 @@ class GcsSession:
     Attributes
     ----------
     index
-        0, 1, ... in order of first contact (its seed is ``config.seed + index``).
+        Its slot, 0 .. ``max_sessions`` - 1 (the shell's socket towards the vehicle).
+    seed
+        ``config.seed + n``, n = 0, 1, ... in order of first contact.
     ground
         The ground station's address (where ``down`` goes).
     core
@@ -51,8 +58,10 @@ class GcsSession:
     """
 
     index: int
+    seed: int
     ground: Address
     core: LinkCore
+    last_rx_s: float = -math.inf
 
 
 class GcsLinkProgram:
@@ -63,7 +72,11 @@ class GcsLinkProgram:
     config
         The impairments of both directions and the seed (``mode`` must be ``"realtime"``).
     max_sessions
-        Most ground stations served; a datagram from one more is refused and counted.
+        Most ground stations served at a time; when all are taken, the one silent longest
+        gives its slot to a new one if it has been silent for ``idle_s``, else the
+        newcomer's datagram is refused and counted.
+    idle_s
+        See ``max_sessions`` [s].
 
     Examples
     --------
@@ -75,38 +88,57 @@ class GcsLinkProgram:
     ([], [(0, <Direction.UP: 'up'>, b'hb')])
     """
 
-    def __init__(self, config: LinkConfig, *, max_sessions: int = MAX_SESSIONS) -> None:
+    def __init__(self, config: LinkConfig, *, max_sessions: int = MAX_SESSIONS,
+                 idle_s: float = SESSION_IDLE_S) -> None:
         if config.mode != "realtime":
             raise ConfigError("the ground-station link runs in wall time: use mode='realtime'")
         if max_sessions < 1:
             raise ConfigError(f"max_sessions={max_sessions!r} is invalid: use >= 1")
         self.config = config
         self.max_sessions = max_sessions
+        self.idle_s = idle_s
         self.sessions: list[GcsSession] = []
         self._by_ground: dict[Address, GcsSession] = {}
+        self._opened = 0
         #: Datagrams from ground stations beyond ``max_sessions`` (dropped).
         self.refused = 0
+        #: Sessions given to a new ground station after the old one's silence.
+        self.replaced = 0
 
-    def session_for(self, ground: Address) -> GcsSession | None:
-        """The session of ``ground``, opened at its first datagram (None: too many)."""
+    def session_for(self, ground: Address, now_s: float = -math.inf) -> GcsSession | None:
+        """The session of ``ground``, opened at its first datagram at ``now_s`` [s] (None:
+        every slot is taken by a ground station heard within ``idle_s``)."""
         s = self._by_ground.get(ground)
         if s is not None:
             return s
-        if len(self.sessions) >= self.max_sessions:
-            return None
-        i = len(self.sessions)
-        s = GcsSession(i, ground, LinkCore(replace(self.config, seed=self.config.seed + i)))
-        self.sessions.append(s)
+        if len(self.sessions) < self.max_sessions:
+            i = len(self.sessions)
+            self.sessions.append(self._new(i, ground))
+        else:
+            oldest = min(self.sessions, key=lambda x: x.last_rx_s)
+            if now_s - oldest.last_rx_s < self.idle_s:
+                return None
+            i = oldest.index
+            del self._by_ground[oldest.ground]
+            self.sessions[i] = self._new(i, ground)  # what the old one held is dropped
+            self.replaced += 1
+        s = self.sessions[i]
         self._by_ground[ground] = s
         return s
+
+    def _new(self, index: int, ground: Address) -> GcsSession:
+        seed = self.config.seed + self._opened
+        self._opened += 1
+        return GcsSession(index, seed, ground, LinkCore(replace(self.config, seed=seed)))
 
     def from_ground(self, data: bytes, ground: Address, now_s: float) -> int | None:
         """A datagram from the ground station at ``ground`` at ``now_s`` [s]: its session's
         index (None: refused, too many ground stations)."""
-        s = self.session_for(ground)
+        s = self.session_for(ground, now_s)
         if s is None:
             self.refused += 1
             return None
+        s.last_rx_s = now_s
         s.core.push(Direction.UP, data, now_s)
         return s.index
 
@@ -130,6 +162,6 @@ class GcsLinkProgram:
 
     def stats(self) -> dict[str, Any]:
         """JSON-ready: each session's :class:`~ipi_mav.link.stats.LinkStats` and the refusals."""
-        return {"refused": self.refused,
+        return {"refused": self.refused, "replaced": self.replaced,
                 "sessions": [{"index": s.index, "ground": f"{s.ground[0]}:{s.ground[1]}",
                               **s.core.stats().to_dict()} for s in self.sessions]}

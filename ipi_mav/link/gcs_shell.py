@@ -96,7 +96,7 @@ class GcsLinkRelay:
                 raise
             self._inside.append(inside)
             assert self._fixed_ground is not None
-            self.program.session_for(self._fixed_ground)
+            self.program.session_for(self._fixed_ground, time.monotonic())
             self.vehicle_endpoint = f"udpout:{LOOPBACK}:{inside.port}"
 
     # ------------------------------------------------------------------ life cycle
@@ -156,10 +156,8 @@ class GcsLinkRelay:
             if fixed is not None and addr != fixed:
                 self.strangers += 1
                 continue
-            before = len(program.sessions)
-            if program.from_ground(data, addr, now_s) is None:
-                continue
-            if len(program.sessions) > before:  # a new ground station: its own socket
+            i = program.from_ground(data, addr, now_s)
+            if i is not None and i >= len(self._inside):  # a new slot: its own socket
                 self._inside.append(UdpTransport(port=0, learn_peer=False))
         for i, inside in enumerate(self._inside):
             for data, addr in inside.recv_all():
