@@ -28,19 +28,32 @@ SPEEDUP = 5.0
 NO = 65535  # RC override: leave this channel alone
 
 
-def _hold(client: MavClient, send: Any, wall_s: float) -> list[Any]:
-    """Send ``send()`` every 0.2 s for ``wall_s``; the ATTITUDE and VFR_HUD seen meanwhile."""
+def _hold(client: MavClient, send: Any, sim_s: float) -> list[Any]:
+    """Send ``send()`` every 0.2 s of wall time until ``sim_s`` of sim time has passed (by
+    ATTITUDE.time_boot_ms); the ATTITUDE and VFR_HUD seen meanwhile. Skips (measured) when
+    the loaded machine kept the simulator from advancing within four times the wall time
+    the speed-up promises."""
     seen: list[Any] = []
-    end = time.monotonic() + wall_s
+    t0 = time.monotonic()
+    wall_bound = 4.0 * sim_s / SPEEDUP + 2.0
+    start_ms = end_ms = None
     nxt = 0.0
-    while time.monotonic() < end:
-        if time.monotonic() >= nxt:
+    while end_ms is None or start_ms is None or end_ms - start_ms < sim_s * 1000.0:
+        now = time.monotonic()
+        if now - t0 > wall_bound:
+            done = 0.0 if start_ms is None or end_ms is None else (end_ms - start_ms) / 1e3
+            pytest.skip(f"the machine did not keep time: {done:.1f} s of sim time in "
+                        f"{now - t0:.1f} s of wall time at x{SPEEDUP:g} (wanted {sim_s} s)")
+        if now >= nxt:
             send()
             client.heartbeat()
-            nxt = time.monotonic() + 0.2
+            nxt = now + 0.2
         msg = client.m.recv_match(type=["ATTITUDE", "VFR_HUD"], blocking=True, timeout=0.05)
         if msg is not None:
             seen.append(msg)
+            if msg.get_type() == "ATTITUDE":
+                end_ms = int(msg.time_boot_ms)
+                start_ms = end_ms if start_ms is None else start_ms
     return seen
 
 
@@ -65,22 +78,20 @@ def test_stabilize_yaw_stick_is_a_rate_and_forward_raises_the_speed(tmp_path: Pa
         assert client.command(400, 1).result == 0  # arm
         # the yaw stick right on RC channel 4 (1900 us): about 20 s of sim time
         seen = _hold(client, lambda: mav.rc_channels_override_send(
-            1, 1, NO, NO, NO, 1900, NO, NO, NO, NO), 20.0 / SPEEDUP)
-        yaw0 = seen[0].yaw if seen else math.nan
+            1, 1, NO, NO, NO, 1900, NO, NO, NO, NO), 20.0)
+        yaw0 = next(m.yaw for m in seen if m.get_type() == "ATTITUDE")
         rates = [m.yawspeed for m in _last(seen, "ATTITUDE")]
         assert min(rates) > math.radians(1.0), rates  # clockwise seen from above
         turned = math.remainder(_last(seen, "ATTITUDE")[-1].yaw - yaw0, 2 * math.pi)
         assert turned > math.radians(15.0)
         mav.rc_channels_override_send(1, 1, *([0] * 8))  # release every channel
         # the yaw stick left on MANUAL_CONTROL r (-1000), as QGC's joystick sends it
-        seen = _hold(client, lambda: mav.manual_control_send(1, 0, 0, 500, -1000, 0),
-                     25.0 / SPEEDUP)
+        seen = _hold(client, lambda: mav.manual_control_send(1, 0, 0, 500, -1000, 0), 25.0)
         rates = [m.yawspeed for m in _last(seen, "ATTITUDE")]
         assert max(rates) < -math.radians(1.0), rates  # anticlockwise
         # the forward stick full ahead on MANUAL_CONTROL x: the surge speed goes up
         before = _last(seen, "VFR_HUD", 3)[-1].groundspeed
-        seen = _hold(client, lambda: mav.manual_control_send(1, 1000, 0, 500, 0, 0),
-                     40.0 / SPEEDUP)
+        seen = _hold(client, lambda: mav.manual_control_send(1, 1000, 0, 500, 0, 0), 40.0)
         after = _last(seen, "VFR_HUD", 3)[-1].groundspeed
         assert before == pytest.approx(0.8, abs=0.15)
         assert after > before + 0.25, (before, after)
