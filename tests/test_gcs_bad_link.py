@@ -405,3 +405,48 @@ def test_relay_udpout_pushes_to_the_listening_ground_station() -> None:
         for t in (vehicle, gcs, stranger):
             t.close()
     assert stats["strangers"] == 1
+
+
+@pytest.mark.integration
+def test_parameter_list_through_reordering_duplicates_and_a_57600_radio(
+        up_factory: Callable[..., Up]) -> None:
+    """A pymavlink script fetches every parameter as MAVProxy does (the list, then the
+    missing ones by index) while PARAM_VALUEs arrive reordered, duplicated and through a
+    57600 bit/s serializer with its drop-tail queue."""
+    up = up_factory(["--gcs-link-reorder", "0.2", "--gcs-link-duplicate", "0.2",
+                     "--gcs-link-bandwidth-bps", "57600"], speedup=1.0)
+    client = MavClient(up.url)
+    order: list[int] = []
+
+    def fetch() -> None:
+        _connect(client)
+        client.m.mav.param_request_list_send(1, 1)
+        got: set[int] = set()
+        count = len(PARAM_SPECS)
+        end = time.monotonic() + 60.0
+        quiet_since = time.monotonic()
+        while len(got) < count and time.monotonic() < end:
+            msg = client.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if msg is not None:
+                count = int(msg.param_count)
+                order.append(int(msg.param_index))
+                got.add(int(msg.param_index))
+                quiet_since = time.monotonic()
+            elif time.monotonic() - quiet_since > 1.0:  # ask for the missing ones by index
+                for i in sorted(set(range(count)) - got)[:10]:
+                    client.m.mav.param_request_read_send(1, 1, b"", i)
+                client.heartbeat()
+                quiet_since = time.monotonic()
+        assert len(got) == count == len(PARAM_SPECS)
+
+    try:
+        up.check(fetch)
+    finally:
+        client.close()
+    up.stop()
+    (session,) = json.loads((up.work / "gcs-link.json").read_text())["sessions"]
+    down = session["down"]
+    assert down["reordered"] > 0 and down["duplicated"] > 0
+    assert down["max_queue_bytes"] > 0  # the serializer queued
+    assert len(order) > len(set(order))  # duplicates reached the client
+    assert order != sorted(order)  # out of order
