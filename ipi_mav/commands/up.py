@@ -5,6 +5,10 @@ both processes on loopback (the simulator on a free port), the vehicle in
 ALT_HOLD, armed, holding its initial depth (or flying ``--depth-steps``),
 paced by the wall clock × ``--speedup``. The ground-station endpoint is
 printed. Ctrl-C (SIGINT) or SIGTERM stops both processes cleanly, by PID.
+
+``--gcs-link-*`` puts the link emulator (wall time) between the vehicle and its ground
+stations, on the same endpoints; ``--out DIR`` keeps ``gcs.tlog`` (both directions of
+every ground-station link, MAVProxy-style) beside ``run.tlog``.
 """
 
 from __future__ import annotations
