@@ -85,11 +85,12 @@ def test_the_link_is_wall_time_only() -> None:
     ("--gcs-link-delay-ms", "-3", "--gcs-link-delay-ms=-3.0 is out of range"),
     ("--gcs-link-bandwidth-bps", "0", "--gcs-link-bandwidth-bps=0.0 is out of range"),
 ])
-def test_bad_option_values_are_one_line_errors(option: str, value: str, message: str) -> None:
-    got = subprocess.run([sys.executable, "-m", "ipi_mav", "up", option, value],
-                         capture_output=True, text=True, timeout=60, cwd=ROOT)
-    assert got.returncode == 2
-    lines = got.stderr.strip().splitlines()
+def test_bad_option_values_are_one_line_errors(option: str, value: str, message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    from ipi_mav.cli import main
+
+    assert main(["up", option, value]) == 2  # refused before anything starts
+    lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and message in lines[0]
 
 
