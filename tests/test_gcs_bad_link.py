@@ -204,7 +204,7 @@ def test_mavproxy_fetches_every_parameter_through_20_percent_loss(
     up.stop()
     stats = json.loads((up.work / "gcs-link.json").read_text())
     (session,) = stats["sessions"]
-    assert session["down"]["dropped_loss"] > 0 and session["up"]["dropped_loss"] >= 0
+    assert session["down"]["dropped_loss"] > 0  # the vehicle's PARAM_VALUEs were lost, and re-asked
 
 
 def _mission_items() -> list[Any]:
