@@ -171,7 +171,7 @@ class Router:
         """Deliver datagrams until ``until()``, nothing is left, or ``budget`` are delivered."""
         if budget < 0:
             raise ConfigError(f"budget={budget} must be >= 0 datagrams")
-        nodes, clock, take = self._nodes, self._clock, self._take
+        nodes, clock, take, at = self._nodes, self._clock, self._take, self._at
         for delivered in range(budget):
             if until is not None and until():
                 return RouteResult(delivered, "until")
@@ -189,8 +189,16 @@ class Router:
             now_s = 0.0 if clock is None else clock()
             program = node.program
             out = program.on_datagram(data, source, now_s)
-            if out.datagrams or out.tlog or out.records or out.stop is not None:
+            if out.tlog or out.records or out.stop is not None or node.sends_from:
                 take(node, out)
+            elif out.datagrams:  # the common case, inline: answers only, one address
+                peer, address = node.peer, node.address
+                for data, addr in out.datagrams:
+                    target = at.get(peer if addr is None else addr)  # type: ignore[arg-type]
+                    if target is None:
+                        self.unrouted += 1
+                    else:
+                        target.queue.append((data, address))
             out = program.after_send(now_s)
             if out.datagrams or out.tlog or out.records or out.stop is not None:
                 take(node, out)
@@ -247,7 +255,8 @@ class CoreProgram:
     """A bare message-level core as a :class:`~ipi_mav.program.Program`, without logs.
 
     Each datagram is decoded with ``codec.feed``, each message answered by
-    ``handle(msg, now_s)``, each answer encoded with ``codec.encode`` and sent to the
+    ``handle(msg, now_s=now_s)`` (``handle(msg)`` with ``timed=False``: a core whose
+    time comes from the messages), each answer encoded with ``codec.encode`` and sent to the
     program's peer (address ``None``). Nothing is logged.
 
     Parameters
@@ -255,7 +264,10 @@ class CoreProgram:
     codec
         A :class:`~ipi_mav.mavlink.codec.MavCodec` (``feed``, ``encode``).
     handle
-        ``(msg, now_s) -> messages to send``.
+        ``(msg, now_s=...) -> messages to send`` (``now_s`` by keyword, as
+        :meth:`sim.sitl_core.SitlCore.handle` takes it).
+    timed
+        False: ``handle(msg)``, without the time (e.g. ``AutopilotCore.handle``).
     poll
         ``now_s -> messages to send`` when idle (e.g. ``SitlCore.poll``); None: never idle.
     drain
@@ -265,9 +277,11 @@ class CoreProgram:
         ``() -> stop reason or None``, checked after each call (e.g. the sim's end).
     """
 
-    __slots__ = ("_decode", "_drain", "_encode", "_finished", "_handle", "_out", "_poll", "codec")
+    __slots__ = ("_after", "_answers", "_decode", "_drain", "_encode", "_finished", "_handle",
+                 "_none", "_poll", "_timed", "codec")
 
-    def __init__(self, codec: Any, handle: Callable[[Any, float], Iterable[Any]], *,
+    def __init__(self, codec: Any, handle: Callable[..., Iterable[Any]], *,
+                 timed: bool = True,
                  poll: Callable[[float], Iterable[Any]] | None = None,
                  drain: Callable[[], Iterable[Any]] | None = None,
                  finished: Callable[[], str | None] | None = None) -> None:
@@ -275,38 +289,51 @@ class CoreProgram:
         self._decode = codec.feed
         self._encode = codec.encode
         self._handle = handle
+        self._timed = timed
         self._poll = poll
         self._drain = drain
         self._finished = finished
-        self._out = Output()
+        # one output per kind of call, each cleared only of what that call fills: the
+        # answers (datagrams, stop), the drained records, and one that stays empty
+        self._answers = Output()
+        self._after = Output()
+        self._none = Output()
 
-    def _answer(self, msgs: Iterable[Any], out: Output) -> Output:
-        encode, sent = self._encode, out.datagrams
-        for msg in msgs:
-            sent.append((encode(msg), None))
+    def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
+        """Decode, answer each message, encode the answers."""
+        out = self._answers
+        sent = out.datagrams
+        sent.clear()
+        handle, encode = self._handle, self._encode
+        timed = self._timed
+        for msg in self._decode(data):
+            for answer in (handle(msg, now_s=now_s) if timed else handle(msg)):
+                sent.append((encode(answer), None))
         if self._finished is not None:
             out.stop = self._finished()
         return out
 
-    def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
-        """Decode, answer each message, encode the answers."""
-        out = self._out.clear()
-        handle = self._handle
-        for msg in self._decode(data):
-            self._answer(handle(msg, now_s), out)
-        return out
-
     def after_send(self, now_s: float) -> Output:
         """The records the core has now (``drain``), for the router's sink."""
-        out = self._out.clear()
-        if self._drain is not None:
-            out.records.extend(self._drain())
+        if self._drain is None:
+            return self._none
+        out = self._after
+        records = out.records
+        records.clear()
+        records.extend(self._drain())
         return out
 
     def on_idle(self, now_s: float) -> Output:
         """What ``poll`` sends as time passes."""
-        out = self._out.clear()
-        return out if self._poll is None else self._answer(self._poll(now_s), out)
+        out = self._answers
+        out.datagrams.clear()
+        if self._poll is not None:
+            encode, sent = self._encode, out.datagrams
+            for answer in self._poll(now_s):
+                sent.append((encode(answer), None))
+        if self._finished is not None:
+            out.stop = self._finished()
+        return out
 
     def deadline_s(self, now_s: float) -> float:
         """``now_s`` with a ``poll`` (always ready to be polled), else never."""

@@ -93,9 +93,9 @@ def _inprocess_routed(sitl: Any, ap: Any, sim_s: float, lat: list[float]) -> Non
     sim_codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
     ap_codec = MavCodec(system_id=1, component_id=1)
     router = Router()
-    router.add(CoreProgram(sim_codec, lambda msg, now_s: sitl.handle(msg, now_s=now_s)),
+    router.add(CoreProgram(sim_codec, sitl.handle),
                sim_at, peer=ap_at)
-    router.add(_Timed(CoreProgram(ap_codec, lambda msg, now_s: ap.handle(msg),
+    router.add(_Timed(CoreProgram(ap_codec, ap.handle, timed=False,
                                   drain=ap.drain_records), lat), ap_at, peer=sim_at)
     for msg in ap.hello():
         router.send(ap_codec.encode(msg), source=ap_at, dest=sim_at)
