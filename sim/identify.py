@@ -5,7 +5,9 @@ underwater vehicle"): from level trim at depth, with the surge speed held, step 
 stern planes by 0.03491 rad (2°) and record the depth; approximate the response by
 ``G(s) = Kp e^{−ds}/s`` (paper eq. (1)).
 
-Two fits of the same record (:func:`fit_ipdt`, in :mod:`sim.ipdt_fit`; re-exported here):
+Two fits of the same record (:func:`fit_ipdt`, in :mod:`ipi_mav.control.ipdt_fit`; re-exported
+here), and a third model, integrator + first-order lag + dead time by least squares
+(:mod:`ipi_mav.control.identification`, ``IdentifyResult.fits``):
 
 * **Tangent** (the paper's graphical method): ``Kp`` is the steady depth rate divided by
   the step, the steady rate being the least-squares slope over the last
@@ -34,11 +36,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ipi_mav.control.identification import StepModelFit, fit_all_methods, fit_ipdt_lag
+from ipi_mav.control.ipdt_fit import IpdtFit, TangentFit, fit_ipdt, ipdt_step_response
 from ipi_mav.errors import ConfigError
 from ipi_mav.validate import finite, nonnegative, positive
 from sim.actuators import ActuatorCommand, ActuatorConfig
 from sim.core import SimConfig, SimCore
-from sim.ipdt_fit import IpdtFit, TangentFit, fit_ipdt, ipdt_step_response
 from sim.sensors import SensorConfig
 from sim.vehicles.npsauv.params import NpsAuvParams
 
@@ -46,8 +49,10 @@ __all__ = [
     "IdentifyConfig",
     "IdentifyResult",
     "IpdtFit",
+    "StepModelFit",
     "TangentFit",
     "fit_ipdt",
+    "fit_ipdt_lag",
     "identify_ipdt",
     "ipdt_step_response",
 ]
@@ -146,6 +151,9 @@ class IdentifyResult:
         Kp and d.
     least_squares
         The least-squares cross-check.
+    fits
+        Every identification method's model (:data:`ipi_mav.control.identification.METHODS`):
+        ``tangent``, ``ipdt-lsq`` (the two above) and ``ipdt-lag``.
     """
 
     config: IdentifyConfig
@@ -158,6 +166,7 @@ class IdentifyResult:
     step_time_s: float
     tangent: TangentFit
     least_squares: IpdtFit
+    fits: dict[str, StepModelFit]
 
     @property
     def kp(self) -> float:
@@ -188,7 +197,15 @@ class IdentifyResult:
             "least_squares_fit": self.least_squares.to_dict(),
             "duration_s": self.config.duration_s,
             "steady_window_s": self.config.steady_window_s,
+            "fits": {name: fit.to_dict() for name, fit in self.fits.items()},
         }
+
+    def method_dict(self, method: str) -> dict[str, Any]:
+        """One method's model (``ipi-mav identify --method M --json``): ``method``, ``kp``,
+        ``dead_time_s``, ``lag_s`` (None for the IPDT models), ``fit_rmse``, ``r_squared``,
+        ``record_s``, with the test's ``speed_m_s`` and ``step_rad``."""
+        return {"speed_m_s": self.config.speed_m_s, "step_rad": self.config.step_rad,
+                **self.fits[method].to_dict()}
 
     def to_csv(self) -> str:
         """The record as CSV with unit-suffixed headers."""
@@ -238,8 +255,10 @@ def identify_ipdt(config: IdentifyConfig | None = None) -> IdentifyResult:
     step_time_s = n_pre * cfg.record_dt_s
     tangent, ls = fit_ipdt(cols[0], cols[1], step_time_s=step_time_s, step=cfg.step_rad,
                            steady_window_s=cfg.steady_window_s)
+    fits = fit_all_methods(cols[0], cols[1], step_time_s=step_time_s, step=cfg.step_rad,
+                           steady_window_s=cfg.steady_window_s)
     return IdentifyResult(
         config=cfg, time_s=cols[0], depth_m=cols[1], stern_rad=cols[2], pitch_rad=cols[3],
         heave_m_s=cols[4], pitch_rate_rad_s=cols[5], step_time_s=step_time_s,
-        tangent=tangent, least_squares=ls,
+        tangent=tangent, least_squares=ls, fits=fits,
     )

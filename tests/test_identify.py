@@ -181,3 +181,17 @@ def test_a_heavy_vehicle_is_stepped_from_its_trim(paper_case: IdentifyResult) ->
     assert float(heavy.stern_rad[-1]) == pytest.approx(stern0 + 0.03491, rel=1e-9)
     # about the same local gain as the neutral vehicle
     assert heavy.kp == pytest.approx(paper_case.kp, rel=0.01)
+
+
+@pytest.mark.parametrize("method", ["tangent", "ipdt-lsq", "ipdt-lag"])
+def test_cli_method_json(capsys: pytest.CaptureFixture[str], method: str) -> None:
+    assert main(["identify", "--method", method, "--json", "--duration", "120",
+                 "--steady-window", "30"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert {"method", "kp", "dead_time_s", "lag_s", "fit_rmse", "record_s"} <= set(row)
+    assert row["method"] == method and row["record_s"] == pytest.approx(120.0)
+    # least squares over a short record leans on the curved start: Kp 1.7 % low at 120 s
+    assert row["kp"] == pytest.approx(hand_kp(0.8), rel=0.03 if method == "ipdt-lsq" else 0.01)
+    # the lag model fits the dive an order of magnitude better than either IPDT
+    assert (row["lag_s"] is None) == (method != "ipdt-lag")
+    assert row["fit_rmse"] < (2e-3 if method == "ipdt-lag" else 2e-2)

@@ -10,6 +10,12 @@ Examples::
     ipi-mav identify                              # 0.8 m/s, 2 deg: Kp and d
     ipi-mav identify --speeds 0.5,0.8,1.0,1.5,2.0 # Kp(u), d(u) table
     ipi-mav identify --json --plot ident.png      # machine output and the figure
+    ipi-mav identify --method ipdt-lag --json     # one model: integrator + lag + dead time
+
+Methods (``--method``): ``tangent`` (the paper's construction, the default headline),
+``ipdt-lsq`` (Kp e^(-ds)/s by least squares over the record), ``ipdt-lag``
+(Kp e^(-Ls)/(s (Ts + 1)) by least squares); each reports its RMS residual and the
+record length it used.
 
 See ``docs/identify.md`` for the method, the numbers and the comparison with the
 paper's Kp = 0.7918.
@@ -55,6 +61,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--json", action="store_true",
                    help="print a JSON list, one object per speed (speed_m_s, kp, dead_time_s, "
                         "fits and their quality)")
+    p.add_argument("--method", choices=("tangent", "ipdt-lsq", "ipdt-lag"), default=None,
+                   help="report one identified model: with --json a list of {method, kp, "
+                        "dead_time_s, lag_s, fit_rmse, r_squared, record_s} per speed")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE",
                    help="draw the response(s) and the fitted models to this image file")
     p.set_defaults(func=run)
@@ -97,10 +106,9 @@ def plot_identification(results: list[Any], path: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from sim.identify import ipdt_step_response
-
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8.0, 7.0), sharex=True,
-                                   gridspec_kw={"height_ratios": [2.0, 1.0]})
+    fig, (ax1, ax3, ax2) = plt.subplots(3, 1, figsize=(8.0, 9.0), sharex=True,
+                                        gridspec_kw={"height_ratios": [2.0, 1.0, 1.0]})
+    styles = {"tangent": "--", "ipdt-lsq": ":", "ipdt-lag": "-."}
     for res in results:
         t = res.time_s
         y0 = float(np.interp(res.step_time_s, t, res.depth_m))
@@ -109,21 +117,29 @@ def plot_identification(results: list[Any], path: Path) -> None:
         tan = res.tangent
         asym = tan.asymptote_offset_m + tan.steady_rate_m_s * t
         mask = t >= tan.intercept_time_s - 5.0
-        ax1.plot(t[mask], asym[mask], "--", color=line.get_color(), lw=1.0,
-                 label=f"tangent: Kp = {res.kp:.4g}, d = {res.dead_time_s:.3g} s")
-        ls = res.least_squares
-        ax1.plot(t, ipdt_step_response(t, y0=0.0, kp=ls.kp, dead_time_s=ls.dead_time_s,
-                                       step=res.config.step_rad, step_time_s=res.step_time_s),
-                 ":", color=line.get_color(), lw=1.4,
-                 label=f"LS fit: Kp = {ls.kp:.4g}, d = {ls.dead_time_s:.3g} s, "
-                       f"R² = {ls.r_squared:.5f}")
+        ax1.plot(t[mask], asym[mask], "-", color=line.get_color(), lw=0.6, alpha=0.6)
+        post = t >= res.step_time_s
+        for name, fit in res.fits.items():
+            model = fit.response(t, y0=0.0, step=res.config.step_rad,
+                                 step_time_s=res.step_time_s)
+            lag = "" if fit.lag_s is None else f", T = {fit.lag_s:.3g} s"
+            ax1.plot(t, model, styles[name], color=line.get_color(), lw=1.2,
+                     label=f"{name}: Kp = {fit.kp:.4g}, d = {fit.dead_time_s:.3g} s{lag}, "
+                           f"rms {fit.fit_rmse:.2g} m")
+            ax3.plot(t[post], (res.depth_m - y0 - model)[post], styles[name],
+                     color=line.get_color(), lw=1.0, label=f"{name} ({u:g} m/s)")
         ax2.plot(t, np.degrees(res.stern_rad), color=line.get_color(), lw=1.2)
         ax2.plot(t, np.degrees(res.pitch_rad), "--", color=line.get_color(), lw=1.0)
     ax1.axhline(0.0, color="0.6", lw=0.6)
     ax1.set_ylabel("depth change [m] (down +)")
-    ax1.set_title(r"NPS AUV II: stern-plane step, IPDT approximation $K_p\,e^{-ds}/s$")
-    ax1.legend(fontsize=7, loc="upper left")
+    ax1.set_title(r"NPS AUV II: stern-plane step; $K_p e^{-ds}/s$ (tangent, LS) and "
+                  r"$K_p e^{-Ls}/(s(Ts+1))$")
+    ax1.legend(fontsize=6, loc="upper left")
     ax1.grid(alpha=0.3)
+    ax3.axhline(0.0, color="0.6", lw=0.6)
+    ax3.set_ylabel("residual [m]")
+    ax3.legend(fontsize=6, loc="lower left", ncol=3)
+    ax3.grid(alpha=0.3)
     ax2.set_ylabel("stern plane (—), pitch (--) [deg]")
     ax2.set_xlabel("time [s]")
     ax2.grid(alpha=0.3)
@@ -135,6 +151,18 @@ def plot_identification(results: list[Any], path: Path) -> None:
             fig.savefig(tmp, dpi=110, format=(path.suffix.lstrip(".") or "png"))
     finally:
         plt.close(fig)
+
+
+def _print_method(results: list[Any], method: str) -> None:
+    """The table of one method's model, one line per speed."""
+    print(f"method {method}; Kp in m/s of depth rate per rad (depth positive down)")
+    print(f"{'speed_m_s':>9} {'kp':>10} {'d_s':>7} {'lag_s':>7} {'rmse_m':>9} {'r2':>10} "
+          f"{'record_s':>8}")
+    for r in results:
+        f = r.fits[method]
+        lag = "-" if f.lag_s is None else f"{f.lag_s:.3f}"
+        print(f"{r.config.speed_m_s:9.3g} {f.kp:10.5g} {f.dead_time_s:7.3f} {lag:>7} "
+              f"{f.fit_rmse:9.2e} {f.r_squared:10.7f} {f.record_s:8.4g}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -160,7 +188,12 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         plot_identification(results, args.plot)
     if args.json:
-        print(json.dumps([r.to_dict() for r in results], indent=2))
+        rows = ([r.method_dict(args.method) for r in results] if args.method is not None
+                else [r.to_dict() for r in results])
+        print(json.dumps(rows, indent=2))
+        return 0
+    if args.method is not None:
+        _print_method(results, args.method)
         return 0
     print(f"stern-plane step {step:.5g} rad ({math.degrees(step):.3g} deg), surge held; "
           "Kp in m/s of depth rate per rad (depth positive down)")
