@@ -82,3 +82,35 @@ def test_usage_errors_exit_2(extra: list[str], capsys: pytest.CaptureFixture[str
     lines = capsys.readouterr().err.strip().splitlines()  # one line, pointing at --help
     assert len(lines) == 1 and lines[0].startswith("ipi-mav tune: error:")
     assert "ipi-mav tune --help" in lines[0]
+
+
+def test_vehicle_models_json(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--vehicle npsauv --model M``: the sampled loop's margins on each model (issue 16)."""
+    out = {}
+    for model in ("tangent", "ipdt-lag", "linear"):
+        assert main(["tune", "--vehicle", "npsauv", "--speed-m-s", "0.8", "--zeta", "0.7",
+                     "--wn", "0.03", "--model", model, "--json"]) == 0
+        out[model] = json.loads(capsys.readouterr().out)
+    for rep in out.values():
+        assert {"kc", "ti_s", "phase_margin_deg", "delay_margin_s",
+                "heading_delay_margin_s"} <= set(rep)
+        assert rep["ti_s"] == pytest.approx(2 * 0.7 / 0.03)
+        assert rep["kc"] == pytest.approx(2 * 0.7 * 0.03 / rep["kp"])
+    # the tangent model is the conservative one; lag and linear agree within 2 %
+    assert out["tangent"]["delay_margin_s"] < out["ipdt-lag"]["delay_margin_s"]
+    assert out["ipdt-lag"]["delay_margin_s"] == pytest.approx(out["linear"]["delay_margin_s"],
+                                                              rel=0.02)
+    # the heading hold tolerates less link delay than the depth loop
+    assert 0 < out["linear"]["heading_delay_margin_s"] < out["linear"]["delay_margin_s"]
+    assert out["ipdt-lag"]["lag_s"] > 0 and out["tangent"]["lag_s"] is None
+
+
+@pytest.mark.parametrize("argv", [
+    ["tune", "--vehicle", "npsauv", "--kp", "0.5", "--zeta", "0.7", "--wn", "0.03"],
+    ["tune", "--zeta", "0.7", "--wn", "0.03"],
+    ["tune", "--vehicle", "npsauv", "--speed-m-s", "-1", "--zeta", "0.7", "--wn", "0.03"],
+])
+def test_vehicle_bad_input_one_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ipi-mav tune: error:")

@@ -1,12 +1,21 @@
 """``ipi-mav tune``: Kadam's I + PI settings and the loop's stability margins for an IPDT model.
 
-Example::
+Examples::
 
     ipi-mav tune --kp 0.0506 --dead-time 6 --zeta 0.7 --k 1 --json
+    ipi-mav tune --vehicle npsauv --speed-m-s 0.8 --zeta 0.7 --wn 0.03 --model linear --json
 
-prints ``kc``, ``ti_s``, ``wn_rad_s``, ``ts_s`` (paper eqs. (10)-(12)), the gain
-crossover, phase margin (degrees, at this CLI edge) and delay margin of the loop,
-the critical total dead time and the largest stable ``k`` for this ``zeta``.
+The first prints ``kc``, ``ti_s``, ``wn_rad_s``, ``ts_s`` (paper eqs. (10)-(12)), the gain
+crossover, phase margin (degrees, at this CLI edge) and delay margin of the loop
+(continuous closed forms), the critical total dead time and the largest stable ``k``.
+
+The second tunes on the vehicle's model ``--model`` (``tangent``, ``ipdt-lsq``,
+``ipdt-lag``: identified by the stern-plane step at the speed; ``linear``: the 6-DOF model
+linearised at trim) and returns the margins of the sampled loop (zero-order hold at
+``--rate-hz``, the actuator lag, the delay exact): ``phase_margin_deg``,
+``delay_margin_s`` (the largest extra link delay the depth loop tolerates) and
+``heading_delay_margin_s`` (the same for the PD heading hold, from the linearised
+sway-yaw plant).
 """
 
 from __future__ import annotations
@@ -30,11 +39,20 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
             "the loop's gain crossover, phase margin and delay margin."
         ),
     )
-    parser.add_argument("--kp", type=float, required=True,
+    parser.add_argument("--kp", type=float, default=None,
                         help="process (integrator) gain Kp, output units/s per input unit "
                              "(m/s per rad for depth)")
-    parser.add_argument("--dead-time", type=float, required=True, dest="dead_time_s",
+    parser.add_argument("--dead-time", type=float, default=None, dest="dead_time_s",
                         metavar="SECONDS", help="dead time d, s (>= 0)")
+    parser.add_argument("--vehicle", choices=("npsauv",), default=None,
+                        help="tune on this vehicle's model instead of --kp/--dead-time")
+    parser.add_argument("--speed-m-s", type=float, default=0.8, dest="speed_m_s",
+                        help="held surge speed of the vehicle, m/s (default 0.8)")
+    parser.add_argument("--model", choices=("tangent", "ipdt-lsq", "ipdt-lag", "linear"),
+                        default="linear",
+                        help="the vehicle's depth model (default linear: the linearised 6-DOF)")
+    parser.add_argument("--rate-hz", type=float, default=10.0, dest="rate_hz",
+                        help="control rate of the sampled loop, Hz (default 10; --vehicle)")
     parser.add_argument("--zeta", type=float, required=True, help="damping factor (> 0)")
     spec = parser.add_mutually_exclusive_group(required=True)
     spec.add_argument("--k", type=float, help="aggressiveness factor k of wn = 4k/(zeta (Ts + d))")
@@ -132,8 +150,66 @@ def _format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def vehicle_report(*, vehicle: str, speed_m_s: float, model: str, zeta: float,
+                   k: float | None, wn_rad_s: float | None, rate_hz: float) -> dict[str, Any]:
+    """Tune on ``model`` of ``vehicle`` at ``speed_m_s`` and report the sampled loops' margins.
+
+    Raises
+    ------
+    ConfigError
+        Bad speed, rate or tuning.
+    """
+    from ipi_mav.autopilot.config import HeadingLoopConfig
+    from ipi_mav.control.ipdt import IpdtModel
+    from ipi_mav.control.tuning import tune_ipi
+    from ipi_mav.validate import in_range, positive
+    from sim.loop_models import identified_fits, loop_predictions, model_gain
+
+    in_range("speed_m_s", speed_m_s, 0.0, 2.5)
+    positive("rate_hz", rate_hz, "Hz")
+    kp, d = model_gain(model, speed_m_s)
+    tuning = tune_ipi(IpdtModel(kp=kp, dead_time_s=d), zeta=zeta, wn_rad_s=wn_rad_s, k=k)
+    hd = HeadingLoopConfig()
+    pred = loop_predictions(vehicle=vehicle, model=model, kc=tuning.kc, ti_s=tuning.ti_s,
+                            rate_hz=rate_hz, speed_m_s=speed_m_s,
+                            heading_gains=(hd.k_psi, hd.k_r_s, hd.sign))
+    fit = identified_fits(speed_m_s).get(model)
+    heading = pred.heading
+    return {
+        "vehicle": vehicle, "speed_m_s": speed_m_s, "model": model, "rate_hz": rate_hz,
+        "kp": kp, "dead_time_s": None if fit is None else fit.dead_time_s,
+        "lag_s": None if fit is None else fit.lag_s,
+        "kc": tuning.kc, "ti_s": tuning.ti_s, "wn_rad_s": tuning.wn_rad_s, "zeta": tuning.zeta,
+        "k": tuning.k,
+        "gain_crossover_rad_s": _json_number(pred.depth.gain_crossover_rad_s),
+        "phase_margin_deg": _json_number(pred.depth.phase_margin_deg),
+        "delay_margin_s": _json_number(pred.depth_critical_link_delay_s),
+        "stable": pred.depth.nominal_stable,
+        "heading_gain_crossover_rad_s": (None if heading is None
+                                         else _json_number(heading.gain_crossover_rad_s)),
+        "heading_phase_margin_deg": (None if heading is None
+                                     else _json_number(heading.phase_margin_deg)),
+        "heading_delay_margin_s": _json_number(pred.heading_critical_link_delay_s),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``ipi-mav tune``; return the exit code (0)."""
+    from ipi_mav.errors import ConfigError
+
+    if args.vehicle is not None:
+        if args.kp is not None or args.dead_time_s is not None:
+            raise ConfigError("give either --vehicle or --kp and --dead-time, not both")
+        rep = vehicle_report(vehicle=args.vehicle, speed_m_s=args.speed_m_s, model=args.model,
+                             zeta=args.zeta, k=args.k, wn_rad_s=args.wn_rad_s,
+                             rate_hz=args.rate_hz)
+        if args.json:
+            print(json.dumps(rep, indent=2, allow_nan=False))
+        else:
+            print("\n".join(f"  {key:<28} {val}" for key, val in rep.items()))
+        return 0
+    if args.kp is None or args.dead_time_s is None:
+        raise ConfigError("give --kp and --dead-time (an IPDT model), or --vehicle npsauv")
     report = tune_report(
         kp=args.kp,
         dead_time_s=args.dead_time_s,
