@@ -31,7 +31,8 @@ lie inside the unit circle: that loop stays stable for every total delay below i
 ``DM0`` (closed-loop poles can cross the unit circle only at a crossover), so with the
 delay ``tau`` already in the loop ``DM = DM0 - tau`` (negative: unstable). The crossovers
 are found on a logarithmic grid of 4000 points from ``1e-5`` rad/s to the Nyquist
-frequency ``pi/h`` and refined by Brent's method. Units: rad/s, s, degrees only in :attr:`LoopMargin.phase_margin_deg`.
+frequency ``pi/h`` and refined by Brent's method. Units: rad/s, s; degrees only in
+:attr:`LoopMargin.phase_margin_deg`.
 """
 
 from __future__ import annotations

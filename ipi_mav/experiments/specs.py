@@ -149,6 +149,11 @@ class RunSpec:
         simulator's own default (python, unless ``IPI_MAV_MODEL`` is set). Every backend
         flies the same bytes; in lockstep numba makes the run about 1.4x faster and
         costs about 1 s of start-up and 110 MB in the sim process.
+    heading_loop
+        The autopilot's PD heading hold on the rudder (default True); False: the rudder
+        held at zero (:class:`ipi_mav.autopilot.config.HeadingLoopConfig` ``enabled``), so
+        that a link delay reaches the depth loop only (``ipi-mav sweep --set
+        heading_loop=off``, docs/experiments.md).
     """
 
     schedule: DepthSchedule | None
@@ -167,6 +172,7 @@ class RunSpec:
     link: LinkSpec | None = None
     cpu: int | str = "none"
     model_backend: str | None = None
+    heading_loop: bool = True
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (
@@ -197,6 +203,8 @@ class RunSpec:
         if self.model_backend not in (None, "python", "numba", "auto"):
             raise ConfigError(f"model_backend={self.model_backend!r} is invalid: use 'python', "
                               "'numba', 'auto' or None (the simulator's default)")
+        if not isinstance(self.heading_loop, bool):
+            raise ConfigError(f"heading_loop={self.heading_loop!r} is invalid: use True or False")
         if self.link is not None and self.lockstep:
             self.link.check_lockstep()
         if self.schedule is not None:
@@ -284,12 +292,14 @@ def autopilot_setup(spec: RunSpec, *, sim_port: int, work: Path,
     """The autopilot's setup for ``spec``: it sends to ``127.0.0.1:sim_port`` (the simulator
     or the link emulator) and writes ``run.csv``, ``run.tlog``, ``autopilot.json`` and its
     ready file into ``work``."""
+    from ipi_mav.autopilot.config import HeadingLoopConfig
     from ipi_mav.autopilot.core import AutopilotConfig, SurgeLoopConfig
     from ipi_mav.autopilot.setup import AutopilotSetup
     from ipi_mav.autopilot.shell import AutopilotProcConfig
     from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint
 
     config = AutopilotConfig(depth=spec.depth_loop,
+                             heading=HeadingLoopConfig(enabled=spec.heading_loop),
                              surge=SurgeLoopConfig(speed_m_s=spec.surge_speed_m_s),
                              lockstep=spec.lockstep)
     process = AutopilotProcConfig(

@@ -125,6 +125,9 @@ _AXIS_LIST: tuple[Axis, ...] = (
     Axis("model_dead_time_s", "float",
          "d of the IPDT model the controller is tuned on [s] (ipdt: also the plant's)",
          lo=0.0, hi=600.0),
+    Axis("heading_loop", "str",
+         "the autopilot's PD heading hold on the rudder: on (default) or off (rudder at zero: "
+         "the link delays the depth loop only)", choices=("on", "off")),
     Axis("seed", "int", "seed of the sensor noise and the link's random draws", lo=0,
          hi=2**31 - 1),
 )

@@ -109,7 +109,7 @@ def _run_spec(p: SweepPoint, *, cpu: int | str = "none") -> Any:
                           lockstep=p.lockstep, speedup=p.speedup or 1.0, seed=p.seed,
                           depth_loop=loop, surge_speed_m_s=p.speed_m_s or 0.8,
                           initial_depth_m=p.initial_depth_m, sim_rate_hz=p.sim_rate_hz,
-                          link=link_spec(p), cpu=cpu)
+                          link=link_spec(p), cpu=cpu, heading_loop=p.heading_loop == "on")
 
 
 #: The CPU this sweep worker process pins its points to (set by the pool's initializer).

@@ -56,6 +56,7 @@ class SweepPoint:
     model_kp: float | None = None
     model_dead_time_s: float | None = None
     seed: int = 0
+    heading_loop: str = "on"
 
     def resolved(self) -> SweepPoint:
         """Fill the vehicle defaults in and normalise what does not apply.
@@ -120,6 +121,9 @@ class SweepPoint:
     def key(self) -> str:
         """A stable 16-hex-digit key: SHA-256 of the resolved parameters in canonical JSON."""
         p = self.resolved().params()
+        for name, default in _KEY_DEFAULTS.items():
+            if p.get(name) == default:
+                del p[name]  # axes added later: at their default, a point keeps its old key
         canon = json.dumps({"schema": KEY_SCHEMA, **{k: _canon(v) for k, v in p.items()}},
                            sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canon.encode("utf-8")).hexdigest()[:16]
@@ -149,6 +153,10 @@ class SweepPoint:
     def has_link(self) -> bool:
         """Does the point need the link emulator (any impairment, or real-time)?"""
         return self.link_delay_s > 0.0 or self.link_jitter_s > 0.0 or self.link_loss > 0.0
+
+
+#: Axes added after :data:`KEY_SCHEMA` was fixed, with the value every earlier point had.
+_KEY_DEFAULTS: dict[str, Any] = {"heading_loop": "on"}
 
 
 def _canon(v: Any) -> Any:
