@@ -199,7 +199,11 @@ def test_sweep_finds_the_predicted_boundary_and_agrees_with_theory(tmp_path: Pat
     rows = _rows_by_delay(res)
     for d, r in rows.items():
         assert r["dead_time_s"] == pytest.approx(6.0 + d)
-        assert r["critical_link_delay_s"] == pytest.approx(16.0697 - 6.0 - 0.05, abs=1e-3)
+        # the sampled loop (hold at 10 Hz, the simulator's 0.1 s actuator lag, the delay
+        # exact): 0.1 s below the continuous closed form 16.0697 - 6 - 0.05 s = 10.02 s
+        assert r["critical_link_delay_s"] == pytest.approx(9.9166, abs=1e-3)
+        assert r["pred_unstable_loop"] == ("depth" if d > 9.9166 else "none")
+        assert r["unstable_loop"] == ("depth" if d > 10.0 else "none")
         # measured stability (envelope rule) agrees with the margin theory away from it
         assert r["stable"] is (d < 10.0) and r["pred_stable"] is (d < 10.0)
     for d in (0.0, 8.0):  # stable: independent plant == loop simulator (same sampled loop)

@@ -106,15 +106,17 @@ def _check_options(args: argparse.Namespace) -> None:
 def _print_boundaries(rows: list[dict[str, Any]]) -> None:
     from ipi_mav.experiments.sweep import stability_boundary
 
-    for b in stability_boundary(rows):
+    bounds = [*stability_boundary(rows), *stability_boundary(rows, loop="heading")]
+    for b in bounds:
+        what = "boundary" if b["loop"] == "depth" else "heading boundary"
         if b["estimate"] is None:
             verdict = "all stable" if b["all_stable"] else (
                 "all unstable" if b["all_unstable"] else "no stable->unstable transition")
-            print(f"boundary: {verdict} over the swept link delays "
+            print(f"{what}: {verdict} over the swept link delays "
                   f"(predicted {_fmt(b['predicted'], '.4g')} s)")
             continue
         rel = b["rel_error"]
-        print(f"boundary: stable at {b['stable_below']:g} s, unstable at "
+        print(f"{what}: stable at {b['stable_below']:g} s, unstable at "
               f"{b['unstable_from']:g} s of link delay; estimate {b['estimate']:.3g} s, "
               f"predicted {_fmt(b['predicted'], '.4g')} s"
               + ("" if rel is None else f" ({100 * rel:+.1f} %)"))

@@ -10,7 +10,10 @@ the seed: e.g. one vehicle, mode and tuning):
   triangles on its top edge (a diverging run's overshoot is off any useful scale);
 * **predicted**: the identified IPDT model simulated with the same controller
   (a line over a dense grid of dead times, hollow squares at the measured points);
-* the **predicted stability boundary**: a dashed vertical line at
+* every model's **predicted boundary** of the depth loop (tangent, ipdt-lsq, ipdt-lag,
+  linear; :mod:`sim.loop_models`) and the heading loop's, thin grey lines at the plant's
+  ``d`` plus each critical link delay;
+* the chosen model's **predicted stability boundary**: a dashed vertical line at
   ``critical_dead_time_s - sampling_delay_s`` (the total dead time beyond which
   the linear theory says the loop is unstable; the sampling delay is half a
   control period, see :mod:`ipi_mav.control.predict`).
@@ -65,7 +68,8 @@ def _label(rows: list[Mapping[str, Any]]) -> str:
     timing = mode if mode == "lockstep" else f"realtime x{_f(r.get('speedup')):g}"
     tune = (f"k={_f(r.get('k')):g}" if r.get("k") is not None
             else f"wn={_f(r.get('wn_rad_s')):g}")
-    return f"{r.get('vehicle')} {timing} zeta={_f(r.get('zeta')):g} {tune}"
+    heading = " heading off" if r.get("heading_loop") == "off" else ""
+    return f"{r.get('vehicle')} {timing} zeta={_f(r.get('zeta')):g} {tune}{heading}"
 
 
 def _dense_prediction(row: Mapping[str, Any], lo: float, hi: float, n: int
@@ -136,6 +140,7 @@ def plot_sweep(rows: Iterable[Mapping[str, Any]], path: str | os.PathLike[str], 
         for ax in axes:
             ax.axvline(d_b, color=color, ls="--", lw=1.0)
         axes[0].plot([], [], "--", color=color, label=f"predicted boundary d = {d_b:.2f} s")
+    _draw_theory(axes, ok)
     for ax in axes:
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("total dead time d = plant + link (+ transport) [s]")
@@ -149,6 +154,33 @@ def plot_sweep(rows: Iterable[Mapping[str, Any]], path: str | os.PathLike[str], 
     finally:
         plt.close(fig)
     return target
+
+
+#: Every model's boundary (sim.loop_models.MODELS) and the heading loop's, as drawn.
+_THEORY = (("critical_link_delay_tangent_s", "depth, tangent", (0, (1, 1))),
+           ("critical_link_delay_ipdt_lsq_s", "depth, ipdt-lsq", (0, (3, 1, 1, 1))),
+           ("critical_link_delay_ipdt_lag_s", "depth, ipdt-lag", "-."),
+           ("critical_link_delay_linear_s", "depth, linear", "-"),
+           ("heading_critical_link_delay_s", "heading loop, linear", (0, (5, 2))))
+
+
+def _draw_theory(axes: Any, rows: list[Mapping[str, Any]]) -> None:
+    """Thin grey lines at every model's predicted boundary (total dead time = plant d +
+    critical link delay), one per distinct value."""
+    seen: set[tuple[str, float]] = set()
+    for row in rows:
+        for key, label, style in _THEORY:
+            crit = _f(row.get(key))
+            if not math.isfinite(crit):
+                continue
+            x = round(_f(row.get("model_dead_time_s")) + crit, 3)
+            if (key, x) in seen:
+                continue
+            seen.add((key, x))
+            for ax in axes:
+                ax.axvline(x, color="0.35", ls=style, lw=0.8)
+            axes[0].plot([], [], ls=style, color="0.35", lw=0.8,
+                         label=f"{label}: link {crit:.2f} s")
 
 
 def _draw_series(axes: Any, grp: list[Mapping[str, Any]], color: Any, dense_points: int,

@@ -19,9 +19,18 @@ def _series_key(row: Mapping[str, Any], along: str) -> tuple[tuple[str, Any], ..
     return tuple((f.name, row.get(f.name)) for f in fields(SweepPoint) if f.name not in skip)
 
 
-def stability_boundary(rows: Iterable[Mapping[str, Any]], *, along: str = "link_delay_s"
-                       ) -> list[dict[str, Any]]:
+#: Per loop: the row's verdict and the predicted critical link delay.
+_LOOP_KEYS = {"depth": ("stable", "critical_link_delay_s"),
+              "heading": ("heading_stable", "heading_critical_link_delay_s")}
+
+
+def stability_boundary(rows: Iterable[Mapping[str, Any]], *, along: str = "link_delay_s",
+                       loop: str = "depth") -> list[dict[str, Any]]:
     """Where each series of rows goes unstable along ``along`` (default the link delay).
+
+    ``loop``: ``depth`` (the stability rule on the depth, the default) or ``heading`` (the
+    heading loop's verdict, :mod:`ipi_mav.experiments.sweep.loops`; the estimate is the
+    bracket's midpoint: a stable heading error is noise, whose envelope ratio means nothing).
 
     A series is the rows that differ only in ``along`` (and the seed). For each,
     with the ``ok`` rows sorted by ``along``: the bracket is the last stable value
@@ -38,31 +47,25 @@ def stability_boundary(rows: Iterable[Mapping[str, Any]], *, along: str = "link_
         Per series: ``series`` (the fixed parameters), ``stable_below``,
         ``unstable_from``, ``estimate``, ``predicted``, ``rel_error``, ``resolution``.
     """
+    stable_key, pred_key = _LOOP_KEYS[loop]
     groups: dict[tuple[tuple[str, Any], ...], list[Mapping[str, Any]]] = {}
     for row in rows:
-        if row.get("status") == "ok" and row.get("stable") is not None:
+        if row.get("status") == "ok" and row.get(stable_key) is not None:
             groups.setdefault(_series_key(row, along), []).append(row)
     out = []
     for series, grp in groups.items():
         grp = sorted(grp, key=lambda r: float(r[along]))
         lo = hi = None
         for a, b in itertools.pairwise(grp):
-            if a["stable"] and not b["stable"]:
+            if a[stable_key] and not b[stable_key]:
                 lo, hi = a, b
                 break
-        pred = (finite_or_none(grp[0].get("critical_link_delay_s"))
-                if along == "link_delay_s" else None)
+        pred = (finite_or_none(grp[0].get(pred_key)) if along == "link_delay_s" else None)
         est: float | None = None
         if lo is not None and hi is not None:
             est = 0.5 * (float(lo[along]) + float(hi[along]))
-            # refine: where log(rho) crosses 0 between consecutive oscillating rows (rho is
-            # meaningless for a settled response: its envelopes are the noise)
-            osc = [(float(r[along]), finite_or_none(r.get("envelope_ratio"))) for r in grp
-                   if r.get("stability_reason") != "settled"]
-            for (x0, r0), (x1, r1) in itertools.pairwise(osc):
-                if r0 is not None and r1 is not None and 0.0 < r0 < 1.0 <= r1:
-                    est = x0 + (x1 - x0) * (0.0 - math.log(r0)) / (math.log(r1) - math.log(r0))
-                    break
+        if lo is not None and hi is not None and loop == "depth":
+            est = _rho_crossing(grp, along, est)
         rel = None if (est is None or not pred) else (est - pred) / pred
         out.append({
             "series": dict(series),
@@ -71,10 +74,22 @@ def stability_boundary(rows: Iterable[Mapping[str, Any]], *, along: str = "link_
             "estimate": est, "predicted": pred, "rel_error": rel,
             "resolution": (1.0 / float(grp[0]["sim_rate_hz"])
                            if grp[0].get("mode") == "lockstep" else None),
-            "all_stable": all(bool(r["stable"]) for r in grp),
-            "all_unstable": not any(bool(r["stable"]) for r in grp),
+            "loop": loop,
+            "all_stable": all(bool(r[stable_key]) for r in grp),
+            "all_unstable": not any(bool(r[stable_key]) for r in grp),
         })
     return out
+
+
+def _rho_crossing(grp: list[Mapping[str, Any]], along: str, est: float) -> float:
+    """Where ``log(rho)`` crosses 0 between consecutive oscillating rows (``rho`` is
+    meaningless for a settled response: its envelopes are the noise); ``est`` if nowhere."""
+    osc = [(float(r[along]), finite_or_none(r.get("envelope_ratio"))) for r in grp
+           if r.get("stability_reason") != "settled"]
+    for (x0, r0), (x1, r1) in itertools.pairwise(osc):
+        if r0 is not None and r1 is not None and 0.0 < r0 < 1.0 <= r1:
+            return x0 + (x1 - x0) * (0.0 - math.log(r0)) / (math.log(r1) - math.log(r0))
+    return est
 
 
 def compare_at_dead_time(reference: Iterable[Mapping[str, Any]],

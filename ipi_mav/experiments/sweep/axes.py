@@ -128,6 +128,10 @@ _AXIS_LIST: tuple[Axis, ...] = (
     Axis("heading_loop", "str",
          "the autopilot's PD heading hold on the rudder: on (default) or off (rudder at zero: "
          "the link delays the depth loop only)", choices=("on", "off")),
+    Axis("model", "str",
+         "the depth model the predicted columns come from (the controller stays tuned on "
+         "model_kp): tangent, ipdt-lsq, ipdt-lag or linear (default)",
+         choices=("tangent", "ipdt-lsq", "ipdt-lag", "linear")),
     Axis("seed", "int", "seed of the sensor noise and the link's random draws", lo=0,
          hi=2**31 - 1),
 )

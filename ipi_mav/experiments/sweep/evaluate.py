@@ -1,9 +1,12 @@
 """One point's result row: run it, judge its stability, add the model's prediction.
 
-For every point the row gets the prediction of the identified IPDT model with
-the total dead time (:mod:`ipi_mav.control.predict`: simulated metrics, critical
-dead time, delay margin) and the measured response's stability verdict
-(:func:`ipi_mav.control.predict.classify_stability`, rule in that module). A failed
+For every point the row gets the step metrics the identified IPDT model predicts with
+the total dead time (:mod:`ipi_mav.control.predict`: simulated metrics), the delay
+margins of every delayed loop from the chosen model (``model`` axis, :mod:`.loops`,
+:mod:`sim.loop_models`: ``critical_link_delay_s``, ``delay_margin_s``, ``pred_stable``
+and each model's boundary), the measured response's stability verdict
+(:func:`ipi_mav.control.predict.classify_stability`, rule in that module) and which
+loop went unstable first (:func:`.loops.watched_columns`). A failed
 point is a row with ``status = "failed"`` and its ``error``, never dropped.
 """
 
@@ -18,6 +21,7 @@ from typing import Any
 
 from ipi_mav.errors import ConfigError, IpiMavError
 from ipi_mav.experiments.sweep.executors import Measurement, PointExecutor, run_point
+from ipi_mav.experiments.sweep.loops import predicted_loop_columns, watched_columns
 from ipi_mav.experiments.sweep.point import SweepPoint
 from ipi_mav.experiments.sweep.results import MEASURED, finite_or_none
 
@@ -62,11 +66,17 @@ def evaluate_point(point: SweepPoint, out_dir: str | os.PathLike[str],
                 transport = measured_t
         row["run_dir"] = meas.run_dir
         row.update(_stability_columns(p, meas))
+        row.update(watched_columns(p, meas.time_s, meas.depth_m - meas.setpoint_m,
+                                   row.get("stable"), meas.channels))
     row["link_delay_applied_s"] = link_applied
     row["transport_delay_s"] = None if p.lockstep else transport
     dead = p.model_dead_time_s + (link_applied or 0.0) + transport
     row["dead_time_s"] = dead
     row.update(_prediction_columns(p, dead))
+    try:
+        row.update(predicted_loop_columns(p, (link_applied or 0.0) + transport))
+    except IpiMavError as exc:
+        row["pred_error"] = f"loop models: {exc}"
     return row
 
 

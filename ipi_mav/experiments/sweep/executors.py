@@ -15,7 +15,7 @@ import contextlib
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,10 @@ class Measurement:
         The run ended early because the vehicle left its valid range (unstable).
     run_dir : str
         Where the run's artefacts are ("" if none).
+    channels : Mapping[str, NDArray]
+        The other loops' records on ``time_s``, for
+        :func:`ipi_mav.experiments.sweep.loops.watched_columns`: ``stern_rad``,
+        ``rudder_rad`` (commands), ``heading_error_rad`` (wrapped), ``surge_error_m_s``.
     """
 
     metrics: Mapping[str, Any]
@@ -55,6 +59,7 @@ class Measurement:
     setpoint_m: npt.NDArray[np.float64]
     aborted: bool = False
     run_dir: str = ""
+    channels: Mapping[str, npt.NDArray[np.float64]] = field(default_factory=dict)
 
 
 #: ``executor(point, work_dir) -> Measurement``; picklable for the pool and Dask.
@@ -221,7 +226,14 @@ def _measurement(p: SweepPoint, result: Any, work_dir: Path) -> Measurement:
             metrics["link_delay_applied_s"] = int(k_steps) * p.sim_step_s
     end = float(log.time_s[-1]) if len(log) else 0.0
     aborted = end < p.duration_s - 1.0 - 2.0 / p.rate_hz
+    f64 = np.float64
+    yaw = np.asarray(log.heading_rad, dtype=f64) - np.asarray(log.heading_setpoint_rad, dtype=f64)
+    channels = {"stern_rad": np.asarray(log.stern_rad, dtype=f64),
+                "rudder_rad": np.asarray(log.rudder_rad, dtype=f64),
+                "heading_error_rad": (yaw + math.pi) % (2.0 * math.pi) - math.pi}
+    if p.vehicle == "npsauv" and p.speed_m_s is not None:
+        channels["surge_error_m_s"] = np.asarray(log.surge_m_s, dtype=f64) - p.speed_m_s
     return Measurement(metrics=metrics, time_s=np.asarray(log.time_s, dtype=np.float64),
                        depth_m=np.asarray(depth, dtype=np.float64),
                        setpoint_m=np.asarray(log.setpoint_m, dtype=np.float64),
-                       aborted=aborted, run_dir=str(work_dir))
+                       aborted=aborted, run_dir=str(work_dir), channels=channels)

@@ -30,7 +30,11 @@ class SweepPoint:
     ``step_m``              0.5 m                2 m
     ``duration_s``          900 s                1500 s
     ``speed_m_s``           (not used)           0.8 m/s
+    ``model``               linear (the plant)   linear (the linearised 6-DOF)
     ======================  ===================  ================================
+
+    ``model`` only chooses the prediction (:mod:`sim.loop_models`); the controller is
+    always tuned on ``model_kp``, ``model_dead_time_s``.
 
     The default steps keep the stern plane inside its ±20° limit over the stable
     range (0.5 m: peak 17.8° at the ipdt's own d; 2 m: peak 3.9° on the NPS AUV II's
@@ -57,6 +61,7 @@ class SweepPoint:
     model_dead_time_s: float | None = None
     seed: int = 0
     heading_loop: str = "on"
+    model: str | None = None
 
     def resolved(self) -> SweepPoint:
         """Fill the vehicle defaults in and normalise what does not apply.
@@ -88,6 +93,8 @@ class SweepPoint:
             p = replace(p, speed_m_s=None)
         elif p.speed_m_s is None:
             p = replace(p, speed_m_s=0.8)
+        if p.model is None or ipdt:
+            p = replace(p, model="linear")  # ipdt: every model is the plant itself
         if p.mode == "lockstep":
             p = replace(p, speedup=None)
         elif p.speedup is None:
@@ -156,7 +163,7 @@ class SweepPoint:
 
 
 #: Axes added after :data:`KEY_SCHEMA` was fixed, with the value every earlier point had.
-_KEY_DEFAULTS: dict[str, Any] = {"heading_loop": "on"}
+_KEY_DEFAULTS: dict[str, Any] = {"heading_loop": "on", "model": "linear"}
 
 
 def _canon(v: Any) -> Any:

@@ -25,7 +25,7 @@ from ipi_mav.errors import ConfigError
 from ipi_mav.experiments.sweep.point import SweepPoint
 from ipi_mav.fileio import atomic_write_json, atomic_write_text
 
-__all__ = ["CSV_COLUMNS", "MEASURED", "PREDICTED", "SweepResult", "finite_or_none",
+__all__ = ["CSV_COLUMNS", "MEASURED", "PREDICTED", "WATCHED", "SweepResult", "finite_or_none",
            "versions"]
 
 #: The measured columns of a row (what a point executor reports).
@@ -35,7 +35,13 @@ MEASURED = ("rise_s", "settling_s", "overshoot_pct", "iae", "peak_stern_deg",
 PREDICTED = ("pred_rise_s", "pred_settling_s", "pred_overshoot_pct", "pred_iae",
              "pred_stable", "pred_sim_stable", "pred_envelope_ratio", "pred_peak_stern_deg",
              "critical_dead_time_s", "critical_link_delay_s", "delay_margin_s",
-             "sampling_delay_s")
+             "sampling_delay_s", "heading_critical_link_delay_s", "pred_heading_stable",
+             "pred_unstable_loop", "critical_link_delay_tangent_s",
+             "critical_link_delay_ipdt_lsq_s", "critical_link_delay_ipdt_lag_s",
+             "critical_link_delay_linear_s")
+#: Every delayed loop watched (:mod:`ipi_mav.experiments.sweep.loops`).
+WATCHED = ("unstable_loop", "heading_stable", "yaw_envelope_deg", "yaw_envelope_ratio",
+           "stern_sat_frac", "rudder_sat_frac")
 
 #: Columns of ``results.csv``, in order (the axes, then results, then predictions).
 CSV_COLUMNS: tuple[str, ...] = (
@@ -43,6 +49,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     *(f.name for f in fields(SweepPoint)),
     "link_delay_applied_s", "transport_delay_s", "dead_time_s",
     "stable", "stability_reason", "envelope_ratio",
+    *WATCHED,
     *MEASURED,
     *PREDICTED,
     "wall_time_s", "run_dir",
