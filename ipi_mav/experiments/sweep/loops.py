@@ -12,8 +12,12 @@ every loop (:func:`watched_columns`), after the step, with the record split into
   rudder command at its limit (within 0.1 %);
 * ``yaw_envelope_deg``, ``yaw_envelope_ratio``: the largest heading error in the last
   third and its ratio to the middle third's; the heading loop is **unstable** if that
-  error exceeds ``HEADING_BAND_DEG`` (2°) and does not decay (ratio >= 0.9, the depth
-  rule's threshold), stable otherwise (noise stays far below the band);
+  error exceeds ``HEADING_BAND_DEG`` (1°) and does not decay (ratio >= 0.9, the depth
+  rule's threshold), stable otherwise. The band sits between the noise a stable heading
+  loop shows (0.04° without a link, at most 0.24° at 10.0 s of link delay, 0.1 s past its
+  predicted margin, where the growth is too slow to show in 1500 s) and the limit cycle
+  of an unstable one (10-45°); with 2° the 10.2 s point (1.7°, grown from 0.24° at 10 s)
+  would count as stable;
 * surge: unstable if the speed error's last-third envelope exceeds 0.05 m/s and does not
   decay;
 * ``unstable_loop``: ``none`` when every loop is stable, else the unstable loop whose
@@ -44,8 +48,9 @@ __all__ = ["HEADING_BAND_DEG", "SURGE_BAND_M_S", "predicted_loop_columns", "watc
 
 FloatArray = npt.NDArray[np.float64]
 
-#: A heading error beyond this in the last third, not decaying: the heading loop is unstable.
-HEADING_BAND_DEG = 2.0
+#: A heading error beyond this in the last third, not decaying: the heading loop is unstable
+#: (the module docstring says why 1°).
+HEADING_BAND_DEG = 1.0
 #: The same for the surge speed error, m/s.
 SURGE_BAND_M_S = 0.05
 _RATIO = 0.9
