@@ -63,9 +63,8 @@ def stability_boundary(rows: Iterable[Mapping[str, Any]], *, along: str = "link_
         pred = (finite_or_none(grp[0].get(pred_key)) if along == "link_delay_s" else None)
         est: float | None = None
         if lo is not None and hi is not None:
-            est = 0.5 * (float(lo[along]) + float(hi[along]))
-        if lo is not None and hi is not None and loop == "depth":
-            est = _rho_crossing(grp, along, est)
+            mid = 0.5 * (float(lo[along]) + float(hi[along]))
+            est = _rho_crossing(grp, along, mid) if loop == "depth" else mid
         rel = None if (est is None or not pred) else (est - pred) / pred
         out.append({
             "series": dict(series),
