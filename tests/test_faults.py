@@ -1,4 +1,5 @@
-"""Faults and load (issue 7): kill -9 and restart, 20 % loss and reordering, a ground-station flood.
+"""Faults and load (issue 7): kill -9 and restart, 20 % loss and reordering (the ground-station
+flood: tests/test_gcs_flood.py).
 
 Already covered elsewhere and not repeated here:
 
@@ -36,11 +37,10 @@ from ipi_mav.autopilot.vehicle_state import VehicleState
 from ipi_mav.link.core import Direction, DirectionConfig, LinkConfig, make_core
 from ipi_mav.mavlink import hil
 from ipi_mav.mavlink.codec import MavCodec
-from ipi_mav.mavlink.transport import UdpTransport, free_udp_port
+from ipi_mav.mavlink.transport import free_udp_port
 
 _ROOT = Path(__file__).resolve().parents[1]
 M = mavlink2
-_REPLIES = frozenset({"PARAM_VALUE", "STATUSTEXT", "COMMAND_ACK"})
 
 
 def _wait_for(pred: Callable[[], bool], timeout_s: float) -> bool:
@@ -219,91 +219,6 @@ def test_20pct_loss_and_reordering_on_the_sim_link_loop_stays_stable() -> None:
 
 
 # ====================================================================== ground-station flood
-@pytest.mark.integration
-def test_gcs_flood_10k_per_s_for_10_s_loop_and_telemetry_hold(tmp_path: Path) -> None:
-    port = free_udp_port()
-    gcs_port = free_udp_port()
-    procs: list[subprocess.Popen[bytes]] = []
-    client = UdpTransport(port=0, peer=("127.0.0.1", gcs_port))
-    flooder = UdpTransport(port=0, peer=("127.0.0.1", gcs_port))
-    gcs_codec = MavCodec(system_id=255, component_id=190)
-    flood_codec = MavCodec(system_id=200, component_id=1)
-    try:
-        sim = _start(["sim", "--port", str(port), "--realtime", "--duration-s", "40",
-                      "--ready-file", str(tmp_path / "ready"),
-                      "--summary-json", str(tmp_path / "sim.json")])
-        procs.append(sim)
-        assert _wait_for(lambda: (tmp_path / "ready").exists(), 30.0)
-        ap = _start(["autopilot", "--sim", f"udpout:127.0.0.1:{port}", "--realtime",
-                     "--depth-steps", "0:22", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                     "--stats-json", str(tmp_path / "ap.json")])
-        procs.append(ap)
-        hb = gcs_codec.encode(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS,
-                                                          M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-        def listen(seconds: float, *, flood_hz: float = 0.0) -> list[Any]:
-            """Receive telemetry for ``seconds``; optionally flood at ``flood_hz``."""
-            got: list[Any] = []
-            t0 = time.monotonic()
-            next_hb = t0
-            sent = 0
-            junk = [flood_codec.encode(M.MAVLink_param_request_read_message(
-                1, 1, b"IPI_ZETA", -1)), flood_codec.encode(M.MAVLink_heartbeat_message(
-                    M.MAV_TYPE_GCS, 0, 0, 0, 0, 3)), b"\xfd\x09garbage-not-mavlink"]
-            while (now := time.monotonic()) - t0 < seconds:
-                if now >= next_hb:
-                    client.send(hb)
-                    next_hb += 1.0
-                if flood_hz:
-                    due = int((now - t0) * flood_hz) - sent
-                    for i in range(min(due, 500)):
-                        flooder.send(junk[(sent + i) % 3])
-                    sent += min(due, 500)
-                    flooder.recv_all()  # the flooder is a peer too: drop what it is sent
-                pkt = client.recv(0.001)
-                while pkt is not None:
-                    got += [m for m in gcs_codec.feed(pkt[0])]
-                    pkt = client.recv(0.0)
-            if flood_hz:
-                flood_sent.append(sent)
-            return got
-
-        flood_sent: list[int] = []
-        assert _wait_for(lambda: bool(listen(0.5)), 30.0)
-        base = listen(4.0)
-        flood = listen(10.0, flood_hz=10_000.0)
-        after = listen(2.0)
-        ap.terminate()
-        assert ap.wait(timeout=30) == 0
-        sim.terminate()
-        sim.wait(timeout=30)
-    finally:
-        _end(procs)
-        client.close()
-        flooder.close()
-
-    def rate(msgs: list[Any], seconds: float, kind: str | None = None) -> float:
-        # the stream telemetry only: the flood's PARAM_REQUEST_READs are answered with
-        # PARAM_VALUEs sent to every peer, which would inflate the count
-        return sum(1 for m in msgs if (kind is None and m.get_type() not in _REPLIES)
-                   or m.get_type() == kind) / seconds
-
-    base_rate, flood_rate = rate(base, 4.0), rate(flood, 10.0)
-    print(f"\nflood: {flood_sent[0]} datagrams in 10 s; telemetry {base_rate:.1f} msg/s before, "
-          f"{flood_rate:.1f} msg/s during, {rate(after, 2.0):.1f} after")
-    assert flood_sent[0] >= 90_000  # the flood happened (10 000/s for 10 s)
-    assert flood_rate > 0.5 * base_rate  # telemetry kept flowing at > 50 % of its rate
-    assert rate(flood, 10.0, "HEARTBEAT") >= 0.5
-    s = json.loads((tmp_path / "ap.json").read_text())
-    # the control loop kept running: one answer per sensor message throughout, no
-    # simulator-link failsafe, no lockstep-style timeouts on the sim side
-    print(f"autopilot sensor interval {s['sensor_interval_us']}, "
-          f"{s['sensor_messages']} sensor messages")
-    assert s["failsafe"]["sim_link_losses"] == 0
-    assert s["sensor_interval_us"]["max"] < 1.0e6
-    sim_summary = json.loads((tmp_path / "sim.json").read_text())
-    assert sim_summary.get("timeouts", 0) == 0
-    # the vehicle state did not change: still armed in ALT_HOLD (scripted run), heading home
-    hbs = [m for m in flood + after if m.get_type() == "HEARTBEAT"]
-    assert all(m.custom_mode == int(Mode.ALT_HOLD) for m in hbs)
-    assert all(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED for m in hbs)
+# The flood (20 000 valid messages/s of every kind, with a baseline that says whether the
+# machine kept time) is tests/test_gcs_flood.py (issue 14 item 5); it replaces the
+# 10 000/s test that stood here.

@@ -13,6 +13,7 @@ from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.vehicle_state import Telemetry, VehicleState
 from ipi_mav.errors import ConfigError
 from ipi_mav.gcs.core import GcsCore
+from ipi_mav.gcs.intake import IntakeBudget
 from ipi_mav.gcs.port import GcsPort, build_gcs_ports, params_from_depth_loop
 from ipi_mav.mavlink.codec import MavCodec
 from ipi_mav.mavlink.endpoint import parse_endpoint
@@ -170,28 +171,64 @@ def test_signed_ground_station_link(state: VehicleState) -> None:
         bad.t.close()
 
 
-def test_a_flood_is_taken_in_bounded_bites(state: VehicleState) -> None:
-    """One service call handles at most max_datagrams per endpoint: a flood cannot stall
-    the control loop that calls it; the rest is handled by later calls."""
+def test_a_flood_is_taken_in_bounded_bites_fairly_and_the_heartbeat_behind_it_counts(
+        state: VehicleState) -> None:
+    """One service call handles at most max_datagrams per endpoint, shared round-robin by
+    sender; the rest is read, dropped and counted, except the heartbeat of the ground
+    station the GCS failsafe watches (SYSID_MYGCS 255), wherever it is in the queue."""
+    port = GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=10,
+                   budget=IntakeBudget(backlog=0))
+    addr = port.local_addresses[0]
+    flood = Client(UdpTransport(peer=addr), sysid=200)
+    gcs = Client(UdpTransport(peer=addr))
+    try:
+        for _ in range(30):
+            flood.send(M.MAVLink_param_request_read_message(1, 1, b"IPI_ZETA", -1))
+        for _ in range(5):
+            gcs.send(M.MAVLink_param_request_read_message(1, 1, b"IPI_KP", -1))
+        gcs.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+        for _ in range(30):
+            flood.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+        time.sleep(0.05)  # (loopback delivers at once; a margin for a loaded machine)
+        port.service(sim_time_s=1.0, wall_s=time.monotonic())
+        intake = port.report()["intake"]
+        assert intake["drained"] == 66
+        # 10 handled: 5 of each sender (round-robin), whatever the flood's head start
+        kp = [m for m in gcs.of("PARAM_VALUE") if m.param_id == "IPI_KP"]
+        assert len(kp) == 5
+        # the GCS's heartbeat, over budget, was still decoded and noted
+        assert 255 in state.gcs_heartbeat_s
+        assert intake["late_heartbeats"] == 1  # (the stranger 200 is not watched)
+        assert intake["dropped"] == 66 - 10 - 1
+        port.service(sim_time_s=1.0, wall_s=time.monotonic())  # nothing left: nothing more
+        assert port.report()["intake"]["drained"] == 66
+    finally:
+        port.close()
+        flood.t.close()
+        gcs.t.close()
+    with pytest.raises(ConfigError, match="max_datagrams"):
+        GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=0)
+
+
+def test_a_burst_is_handled_over_the_next_calls_not_dropped(state: VehicleState) -> None:
+    """A client's burst (QGroundControl connecting) beyond one call's budget waits in the
+    backlog (256) and is handled by the next calls: late, never lost."""
     port = GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=10)
     c = Client(UdpTransport(peer=port.local_addresses[0]))
     try:
         for _ in range(35):
             c.send(M.MAVLink_param_request_read_message(1, 1, b"IPI_ZETA", -1))
-        deadline = time.monotonic() + 2.0
-        while port.stats["datagrams_in"] == 0 and time.monotonic() < deadline:
-            port.service(sim_time_s=0.0, wall_s=time.monotonic())
-            time.sleep(0.01)
-        assert port.stats["datagrams_in"] <= 10
-        for _ in range(10):
+        time.sleep(0.05)
+        port.service(sim_time_s=0.0, wall_s=time.monotonic())
+        assert port.stats["datagrams_in"] == 10
+        for _ in range(5):
             port.service(sim_time_s=0.0, wall_s=time.monotonic())
         assert port.stats["datagrams_in"] == 35
+        assert port.report()["intake"]["dropped"] == 0
         assert len(serve_until(port, c, "PARAM_VALUE", n=35)) == 35
     finally:
         port.close()
         c.t.close()
-    with pytest.raises(ConfigError, match="max_datagrams"):
-        GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=0)
 
 
 def test_headless_gcs_applies_failsafe_mode_requests_without_a_ground_station(

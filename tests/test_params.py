@@ -98,6 +98,9 @@ def test_depth_sensor_failsafe_params_defaults_and_ranges(name: str, default: fl
 def test_param_request_list_gives_every_index_once_with_the_count() -> None:
     link = GcsLink()
     replies = link.send(M.MAVLink_param_request_list_message(1, 1))
+    # paced (ipi_mav.gcs.param_list): the first batch at once, the rest on the next ticks
+    for k in range(1, 10):
+        replies += link.tick(0.01 * k)
     values = of_type(replies, "PARAM_VALUE")
     n = len(PARAM_SPECS)
     assert len(values) == n

@@ -174,6 +174,9 @@ class ParamStore:
             raise ConfigError(f"parameter file {self._path}: directory {self._path.parent} "
                               "does not exist; create it first")
         self.ignored: list[str] = []
+        #: debounce (ipi_mav.gcs.persist): while set, a change marks ``dirty`` instead of
+        #: writing the file (the holder saves later); ``saves`` counts the files written
+        self.hold_saves, self.dirty, self.saves = False, False, 0
         #: Why entries of the parameter file were refused (the vehicle starts with the rest).
         self.refused: list[str] = []
         self._apply_overrides(overrides or {})
@@ -303,6 +306,9 @@ class ParamStore:
         new = spec.coerce(value)
         if new != old:
             self._values[name] = new
+            if self.hold_saves:  # written later by the holder (debounced)
+                self.dirty = True
+                return ParamSetResult(name, True, new)
             try:
                 self.save()
             except ConfigError as exc:  # not persisted: not accepted either
@@ -330,6 +336,8 @@ class ParamStore:
         except OSError as exc:
             raise ConfigError(f"cannot write parameter file {self._path}: {exc.strerror}; "
                               "choose a writable --params path") from exc
+        self.dirty = False
+        self.saves += 1
 
     # --- protocol -------------------------------------------------------------------------
     def param_value(self, name: str) -> mavlink2.MAVLink_param_value_message:

@@ -192,6 +192,10 @@ class AutopilotProgram:
         data["codec"] = dict(vars(self.codec.stats))
         data["failsafe"] = {**vars(self.failsafe.stats),
                             "rejected_samples": self.core.gate.rejected}
+        for port in self.side_ports:  # the ground-station port's counters (issue 14)
+            report = getattr(port, "report", None)
+            if callable(report):
+                data.setdefault("gcs", []).append(report())
         return data
 
     def close(self) -> None:

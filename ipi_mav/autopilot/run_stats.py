@@ -67,4 +67,50 @@ class AutopilotRunStats:
                                    "max": cyc.max_s * 1e6, "count": cyc.count},
             "processing_us": {"median": proc.median_s * 1e6, "p99": proc.p99_s * 1e6,
                               "count": proc.count},
+            "sensor_interval_windows": self.interval_windows(),
+            "sensor_interval_recent": self.recent_intervals(),
         }
+
+    def recent_intervals(self, count: int = 3000) -> dict[str, Any]:
+        """The last ``count`` sensor intervals, each with its end on the shell's clock
+        (``time.monotonic``) [s] and its length [µs]: any span of the last ~30 s (at
+        100 Hz) can be judged exactly (a test's flood, ``tools/flood.py``)."""
+        import numpy as np
+
+        last = self.last_sensor_wall_s
+        if not self.cycle_s or last != last:
+            return {"clock": "monotonic", "end_s": [], "us": []}
+        iv = np.asarray(self.cycle_s, dtype=np.float64)[-count:]
+        t = last - (np.cumsum(iv[::-1]) - iv[::-1])[::-1]
+        return {"clock": "monotonic", "end_s": np.round(t, 6).tolist(),
+                "us": np.round(iv * 1e6).astype(int).tolist()}
+
+    def interval_windows(self, window_s: float = 1.0) -> dict[str, Any]:
+        """The sensor interval per ``window_s`` of wall time: each window's end on the
+        shell's clock (``time.monotonic``, the same in every process of the machine, so
+        a test can pick the windows of its flood), the p99 and the max [µs].
+
+        The samples' times are rebuilt from the intervals back from the last sensor
+        message (the kept samples, :data:`_MAX_TIMING_SAMPLES`)."""
+        import numpy as np
+
+        out: dict[str, Any] = {"clock": "monotonic", "window_s": window_s, "end_s": [],
+                               "p99_us": [], "max_us": [], "count": []}
+        last = self.last_sensor_wall_s
+        if not self.cycle_s or last != last:
+            return out
+        iv = np.asarray(self.cycle_s, dtype=np.float64)
+        t = last - (np.cumsum(iv[::-1]) - iv[::-1])[::-1]  # each interval's end
+        edges = np.arange(t[0] + window_s, t[-1] + window_s, window_s)
+        idx = np.searchsorted(t, edges, side="left")
+        start = 0
+        for end_s, stop in zip(edges.tolist(), idx.tolist(), strict=True):
+            chunk = iv[start:stop]
+            start = stop
+            if chunk.size == 0:
+                continue
+            out["end_s"].append(end_s)
+            out["p99_us"].append(float(np.percentile(chunk, 99.0)) * 1e6)
+            out["max_us"].append(float(chunk.max()) * 1e6)
+            out["count"].append(int(chunk.size))
+        return out

@@ -33,6 +33,7 @@ from ipi_mav.autopilot.modes import Decision, Mode, VehicleFacts
 from ipi_mav.autopilot.params import ParamStore, tuning_error
 from ipi_mav.autopilot.vehicle_state import VehicleState
 from ipi_mav.errors import ConfigError
+from ipi_mav.gcs.param_list import ParamTransfers
 from ipi_mav.gcs.wire import (
     DEFAULT_RATES_HZ,
     INFO,
@@ -79,6 +80,8 @@ class GcsBase:
         #: handler's own (announced in place), the earlier ones wait for ``tick``
         self._events: list[Event] = []
         self._mark = 0
+        #: PARAM_REQUEST_LIST transfers, one per client, paced by :meth:`tick`
+        self.param_transfers = ParamTransfers(self.params.count)
         self.commander.subscribe(self._on_event)
         self._text_last: dict[str, float] = {}
         self._text_id = 0
@@ -164,6 +167,17 @@ class GcsBase:
         chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
         for seq, chunk in enumerate(chunks[:256]):
             out.msgs.append(_M.MAVLink_statustext_message(severity, chunk, self._text_id, seq))
+
+    def text_messages(self, severity: int, text: str) -> list[Msg]:
+        """The STATUSTEXT message(s) saying ``text`` (chunked if > 50 characters), for the
+        process shell's own news (e.g. a parameter file that could not be written)."""
+        out = Out()
+        self._text(out, severity, text)
+        return out.msgs
+
+    def _param_values(self, indices: list[int]) -> list[Msg]:
+        names = self.params.names
+        return [self.params.param_value(names[i]) for i in indices]
 
     def _ack(self, out: Out, cmd: int, result: int, src: tuple[int, int]) -> None:
         out.msgs.append(_M.MAVLink_command_ack_message(cmd, result, 0, 0, src[0], src[1]))

@@ -147,6 +147,8 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin):
         out.msgs.extend(mrep.messages)
         for sev, text in mrep.statustexts:
             self._text(out, sev, text)
+        if self.param_transfers.active:
+            out.msgs.extend(self._param_values(self.param_transfers.next_batch()))
         for name, stream in self._streams.items():
             if stream.interval_s is None or now_s < stream.next_s:
                 continue
@@ -176,6 +178,10 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin):
             self._ack(out, _M.MAV_CMD_DO_SET_MODE, result, src)
 
     def _on_param(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
+        if msg.get_type() == "PARAM_REQUEST_LIST":  # one paced transfer per client
+            if self.param_transfers.request(src):
+                out.msgs.extend(self._param_values(self.param_transfers.next_batch(src)))
+            return
         reply = self.params.handle(msg)
         out.msgs.extend(reply.messages)
         for sev, text in reply.statustexts:

@@ -5,12 +5,16 @@ process shell calls :meth:`GcsPort.service` after every simulator sensor datagra
 at least every ``idle_poll_s`` of wall time, with the current **sim time**. It
 then
 
-1. takes what is waiting on every ground-station socket without waiting (at
-   most ``max_datagrams`` per endpoint and call), decodes each datagram with
-   that endpoint's codec and hands the messages to the one
-   :class:`~ipi_mav.gcs.core.GcsCore` (one vehicle, however many ground stations);
+1. reads what is waiting on every ground-station socket without waiting and
+   within a budget (:mod:`ipi_mav.gcs.intake`: at most ``max_datagrams`` handled
+   per endpoint and call, fairly by sender and within a time budget; of the rest
+   only the heartbeats the GCS failsafe watches, the others dropped and counted),
+   decodes each datagram with that endpoint's codec and hands the messages to the
+   one :class:`~ipi_mav.gcs.core.GcsCore` (one vehicle, however many ground stations);
 2. calls ``GcsCore.tick(sim_time_s)`` for the telemetry that is due;
-3. sends every reply and every telemetry message to **every** ground station:
+3. writes a held parameter change when due (:mod:`ipi_mav.gcs.persist`), limits the
+   STATUSTEXT (:mod:`ipi_mav.gcs.textlimit`), and
+4. sends every reply and every telemetry message to **every** ground station:
    to the fixed address of a ``udpout`` endpoint, and to each peer heard
    within ``peer_timeout_s`` (wall) on a ``udpin`` endpoint (so several
    clients may share one ``udpin`` port, as with ArduPilot's SITL). Replies
@@ -27,14 +31,11 @@ Telemetry is stamped and paced in sim time; before the first sensor message
 only the heartbeat, SYS_STATUS and similar status messages flow (sim time 0).
 
 **When sim time stands still** (the simulator is not started yet, paused,
-killed), a schedule in sim time would send nothing, and the ground station
-would think the vehicle gone. ArduSub sends its 1 Hz HEARTBEAT in wall time
-whatever happens, so once sim time has not moved for ``stall_after_s``
-(1.5 s) of wall time the port sends HEARTBEAT and SYS_STATUS
-(:meth:`GcsCore.status_messages`) every ``stall_interval_s`` (1 s) of wall
-time: ``system_status`` CRITICAL while the simulator-link failsafe is active
-(BOOT before the first sensor message), the sensor health bits of the
-simulated sensors cleared. As soon as sim time moves again the sim-time
+killed) the port sends HEARTBEAT and SYS_STATUS (:meth:`GcsCore.status_messages`)
+in wall time, as ArduSub does (:mod:`ipi_mav.gcs.stall`: after ``stall_after_s``,
+1.5 s, every ``stall_interval_s``, 1 s): ``system_status`` CRITICAL while the
+simulator-link failsafe is active (BOOT before the first sensor message), the
+sensor health bits of the simulated sensors cleared. As soon as sim time moves again the sim-time
 schedule alone paces them, as before: a run whose sim time never stalls
 sends exactly what it sent without this (``stats["wall_heartbeats"]`` counts
 the extra ones).
@@ -48,7 +49,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,13 +57,24 @@ from ipi_mav.autopilot.params import ParamStore
 from ipi_mav.autopilot.vehicle_state import VehicleState
 from ipi_mav.errors import ConfigError, LinkError
 from ipi_mav.gcs.core import GcsConfig, GcsCore
+from ipi_mav.gcs.headless import (
+    HeadlessGcs,
+    headless_gcs,
+    params_from_depth_loop,
+    warn_refused_params,
+)
+from ipi_mav.gcs.intake import Intake, IntakeBudget
+from ipi_mav.gcs.persist import DebouncedSaver
+from ipi_mav.gcs.stall import StallClock
+from ipi_mav.gcs.textlimit import TextLimiter
 from ipi_mav.gcs.tlog import GcsTlog
+from ipi_mav.gcs.wire import WARNING
 from ipi_mav.mavlink.codec import MavCodec, SigningHook
 from ipi_mav.mavlink.endpoint import Endpoint, parse_endpoint
 from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
 
 __all__ = ["DEFAULT_GCS_ENDPOINT", "GcsPort", "HeadlessGcs", "build_gcs_ports", "headless_gcs",
-           "params_from_depth_loop"]
+           "params_from_depth_loop", "warn_refused_params"]
 
 _log = logging.getLogger(__name__)
 
@@ -77,6 +89,7 @@ class _Link:
     endpoint: Endpoint
     transport: Transport
     codec: MavCodec
+    intake: Intake
     peers: dict[Address, float] = field(default_factory=dict)
 
 
@@ -97,44 +110,46 @@ class GcsPort:
         MAVLink 2 signing for every ground-station link (e.g.
         :class:`ipi_mav.mavlink.signing.MavSigning`), installed on each link's codec:
         incoming frames are verified there, outgoing ones signed.
-    tlog : GcsTlog, optional
-        Records every frame decoded from a ground station and every frame sent (once per
-        link), stamped in wall time (``gcs.tlog``, :mod:`ipi_mav.gcs.tlog`); closed with
-        the port.
     stall_after_s, stall_interval_s : float
         Wall seconds without sim-time progress before HEARTBEAT and SYS_STATUS
         are sent in wall time, and their interval then (module docstring).
     max_datagrams : int
-        At most this many datagrams are taken from each endpoint per
-        :meth:`service` call; the rest wait for the next call (and, under a
-        flood, the kernel drops what does not fit its buffer). This bounds the
-        time a ground station can take from the control loop, which services
-        the port after every simulator sensor datagram. The default, 200, drains
-        20 000 datagrams/s at a 100 Hz exchange: twice the 10 000/s flood the
-        reliability test sends, so the kernel never has to drop the genuine
-        ground station's heartbeats among the flood's (with 50 it drained only
-        5 000/s, heartbeats were dropped at random, and one run in a few lost
-        five in a row and tripped the GCS failsafe, which disarms).
+        At most this many datagrams are handled per endpoint and :meth:`service`
+        call (:attr:`IntakeBudget.max_messages`; ``budget`` gives the other limits).
+    budget : IntakeBudget, optional
+        What one call may take (:mod:`ipi_mav.gcs.intake`): every waiting datagram is
+        read (within a drain budget), ``max_datagrams`` of them are handled, fairly by
+        sender and within a time budget, and of the rest only the heartbeats of the
+        ground stations the failsafe watches are decoded; the others are dropped and
+        counted (:meth:`report`, ``intake.dropped``). The control loop services the port between
+        two sensor messages, so this bounds what a flood can take from it.
+    save_interval_s : float
+        With a parameter file: a change is written at once, the changes that follow
+        within this many wall seconds are written together at its end (and on
+        :meth:`close`), so a PARAM_SET flood writes the file at most once per interval.
+    texts : TextLimiter, optional
+        The STATUSTEXT limit (:mod:`ipi_mav.gcs.textlimit`; default 10/s, bursts of 20).
+    tlog : GcsTlog, optional
+        Records every frame decoded from a ground station and every frame sent (once per
+        link), stamped in wall time (``gcs.tlog``, :mod:`ipi_mav.gcs.tlog`); closed with
+        the port. Datagrams dropped over budget are not decoded, so not logged.
     """
 
     def __init__(self, core: GcsCore, endpoints: Sequence[Endpoint], *,
                  transports: Sequence[Transport] | None = None,
                  peer_timeout_s: float = 30.0, signing: SigningHook | None = None,
-                 max_datagrams: int = 200, stall_after_s: float = 1.5,
-                 stall_interval_s: float = 1.0, tlog: GcsTlog | None = None) -> None:
-        for name, value in (("stall_after_s", stall_after_s),
-                            ("stall_interval_s", stall_interval_s)):
-            if not (isinstance(value, int | float) and math.isfinite(value)
-                    and 0.0 < value <= 60.0):
-                raise ConfigError(f"{name}={value!r} is invalid: valid range is (0, 60] s")
-        self._stall_after_s = float(stall_after_s)
-        self._stall_interval_s = float(stall_interval_s)
-        self._last_sim_s = -math.inf
-        self._progress_wall_s: float | None = None
-        self._next_wall_status_s: float | None = None
+                 max_datagrams: int = 16, stall_after_s: float = 1.5,
+                 stall_interval_s: float = 1.0, budget: IntakeBudget | None = None,
+                 save_interval_s: float = 1.0, texts: TextLimiter | None = None,
+                 tlog: GcsTlog | None = None) -> None:
+        self._stall = StallClock(stall_after_s, stall_interval_s)
         if not (isinstance(max_datagrams, int) and max_datagrams >= 1):
             raise ConfigError(f"max_datagrams={max_datagrams!r} is invalid: must be an int >= 1")
-        self._max_datagrams = max_datagrams
+        budget = replace(budget if budget is not None else IntakeBudget(),
+                         max_messages=max_datagrams)
+        self.saver = DebouncedSaver(core.params, interval_s=save_interval_s)
+        self.texts = texts if texts is not None else TextLimiter()
+        self._tlog = tlog
         if not endpoints:
             raise ConfigError("GcsPort needs at least one endpoint, e.g. udpout:127.0.0.1:14550")
         if transports is not None and len(transports) != len(endpoints):
@@ -142,7 +157,6 @@ class GcsPort:
         if not (math.isfinite(peer_timeout_s) and peer_timeout_s > 0.0):
             raise ConfigError(f"peer_timeout_s={peer_timeout_s!r} is invalid: must be > 0 s")
         self.core = core
-        self._tlog = tlog
         self._peer_timeout_s = peer_timeout_s
         self._links: list[_Link] = []
         sysid, compid = core.config.system_id, core.config.component_id
@@ -150,12 +164,19 @@ class GcsPort:
             for i, ep in enumerate(endpoints):
                 tr = transports[i] if transports is not None else UdpTransport.open(ep)
                 codec = MavCodec(system_id=sysid, component_id=compid, signing=signing)
-                self._links.append(_Link(ep, tr, codec))
+                intake = Intake(tr, budget)
+                intake.configure()
+                self._links.append(_Link(ep, tr, codec, intake))
         except BaseException:
             self.close()
             raise
         self.stats: dict[str, int] = {"datagrams_in": 0, "messages_in": 0, "messages_out": 0,
-                                      "send_errors": 0, "errors": 0, "wall_heartbeats": 0}
+                                      "send_errors": 0, "errors": 0, "wall_heartbeats": 0,
+                                      "skipped": 0}
+        self._dropping = False
+        self._flooded = False
+        self._last_service_s = -math.inf
+        self._flood_interval_s = 0.005
         self._closed = False
 
     @property
@@ -164,67 +185,105 @@ class GcsPort:
         return [getattr(link.transport, "local_address", ("", 0)) for link in self._links]
 
     def service(self, *, sim_time_s: float, wall_s: float) -> None:
-        """Handle what is waiting, send what is due; never blocks."""
+        """Handle what is waiting (within the budget), send what is due; never blocks.
+
+        Under a flood (the last call dropped datagrams) calls closer than
+        5 ms [wall] to the last one are skipped: a control loop that
+        fell behind catches up on its sensor messages instead of paying the flood's
+        reads again after each of them."""
+        if self._flooded and wall_s - self._last_service_s < self._flood_interval_s:
+            self.stats["skipped"] += 1
+            return
+        self._last_service_s = wall_s
+        self._flooded = False
         core = self.core
         out: list[Any] = []
         stats = self.stats
+        # whose heartbeats count even over budget: the failsafe's GCS, every GCS seen
+        wanted = {int(core.params.get("SYSID_MYGCS"))} | {s for s, _ in core.gcs_seen}
         for link in self._links:
-            for _ in range(self._max_datagrams):
-                try:
-                    got = link.transport.recv(0.0)
-                except LinkError as exc:
-                    stats["errors"] += 1
-                    _log.warning("ground-station receive failed on %s: %s", link.endpoint, exc)
-                    break
-                if got is None:
-                    break
-                data, addr = got
-                stats["datagrams_in"] += 1
-                msgs = link.codec.feed(data)
-                if msgs and link.endpoint.kind == "udpin":
-                    # a peer is remembered only for a valid MAVLink frame, so garbage from
-                    # anywhere can neither become a destination nor evict a real one
-                    self._remember(link, addr, wall_s)
-                for msg in msgs:
-                    stats["messages_in"] += 1
-                    if self._tlog is not None:
-                        self._tlog.record(msg.get_msgbuf(), wall_s)
-                    try:
-                        out.extend(core.handle(msg, sim_time_s))
-                    except Exception:  # one bad message must never stop the autopilot
-                        stats["errors"] += 1
-                        _log.exception("ground-station message %s not processed", msg.get_type())
+            try:
+                self._take(link, sim_time_s, wanted, wall_s, out)
+            except Exception:  # whatever arrives, the autopilot flies on
+                stats["errors"] += 1
+                _log.exception("ground-station intake failed on %s", link.endpoint)
         try:
             out.extend(core.tick(sim_time_s))
-            if sim_time_s != self._last_sim_s:  # sim time moves: its own schedule paces all
-                self._last_sim_s = sim_time_s
-                self._progress_wall_s = wall_s
-                self._next_wall_status_s = None
-            else:
-                self._wall_status(sim_time_s, wall_s, out)
+            if self._stall.due(sim_time_s, wall_s):  # sim time stands still (stall.py)
+                out.extend(core.status_messages(sim_time_s))
+                stats["wall_heartbeats"] += 1
         except Exception:
             stats["errors"] += 1
             _log.exception("ground-station tick failed")
+        self._persist(wall_s, out)
+        out = self.texts.filter(out, wall_s)
         if out:
             self._broadcast(out, wall_s)
         if self._tlog is not None:
             self._tlog.tick(wall_s)
 
-    def _wall_status(self, sim_time_s: float, wall_s: float, out: list[Any]) -> None:
-        """Sim time stands still: HEARTBEAT and SYS_STATUS at 1 Hz of wall time."""
-        since = self._progress_wall_s
-        if since is None:
-            self._progress_wall_s = wall_s
+    def _take(self, link: _Link, sim_time_s: float, wanted: set[int], wall_s: float,
+              out: list[Any]) -> None:
+        """One endpoint's datagrams within its budget (:class:`Intake`); of the rest, the
+        heartbeats of the ``wanted`` systems only."""
+        intake = link.intake
+        queues = intake.drain()
+        if not queues:
             return
-        if wall_s - since < self._stall_after_s:
-            return
-        nxt = self._next_wall_status_s
-        if nxt is not None and wall_s < nxt:
-            return
-        out.extend(self.core.status_messages(sim_time_s))
-        self.stats["wall_heartbeats"] += 1
-        base = wall_s if nxt is None or wall_s - nxt > self._stall_interval_s else nxt
-        self._next_wall_status_s = base + self._stall_interval_s
+        taken, rest = intake.take(queues)
+        for i, (data, addr) in enumerate(taken):
+            if intake.spent(i):
+                rest = intake.give_back(taken[i:], rest)
+                break
+            self._handle(link, data, addr, sim_time_s, wall_s, out, beats_only=False)
+        if rest:
+            dropped = intake.stats["dropped"]
+            for data, addr in intake.over_budget(rest, wanted.__contains__):
+                self._handle(link, data, addr, sim_time_s, wall_s, out, beats_only=True)
+            self._flooded = self._flooded or intake.stats["dropped"] > dropped
+            if intake.stats["dropped"] and not self._dropping:
+                self._dropping = True
+                _log.warning("ground-station port %s: more datagrams than the control loop "
+                             "can take; the excess is dropped (heartbeats kept) and counted",
+                             link.endpoint)
+
+    def _handle(self, link: _Link, data: bytes, addr: Address, sim_time_s: float,
+                wall_s: float, out: list[Any], *, beats_only: bool) -> None:
+        stats = self.stats
+        stats["datagrams_in"] += 1
+        msgs = link.codec.feed(data)
+        if msgs and link.endpoint.kind == "udpin":
+            # a peer is remembered only for a valid MAVLink frame, so garbage from
+            # anywhere can neither become a destination nor evict a real one
+            self._remember(link, addr, wall_s)
+        core = self.core
+        for msg in msgs:
+            if beats_only and msg.get_type() != "HEARTBEAT":
+                continue
+            stats["messages_in"] += 1
+            if self._tlog is not None:
+                self._tlog.record(msg.get_msgbuf(), wall_s)
+            try:
+                out.extend(core.handle(msg, sim_time_s))
+            except Exception:  # one bad message must never stop the autopilot
+                stats["errors"] += 1
+                _log.exception("ground-station message %s not processed", msg.get_type())
+
+    def _persist(self, wall_s: float, out: list[Any], *, final: bool = False) -> None:
+        news = self.saver.poll(wall_s, final=final)
+        if news:
+            out.extend(self.core.text_messages(WARNING, news))
+
+    def report(self) -> dict[str, Any]:
+        """The port's counters for the autopilot's stats file: datagrams, the budget's
+        drops, the parameter transfers, the STATUSTEXT limit."""
+        intake: dict[str, int] = {}
+        for link in self._links:
+            for k, v in link.intake.stats.items():
+                intake[k] = intake.get(k, 0) + v
+        return {**self.stats, "intake": intake, "param_held_saves": self.saver.held_saves,
+                "param_lists": dict(self.core.param_transfers.stats),
+                "statustext": dict(self.texts.stats)}
 
     def _remember(self, link: _Link, addr: Address, wall_s: float) -> None:
         peers = link.peers
@@ -260,32 +319,20 @@ class GcsPort:
                                          link.endpoint, exc)
 
     def close(self) -> None:
-        """Close every socket (idempotent)."""
+        """Write a held parameter change, say what the budget dropped, close every socket
+        (idempotent)."""
+        if not getattr(self, "_closed", True):
+            self._persist(math.inf, [], final=True)
+            dropped = sum(link.intake.stats["dropped"] for link in self._links)
+            if dropped or self.texts.stats["suppressed"]:
+                _log.warning("ground-station port: %d datagrams dropped over budget, %d "
+                             "STATUSTEXT suppressed", dropped, self.texts.stats["suppressed"])
         for link in self._links:
             link.transport.close()
-        if self._tlog is not None:
-            self._tlog.close()
+        tlog: GcsTlog | None = getattr(self, "_tlog", None)  # (None if __init__ failed early)
+        if tlog is not None:
+            tlog.close()
         self._closed = True
-
-
-def params_from_depth_loop(depth: Any) -> dict[str, float]:
-    """``IPI_*`` parameter values matching an :class:`ipi_mav.autopilot.core.DepthLoopConfig`.
-
-    So the parameter store starts from what the autopilot was started with
-    (command-line tuning), not from the table's defaults.
-    """
-    values = {
-        "IPI_KP": float(depth.kp_m_s_per_rad),
-        "IPI_DEAD_T": float(depth.dead_time_s),
-        "IPI_ZETA": float(depth.zeta),
-        "IPI_RATE_HZ": float(depth.rate_hz),
-        "IPI_LIM_DEG": math.degrees(float(depth.stern_limit_rad)),
-    }
-    if depth.wn_rad_s is not None:
-        values["IPI_WN"], values["IPI_K"] = float(depth.wn_rad_s), 0.0
-    else:
-        values["IPI_WN"], values["IPI_K"] = 0.0, float(depth.k)
-    return values
 
 
 def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
@@ -335,54 +382,3 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
     state.params_revision += 1  # the control side re-reads the tuning (a saved file may differ)
     tlog = GcsTlog(tlog_path) if tlog_path is not None else None
     return [GcsPort(gcs, parsed, signing=signing, tlog=tlog)]
-
-
-class HeadlessGcs:
-    """The ground-station core of an autopilot that serves no ground station.
-
-    Without ``--gcs`` (``ipi-mav run``, ``demo``, sweeps) nothing would apply
-    announce the mode changes a failsafe makes through the commander (surface on
-    the depth limit, MANUAL on a failed depth sensor, ...) nor start or drop a
-    mission on them: :meth:`GcsCore.tick` does. This side port ticks the core
-    only when the commander has announced something (so a quiet run costs
-    nothing), drops the telemetry and logs each STATUSTEXT at WARNING on stderr.
-    """
-
-    def __init__(self, core: GcsCore) -> None:
-        self.core = core
-
-    def service(self, *, sim_time_s: float, wall_s: float) -> None:
-        """Announce the commander's pending events at sim time ``sim_time_s`` [s]; log texts."""
-        if not self.core.has_pending():
-            return
-        for msg in self.core.tick(sim_time_s):
-            if msg.get_type() == "STATUSTEXT":
-                _log.warning("STATUSTEXT: %s", msg.text)
-
-    def close(self) -> None:
-        """Nothing to release (SidePort protocol)."""
-
-
-def headless_gcs(*, core: Any, params_path: str | Path | None = None) -> HeadlessGcs:
-    """A :class:`HeadlessGcs` on ``core.state``, parameters seeded as by :func:`build_gcs_ports`."""
-    state: VehicleState = core.state
-    overrides = params_from_depth_loop(core.depth_config) if hasattr(core, "depth_config") else {}
-    params = ParamStore(overrides=overrides, path=params_path)
-    ap_cfg = getattr(core, "config", None)
-    config = GcsConfig(system_id=int(getattr(ap_cfg, "system_id", 1)),
-                       component_id=int(getattr(ap_cfg, "component_id", 1)),
-                       unix_epoch_s=0.0)
-    gcs = GcsCore(state, params, config=config)
-    warn_refused_params(params)
-    return HeadlessGcs(gcs)
-
-
-def warn_refused_params(params: ParamStore) -> None:
-    """The refused entries of a loaded ``--params`` file: a warning on stderr each.
-
-    The vehicle starts with the rest (issue 14): each refusal is logged at WARNING
-    (stderr); :class:`~ipi_mav.gcs.core.GcsCore` sends them as STATUSTEXT (WARNING)
-    to each ground station on its first heartbeat (one posted now would reach none).
-    """
-    for text in params.refused:
-        _log.warning("parameter file: %s", text)

@@ -131,6 +131,15 @@ class UdpSocket:
         """The socket's file descriptor (for ``select``/``poll`` in a shell)."""
         return self._sock.fileno()
 
+    def set_receive_buffer(self, size_bytes: int) -> int:
+        """Ask the kernel for a receive buffer of ``size_bytes`` (``SO_RCVBUF``; Linux caps
+        it at ``net.core.rmem_max`` and doubles it); return what it gave, 0 if refused."""
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(size_bytes))
+            return int(self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+        except OSError:
+            return 0
+
     # -- I/O --------------------------------------------------------------
     def send(self, data: bytes, addr: Address | None = None) -> None:
         """Send one datagram to ``addr`` or to :attr:`peer`.
@@ -183,6 +192,30 @@ class UdpSocket:
             except OSError as exc:
                 raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
             out.append(self._got(data, addr))
+
+    def recv_upto(self, limit: int) -> list[tuple[bytes, Address]]:
+        """At most ``limit`` datagrams already waiting, in order; never blocks (a bounded
+        :meth:`recv_all`, one ``recvfrom`` each and no per-datagram call overhead)."""
+        out: list[tuple[bytes, Address]] = []
+        recvfrom = self._recvfrom
+        nb = self._nb
+        nbytes = 0
+        for _ in range(limit):
+            try:
+                data, addr = recvfrom(MAX_DATAGRAM, nb)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            except OSError as exc:
+                raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
+            out.append((data, addr))
+            nbytes += len(data)
+        if out:
+            if self._learn:
+                self._peer = out[-1][1]
+            stats = self.stats
+            stats.datagrams_in += len(out)
+            stats.bytes_in += nbytes
+        return out
 
     def _wait_select(self, timeout_s: float) -> bool:
         # select(2) takes a timeval: microsecond resolution (poll(2) has whole ms)
