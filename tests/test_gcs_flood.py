@@ -82,7 +82,8 @@ def test_a_flood_of_20000_valid_messages_per_s_keeps_the_vehicle_armed_and_on_ti
     assert intake["dropped"] > 0.5 * f["flood_sent"]
     assert intake["late_heartbeats"] >= 1
     # one parameter-list transfer at a time; STATUSTEXT limited; the file debounced
-    assert port["param_lists"]["started"] <= 3 and port["param_lists"]["merged"] > 0
+    lists = port["param_lists"]  # (the flooder is the only client asking)
+    assert lists["started"] - lists["completed"] <= 1 and lists["merged"] > 10 * lists["started"]
     assert f["statustext"] <= 20 + 10 * f["seconds"] + 5
     assert port["statustext"]["suppressed"] > 0
     assert port["param_held_saves"] <= f["seconds"] + a["seconds"] + 3
