@@ -7,8 +7,12 @@ returns. It owns
 
 - the **peer latch** (:class:`ipi_mav.mavlink.peer.PeerLatch`): the first address
   that sends a valid MAVLink frame is the autopilot; another address is refused (and
-  counted) while it is alive, and adopted at its first valid frame once the autopilot
-  has been silent for ``peer_silence_s`` (a restarted autopilot binds a new port);
+  counted) while it is alive. It is gone only after ``peer_silence_s`` of silence while
+  the sim listened (a stall of the sim itself, longer than :data:`PEER_STALL_S` between
+  two looks at the socket, does not count), and is then replaced only by a datagram
+  with the restart sign: a HEARTBEAT from the same host and system id (a restarted
+  autopilot binds a new port and speaks first). In lockstep the sim meanwhile keeps
+  waiting for it, re-sending the outstanding HIL_SENSOR to it;
 - the codec and the :class:`sim.sitl_core.SitlCore` (lockstep or real time) around
   the :class:`sim.core.SimCore` plant;
 - the **predicted answer**: an autopilot that holds its controls sends the same
@@ -58,16 +62,21 @@ from sim.sitl_speculation import SpeculationChooser
 from sim.summary import SimSummary, percentile
 from sim.truth_csv import TruthRow
 
-__all__ = ["PEER_SILENCE_S", "SimProgram"]
+__all__ = ["PEER_SILENCE_S", "PEER_STALL_S", "SimProgram"]
 
 _log = logging.getLogger("ipi_mav.sim")
 
 _ID_SENSOR = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
 _ID_ACTUATOR = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _ID_TRUTH = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-#: Wall seconds the autopilot must be silent before another address may take its place
-#: (a restarted autopilot binds a new port; a stranger cannot cut in on a live one).
+#: Wall seconds the autopilot must be silent, while the sim listens, before another
+#: address may take its place (a restarted autopilot binds a new port; a stranger cannot
+#: cut in on a live one). The rule: :mod:`ipi_mav.mavlink.peer`, docs/sim-link.md.
 PEER_SILENCE_S = 1.0
+#: A gap longer than this [wall s] between two looks at the socket is the sim's own stall
+#: (SIGSTOP, starved of the CPU), not the autopilot's silence: the shell looks at least
+#: every 0.1 s.
+PEER_STALL_S = 0.5
 _MAX_RTT_SAMPLES = 200_000
 _MAX_STAMPS = 1000  # sensor send times kept for answers still to come
 
@@ -104,7 +113,7 @@ class SimProgram:
         self.plant = SimCore(config.sim)
         self.core = SitlCore(self.plant, config.sitl)
         self.codec = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
-        self.latch = PeerLatch(peer_silence_s)
+        self.latch = PeerLatch(peer_silence_s, stall_s=PEER_STALL_S)
         self.speculation = SpeculationChooser()
         sitl = config.sitl
         self._chooser = (self.speculation if config.adaptive_speculation and sitl.speculate
@@ -153,14 +162,17 @@ class SimProgram:
         if latch.peer is None and self._connect_expired(now_s):
             return self._settle(out)
         msgs: list[mavlink2.MAVLink_message] = []
+        latch.look(now_s)
         if latch.admits(source, now_s):
             known = source == latch.peer
             decoded = self.codec.feed(data, self._expected if known else None)
             if not known:
-                if decoded:  # the first autopilot, or (after its silence) a restarted one
-                    self._adopt(source, now_s)
+                if decoded and latch.takes_over(source, decoded):
+                    # the first autopilot, or (gone, then the restart sign) a restarted one
+                    self._adopt(source, now_s, decoded[0].get_srcSystem())
                 else:
-                    latch.refuse()  # noise from a stranger
+                    latch.refuse()  # noise, or a stranger without the restart sign
+                    decoded = []
             for msg in decoded:
                 if msg.get_msgId() == _ID_ACTUATOR:
                     t_sent = self._sent_at.pop(int(msg.time_usec), None)
@@ -208,6 +220,7 @@ class SimProgram:
     def on_idle(self, now_s: float) -> Output:
         """Nothing arrived by :meth:`deadline_s`: re-sends, timeouts, real-time steps."""
         out = self._out.clear()
+        self.latch.look(now_s)
         if self.latch.peer is None and self._connect_expired(now_s):
             return self._settle(out)
         core = self.core
@@ -221,6 +234,7 @@ class SimProgram:
     def deadline_s(self, now_s: float) -> float:
         """When [caller's clock s] :meth:`on_idle` is due at the latest (``inf``: only
         datagrams can move the run, e.g. before the autopilot spoke without a timeout)."""
+        self.latch.look(now_s)
         due = self.core.next_poll_s()
         if self.latch.peer is None:
             timeout = self.config.connect_timeout_s
@@ -236,10 +250,13 @@ class SimProgram:
         self._log_events()
 
     # -- internals ------------------------------------------------------------------------
-    def _adopt(self, source: Address, now_s: float) -> None:
-        if self.latch.adopt(source, now_s):
+    def _adopt(self, source: Address, now_s: float, system_id: int) -> None:
+        if self.latch.adopt(source, now_s, system_id=system_id):
             self.connected_s = now_s
-        _log.info("autopilot at %s:%d", source[0], source[1])
+            _log.info("autopilot at %s:%d (system %d)", source[0], source[1], system_id)
+        else:
+            _log.warning("autopilot restarted at %s:%d (system %d): adopted after %g s of "
+                         "silence", source[0], source[1], system_id, self.latch.silence_s)
 
     def _connect_expired(self, now_s: float) -> bool:
         """No autopilot yet: end the run if none spoke within ``connect_timeout_s`` (the
@@ -323,6 +340,7 @@ class SimProgram:
             timeouts=st.timeouts, resends=st.resends, stale_actuators=st.stale_actuators,
             overruns=st.overruns, rejected_values=st.rejected_values,
             foreign_datagrams=self.latch.refused,
+            peers_adopted=self.latch.adopted, stalls=self.latch.stalls,
             rtt_median_us=percentile(rtts, 0.5) * 1e6,
             rtt_p90_us=percentile(rtts, 0.9) * 1e6,
             rtt_p99_us=percentile(rtts, 0.99) * 1e6,

@@ -22,6 +22,12 @@ class SimSummary:
         See :class:`sim.sitl_core.SitlStats`.
     foreign_datagrams : int
         Datagrams from other addresses than the autopilot's (ignored).
+    peers_adopted : int
+        Autopilot addresses adopted: 1, plus restarted autopilots taken on after their
+        silence (:mod:`ipi_mav.mavlink.peer`).
+    stalls : int
+        Gaps of more than :data:`sim.program.PEER_STALL_S` between two looks at the socket
+        (the sim stopped or starved): not counted as the autopilot's silence.
     rtt_median_us, rtt_p90_us, rtt_p99_us : float
         Sensor sent -> matching actuator received, wall µs (NaN without samples).
     age_median_us : float
@@ -80,6 +86,8 @@ class SimSummary:
     speculation_epochs_on: int = 0
     cpu_s: float = math.nan
     model_backend: str = ""
+    peers_adopted: int = 0
+    stalls: int = 0
 
     @property
     def real_time_factor(self) -> float:

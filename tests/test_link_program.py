@@ -11,6 +11,7 @@ from ipi_mav.program import Address, Output
 SERVER: Address = ("server.in-memory", 0)
 CLIENT: Address = ("client.in-memory", 0)
 STRANGER: Address = ("stranger.in-memory", 0)
+RESTARTED: Address = ("client.in-memory", 1)  # the client's host, a new port
 
 
 def _heartbeat(system_id: int = 9) -> bytes:
@@ -65,18 +66,47 @@ def test_a_stranger_is_refused_while_the_client_is_alive() -> None:
     assert _sent(p.on_idle(5.0)) == [(b"reply", CLIENT)]  # the downlink stays with the client
 
 
-def test_after_a_silence_only_a_valid_frame_takes_the_client_over() -> None:
+def _listen(p: LinkProgram, t0: float, t1: float) -> None:
+    """The shell's looks at its sockets from ``t0`` to ``t1`` (every 0.05 s)."""
+    for i in range(round((t1 - t0) / 0.05) + 1):
+        p.look(t0 + 0.05 * i)
+
+
+def test_after_a_silence_only_the_restart_sign_takes_the_client_over() -> None:
     p = LinkProgram(LinkConfig(), forward=SERVER)
-    p.on_up(b"hello", CLIENT, 0.0)
+    p.on_up(_heartbeat(), CLIENT, 0.0)  # the client: system 9
     p.on_idle(0.0)
-    p.on_up(b"garbage", STRANGER, 1.5)  # the client is silent, but this is no MAVLink
-    assert p.client == CLIENT and p.foreign_drops == 1
+    _listen(p, 0.0, 1.5)
+    p.on_up(b"garbage", RESTARTED, 1.5)  # the client is gone, but this is no MAVLink
+    p.on_up(_heartbeat(), STRANGER, 1.5)  # a HEARTBEAT from another host
+    p.on_up(_heartbeat(system_id=4), RESTARTED, 1.5)  # ... as another system
+    assert p.client == CLIENT and p.foreign_drops == 3
     frame = _heartbeat()
-    p.on_up(frame, STRANGER, 1.6)  # a restarted client on a new port
-    assert p.client == STRANGER and p.latch.adopted == 2
+    p.on_up(frame, RESTARTED, 1.6)  # a restarted client on a new port
+    assert p.client == RESTARTED and p.latch.adopted == 2
     assert _sent(p.on_idle(1.6)) == [(frame, SERVER)]
     p.on_down(b"reply", 1.7)
-    assert _sent(p.on_idle(1.7)) == [(b"reply", STRANGER)]
+    assert _sent(p.on_idle(1.7)) == [(b"reply", RESTARTED)]
+
+
+def test_the_links_own_stall_is_not_the_clients_silence() -> None:
+    p = LinkProgram(LinkConfig(), forward=SERVER)
+    p.on_up(_heartbeat(), CLIENT, 0.0)
+    _listen(p, 0.0, 0.2)
+    p.look(3.0)  # stopped 2.8 s; the frames queued meanwhile (arrival stamps) meet a live client
+    for t in (1.1, 2.0, 3.0):
+        p.on_up(_heartbeat(), RESTARTED, t)
+    assert p.client == CLIENT and p.foreign_drops == 3 and p.latch.stalls == 1
+
+
+def test_the_forward_socket_relays_only_the_server() -> None:
+    """Issue 14 item 2: a stranger at the forward socket's port reaches nobody."""
+    p = LinkProgram(LinkConfig(mode="lockstep", step_s=0.01), forward=SERVER)
+    hb = _heartbeat()
+    p.on_up(hb, CLIENT, 0.0)
+    assert _sent(p.on_down(hb, 0.0, STRANGER)) == []
+    assert _sent(p.on_down(hb, 0.0, SERVER)) == [(hb, CLIENT)]
+    assert p.forward_foreign_drops == 1 and p.foreign_drops == 0
 
 
 def test_down_before_any_client_is_dropped_and_counted() -> None:

@@ -97,18 +97,28 @@ def test_the_first_valid_sender_is_adopted() -> None:
     assert [addr for _, addr in out.datagrams] == [None] * 3
 
 
+def listen(prog: SimProgram, t0: float, t1: float) -> None:
+    """The shell's looks at the socket between ``t0`` and ``t1`` (every 0.1 s, nothing read)."""
+    for i in range(round((t1 - t0) / 0.1) + 1):
+        prog.deadline_s(t0 + 0.1 * i)
+
+
 def test_a_stranger_is_refused_while_the_peer_lives_and_adopted_after_its_silence() -> None:
     # (no start-up re-sends within the test's times: every output is an answer)
     prog, ap, other = _program(freewheel_resend_s=10.0), Autopilot(), Autopilot()
     prog.on_datagram(ap.hello(), AP, 0.0)
     prog.after_send(0.0)
     # a stranger's valid frame, while the autopilot is alive: refused, not answered
+    listen(prog, 0.0, 0.5)
     assert prog.on_datagram(other.hello(), STRANGER, 0.5).datagrams == []
     assert prog.peer == AP and prog.latch.refused == 1
     prog.on_datagram(ap.hello(), AP, 0.6)  # the autopilot speaks again
+    listen(prog, 0.6, 1.5)
     assert prog.on_datagram(other.hello(), STRANGER, 1.5).datagrams == []  # 0.9 s silent
     assert prog.latch.refused == 2
-    # 1.1 s of silence (killed; restarted on a new port): the next valid sender is adopted
+    # 1.1 s of silence while the sim listened (killed; restarted on a new port of the same
+    # host, its first HEARTBEAT as the same system): adopted
+    listen(prog, 1.5, 1.7)
     out = prog.on_datagram(other.hello(), STRANGER, 1.7)
     assert prog.peer == STRANGER and prog.latch.adopted == 2 and prog.connected_s == 0.0
     assert out.datagrams == []
@@ -121,6 +131,45 @@ def test_a_stranger_is_refused_while_the_peer_lives_and_adopted_after_its_silenc
     assert other.sensors[:2] == [0, 10_000]  # the new autopilot flies from t = 0
     assert ap.sensors == []  # the old one never answered
     assert prog.finished and prog.steps == 200
+
+
+def test_the_sims_own_stall_is_not_the_autopilots_silence() -> None:
+    """Issue 14 item 3: what queued while the sim did not listen (SIGSTOP, a starved CPU)
+    meets a live autopilot: a stranger's valid frames are refused, whatever the stall."""
+    prog, ap, other = _program(freewheel_resend_s=10.0), Autopilot(), Autopilot()
+    prog.on_datagram(ap.hello(), AP, 0.0)
+    prog.after_send(0.0)
+    listen(prog, 0.0, 0.3)
+    # stopped from 0.3 s to 5.3 s; the stranger's frames queued meanwhile are read first
+    for i in range(20):
+        assert prog.on_datagram(other.hello(), STRANGER, 5.3 + 0.001 * i).datagrams == []
+    assert prog.peer == AP and prog.latch.refused == 20 and prog.latch.stalls == 1
+    prog.on_datagram(ap.hello(), AP, 5.33)  # the autopilot's own hello, queued behind them
+    listen(prog, 5.33, 6.2)
+    prog.on_datagram(other.hello(), STRANGER, 6.2)  # 0.87 s of listening silence: too soon
+    assert prog.peer == AP and prog.latch.adopted == 1
+    assert prog.summary(wall_time_s=1.0).stalls == 1
+
+
+def test_only_the_restart_sign_replaces_a_gone_autopilot() -> None:
+    """After the silence: another host, another system id, or no HEARTBEAT is refused."""
+    prog, ap = _program(freewheel_resend_s=10.0), Autopilot()
+    prog.on_datagram(ap.hello(), AP, 0.0)
+    listen(prog, 0.0, 2.0)
+    assert prog.latch.gone(2.0)
+    far, intruder = ("127.0.0.2", 14003), Autopilot()
+    other_system = MavCodec(system_id=7, component_id=1)
+    tries = [(intruder.hello(), far),  # another host
+             (other_system.encode(ap.codec.mav.heartbeat_encode(12, 3, 0, 0, 4)),
+              STRANGER),  # another system id
+             (intruder.codec.encode(hil.actuator_command_to_msg(hil.HilCommand(), time_usec=0)),
+              STRANGER),  # no HEARTBEAT
+             (b"\xfd\x00garbage", STRANGER)]
+    for refused, (data, source) in enumerate(tries, start=1):
+        assert prog.on_datagram(data, source, 2.0).datagrams == []
+        assert prog.peer == AP and prog.latch.refused == refused
+    prog.on_datagram(intruder.hello(), STRANGER, 2.0)  # same host, system 1, HEARTBEAT
+    assert prog.peer == STRANGER and prog.summary(wall_time_s=1.0).peers_adopted == 2
 
 
 def test_one_sensor_per_answer_in_lockstep() -> None:

@@ -39,6 +39,13 @@ logged frames of each source are numbered contiguously
 (:class:`ipi_mav.mavlink.tlog.TlogPacker`); our own frames are logged as sent; and
 the hellos use a codec of their own (they never shift a logged sequence number).
 
+Only the simulator is heard on the simulator link: given its address (``sim_address``:
+the shell's ``udpout`` destination), a datagram from any other source is dropped before
+it is decoded (issue 14: a forged HIL_SENSOR from another socket must not reset the
+run or trip a failsafe), counted (:attr:`AutopilotRunStats.foreign_datagrams`) and
+announced to the ground stations by a STATUSTEXT, at the first one and then at most
+every :data:`FOREIGN_TEXT_INTERVAL_S` of wall time.
+
 Failsafes and side ports: a :class:`ipi_mav.autopilot.failsafe.FailsafeMonitor` is
 always the first side port. Side ports (:class:`SidePort`: the ground-station
 endpoints, which own their sockets) are serviced after every datagram that holds a
@@ -61,7 +68,13 @@ from ipi_mav.mavlink.codec import EncodedAhead, MavCodec
 from ipi_mav.mavlink.tlog import TlogPacker
 from ipi_mav.program import Address, Output
 
-__all__ = ["AutopilotProgram", "AutopilotProgramConfig", "AutopilotRunStats", "SidePort"]
+__all__ = ["FOREIGN_TEXT_INTERVAL_S", "AutopilotProgram", "AutopilotProgramConfig",
+           "AutopilotRunStats", "SidePort"]
+
+#: The STATUSTEXT about datagrams from strangers on the simulator link comes at the first
+#: one, then at most this often [wall s of the caller's clock].
+FOREIGN_TEXT_INTERVAL_S = 10.0
+_SEVERITY_WARNING = 4  # MAV_SEVERITY_WARNING
 
 
 class SidePort(Protocol):
@@ -128,6 +141,9 @@ class AutopilotProgram:
         Timing and stop settings.
     side_ports
         Further endpoints to service after the failsafes (the ground-station side).
+    sim_address
+        The simulator's address: datagrams from any other source are dropped and counted
+        (None: every source is the simulator, e.g. a test feeding the program).
 
     Attributes
     ----------
@@ -140,8 +156,11 @@ class AutopilotProgram:
     """
 
     def __init__(self, core: AutopilotCore, config: AutopilotProgramConfig | None = None, *,
-                 side_ports: Sequence[SidePort] = ()) -> None:
+                 side_ports: Sequence[SidePort] = (),
+                 sim_address: Address | None = None) -> None:
         self.core = core
+        self.sim_address = sim_address
+        self._foreign_text_s: float | None = None  # when the last STATUSTEXT about them went
         self.config = cfg = config if config is not None else AutopilotProgramConfig()
         ids = core.config
         self.codec = MavCodec(system_id=ids.system_id, component_id=ids.component_id)
@@ -213,12 +232,15 @@ class AutopilotProgram:
         return min(self._last_side_s + self._idle_poll_s, now_s + self._idle_poll_s)
 
     def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
-        """Decode one datagram from the simulator; the answers to send at once (``source``
-        is not checked: the autopilot sends to a fixed simulator address)."""
+        """Decode one datagram from the simulator; the answers to send at once. A datagram
+        from another ``source`` than ``sim_address`` is dropped (:meth:`_foreign`)."""
         out = self._out
         dg = out.datagrams
         if dg:
             dg.clear()
+        if source != self.sim_address and self.sim_address is not None:
+            self._foreign(source, now_s)
+            return out
         if self._start_s is None:
             self._start_s = self._last_hello_s = self._last_side_s = now_s
         self._rx_s = now_s
@@ -363,6 +385,21 @@ class AutopilotProgram:
         return out
 
     # ------------------------------------------------------------------ the parts
+    def _foreign(self, source: Address, now_s: float) -> None:
+        """A datagram from a stranger on the simulator link: not decoded, not answered,
+        not a sign of the simulator's life; counted, and told to the ground stations."""
+        self._sensed = False
+        self._new_sensors = 0
+        st = self.stats
+        st.foreign_datagrams += 1
+        last = self._foreign_text_s
+        if last is None or now_s - last >= FOREIGN_TEXT_INTERVAL_S:
+            self._foreign_text_s = now_s
+            more = "" if st.foreign_datagrams == 1 else f" ({st.foreign_datagrams} so far)"
+            self.core.state.post_status(
+                _SEVERITY_WARNING, f"foreign sim datagram from {source[0]}:{source[1]} "
+                f"dropped{more}")
+
     def _hello(self, out: Output, now_s: float) -> None:
         encode = self.hello_codec.encode
         for msg in self.core.hello():

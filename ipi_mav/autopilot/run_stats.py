@@ -28,6 +28,8 @@ class AutopilotRunStats:
     hellos_sent: int = 0
     datagrams_in: int = 0
     duplicate_sensors: int = 0
+    #: datagrams on the simulator link from another address than the simulator's (dropped)
+    foreign_datagrams: int = 0
     #: answers whose frame was packed ahead (the core repeated its output)
     answers_packed_ahead: int = 0
     #: CPU time of the process (user + system) from the first sensor message to the end
@@ -60,6 +62,7 @@ class AutopilotRunStats:
             "hellos_sent": self.hellos_sent,
             "datagrams_in": self.datagrams_in,
             "duplicate_sensors": self.duplicate_sensors,
+            "foreign_datagrams": self.foreign_datagrams,
             "answers_packed_ahead": self.answers_packed_ahead,
             "cpu_s": self.cpu_s,
             "stop_reason": self.stop_reason,

@@ -8,7 +8,8 @@ what a process needs:
 
 * the transport (:class:`ipi_mav.mavlink.transport.UdpTransport`; it waits
   ``idle_poll_s`` in ``recvfrom``: one system call per datagram, the kernel's receive
-  timeout set once);
+  timeout set once); its destination is the program's ``sim_address``, the one source
+  it hears;
 * the one clock, ``time.monotonic``, given to the program as ``now_s``, and the CPU
   time from the first sensor message to the end;
 * signals (SIGINT/SIGTERM end the run after the current datagram);
@@ -132,7 +133,9 @@ class AutopilotProcess:
         self.transport: Transport = (transport if transport is not None
                                      else UdpTransport.open(config.sim, spin_s=config.spin_s,
                                                             wait_in_recv=True))
-        self.program = AutopilotProgram(core, config.program_config(), side_ports=side_ports)
+        # only the simulator (the udpout destination) is heard on this socket
+        self.program = AutopilotProgram(core, config.program_config(), side_ports=side_ports,
+                                        sim_address=self.transport.peer)
         self.stats: AutopilotRunStats = self.program.stats
         self._stop: str | None = None
         self._cpu0_s = math.nan  # CPU time at the first sensor message

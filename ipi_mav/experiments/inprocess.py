@@ -155,7 +155,10 @@ class _Flight:
         # --- the autopilot process's program
         core = build_core(setups.autopilot)
         self.ap = AutopilotProgram(core, setups.autopilot.process.program_config(),
-                                   side_ports=build_side_ports(setups.autopilot, core))
+                                   side_ports=build_side_ports(setups.autopilot, core),
+                                   # what the autopilot hears the simulator from
+                                   sim_address=(_SIM_AT if setups.link is None
+                                                else _LINK_LISTEN_AT))
         self.csv = CsvLogWriter(work / "run.csv")
         self.tlog = TlogWriter(work / "run.tlog")
         # --- the link emulator process's program, if any

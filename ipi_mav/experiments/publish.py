@@ -55,9 +55,12 @@ def link_summary(sim_stats: dict[str, Any], ap_stats: dict[str, Any]) -> dict[st
             "autopilot received (process start-up excluded)"),
         "sim_realtime_factor": sim_stats.get("real_time_factor"),
         "flight_wall_time_s": ap_stats.get("wall_time_s"),
+        # datagrams from strangers on the sim link, dropped (issue 14)
+        "autopilot_foreign_datagrams": ap_stats.get("foreign_datagrams"),
     }
     for key in ("steps", "timeouts", "resends", "stale_actuators", "overruns",
-                "rejected_values", "stop_reason", "model_backend"):
+                "rejected_values", "stop_reason", "model_backend", "foreign_datagrams",
+                "peers_adopted"):
         if key in sim_stats:
             out[f"sim_{key}"] = sim_stats[key]
     return out

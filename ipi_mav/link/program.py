@@ -7,13 +7,20 @@ process:
 - **direction**: a datagram that arrived on the *forward* side (from the server)
   travels ``down``; one that arrived on the *listen* side travels ``up``;
 - **the client latch** (:class:`ipi_mav.mavlink.peer.PeerLatch`): the first sender on
-  the listen side is the client, whatever it sent; another address takes its place
-  only once the client has been silent for ``client_silence_s`` (1 s) and only with
-  a datagram that holds a valid MAVLink frame (pymavlink parses it; CRC and
-  CRC_EXTRA checked), so a restarted client (new port; the autopilot repeats its
-  HEARTBEAT after a second of silence) is adopted at its first frame. Anything else
-  from another address is refused and counted (:attr:`LinkProgram.foreign_drops`):
-  not relayed, and it cannot hijack the downlink (issue 7);
+  the listen side is the client, whatever it sent. Another address is refused and
+  counted (:attr:`LinkProgram.foreign_drops`: not relayed, and it cannot hijack the
+  downlink, issue 7) while the client is alive; the client is gone only after
+  ``client_silence_s`` (1 s) of silence while the link listened (a stall of the link
+  itself, a gap of more than :data:`LINK_STALL_S` between two looks at its sockets, is
+  not the client's silence), and is then replaced only by a datagram with the restart
+  sign (:mod:`ipi_mav.mavlink.peer`: a valid HEARTBEAT, CRC and CRC_EXTRA checked by
+  pymavlink, from the client's host and system id), so a restarted client (new port;
+  the autopilot repeats its HEARTBEAT after a second of silence) is adopted at its
+  first HEARTBEAT;
+- **the forward peer**: only the server's address (``forward``) is relayed ``down``; a
+  datagram on the forward socket from any other address is dropped and counted
+  (:attr:`LinkProgram.forward_foreign_drops`, issue 14): a stranger cannot feed the
+  client through the forward socket's port;
 - **where the core's outputs go**: ``up`` to the forward peer, ``down`` to the
   latched client; a ``down`` datagram due before any client spoke is dropped and
   counted (:attr:`LinkProgram.no_peer_drops`).
@@ -45,16 +52,22 @@ datagram's kernel arrival stamp; any monotonic clock in a router).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from ipi_mav.link.config import Direction, LinkConfig, LockstepInitial
 from ipi_mav.link.core import LinkCore, LockstepLinkCore, make_core
 from ipi_mav.mavlink.peer import PeerLatch
 from ipi_mav.program import Address, Output
 
-__all__ = ["CLIENT_SILENCE_S", "LinkProgram", "holds_valid_frame"]
+__all__ = ["CLIENT_SILENCE_S", "LINK_STALL_S", "LinkProgram", "holds_valid_frame",
+           "valid_frames"]
 
-#: Seconds the client must be silent before another address may take its place.
+#: Seconds the client must be silent, while the link listens, before another address
+#: may take its place.
 CLIENT_SILENCE_S = 1.0
+#: A gap longer than this [s] between two looks at the sockets is the link's own stall,
+#: not the client's silence (the shell looks at least every 0.05 s).
+LINK_STALL_S = 0.5
 
 
 class LinkProgram:
@@ -85,7 +98,8 @@ class LinkProgram:
     [(b'back', ('127.0.0.1', 5000))]
     """
 
-    __slots__ = ("_immediate", "_out", "core", "forward", "last_rx_s", "latch", "no_peer_drops")
+    __slots__ = ("_immediate", "_out", "core", "forward", "forward_foreign_drops", "last_rx_s",
+                 "latch", "no_peer_drops")
 
     def __init__(self, config: LinkConfig, *, forward: Address,
                  initial: LockstepInitial = "hold",
@@ -93,9 +107,11 @@ class LinkProgram:
         self.core: LinkCore | LockstepLinkCore = make_core(config, initial=initial)
         self.forward = forward
         #: The client: the adopted sender on the listen side.
-        self.latch = PeerLatch(client_silence_s)
+        self.latch = PeerLatch(client_silence_s, stall_s=LINK_STALL_S)
         #: ``down`` datagrams dropped because no client had spoken yet.
         self.no_peer_drops = 0
+        #: Datagrams on the forward side from another address than ``forward``: dropped.
+        self.forward_foreign_drops = 0
         #: When the program last took a datagram (either side) [caller's clock s].
         self.last_rx_s = -math.inf
         self._immediate = config.mode == "lockstep"
@@ -114,9 +130,15 @@ class LinkProgram:
     # ------------------------------------------------------------------ the program face
     def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
         """One datagram from ``source``: from ``forward`` it travels down, else up."""
+        self.latch.look(now_s)
         if source == self.forward:
             return self.on_down(data, now_s)
         return self.on_up(data, source, now_s)
+
+    def look(self, now_s: float) -> None:
+        """The shell looks at its sockets at ``now_s`` (its clock, not an arrival stamp):
+        a long gap since the last look is the link's stall, not the client's silence."""
+        self.latch.look(now_s)
 
     def after_send(self, now_s: float) -> Output:
         """Nothing waits for the answer in the link: an empty output."""
@@ -124,12 +146,14 @@ class LinkProgram:
 
     def on_idle(self, now_s: float) -> Output:
         """Release every datagram due at or before ``now_s``."""
+        self.latch.look(now_s)
         out = self._out.clear()
         self._release(now_s, out)
         return out
 
     def deadline_s(self, now_s: float) -> float:
         """The earliest scheduled delivery [s], or ``math.inf`` when nothing is held."""
+        self.latch.look(now_s)
         due = self.core.next_due_s()
         return math.inf if due is None else due
 
@@ -142,19 +166,26 @@ class LinkProgram:
             latch.refuse()
             return out
         if source != latch.peer:
-            if latch.peer is not None and not holds_valid_frame(data):
-                latch.refuse()  # the client is silent, but this is no MAVLink
+            msgs = valid_frames(data)
+            if latch.peer is not None and not (msgs and latch.takes_over(source, msgs)):
+                latch.refuse()  # the client is gone, but this is no restart sign
                 return out
-            latch.adopt(source, now_s)  # the first sender, or a valid one after a silence
+            # the first sender, or a restarted client after the silence
+            latch.adopt(source, now_s, system_id=msgs[0].get_srcSystem() if msgs else None)
         self.last_rx_s = now_s
         self.core.push(Direction.UP, data, now_s)
         if self._immediate:
             self._release(now_s, out)
         return out
 
-    def on_down(self, data: bytes, now_s: float) -> Output:
-        """A datagram read on the forward side (from the server) at ``now_s``."""
+    def on_down(self, data: bytes, now_s: float, source: Address | None = None) -> Output:
+        """A datagram read on the forward side at ``now_s``, from ``source`` (None: the
+        server's, as the router's :meth:`on_datagram` knows); from anyone else than the
+        server it is dropped and counted (:attr:`forward_foreign_drops`)."""
         out = self._out.clear()
+        if source is not None and source != self.forward:
+            self.forward_foreign_drops += 1
+            return out
         self.last_rx_s = now_s
         self.core.push(Direction.DOWN, data, now_s)
         if self._immediate:
@@ -172,8 +203,8 @@ class LinkProgram:
                 out.datagrams.append((data, client))
 
 
-def holds_valid_frame(data: bytes) -> bool:
-    """True if ``data`` contains at least one valid MAVLink frame (CRC and CRC_EXTRA checked)."""
+def valid_frames(data: bytes) -> list[Any]:
+    """The valid MAVLink frames in ``data`` (CRC and CRC_EXTRA checked; pymavlink messages)."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # only strangers need it
 
     mav = mavlink2.MAVLink(None)
@@ -181,5 +212,10 @@ def holds_valid_frame(data: bytes) -> bool:
     try:
         msgs = mav.parse_buffer(data)
     except Exception:  # pymavlink raises on some malformed input even when robust
-        return False
-    return any(m.get_type() != "BAD_DATA" for m in msgs or ())
+        return []
+    return [m for m in msgs or () if m.get_type() != "BAD_DATA"]
+
+
+def holds_valid_frame(data: bytes) -> bool:
+    """True if ``data`` contains at least one valid MAVLink frame (CRC and CRC_EXTRA checked)."""
+    return bool(valid_frames(data))

@@ -13,7 +13,7 @@ autopilot sends to the listen endpoint and the ground station is the forward
 endpoint.
 
 What each datagram causes (its direction, the client latch, where the core's
-outputs go, the no-peer and foreign drops) is the sans-IO
+outputs go, the no-peer and foreign drops on either side) is the sans-IO
 :class:`~ipi_mav.link.program.LinkProgram`'s; this shell keeps the sockets, the
 clock, the select/spin holding, the kernel timestamps, the signals and the
 statistics file. A datagram read on the listen socket goes to
@@ -149,8 +149,13 @@ class LinkRunResult:
     stop_reason : str
         ``"signal"``, ``"duration"``.
     foreign_drops : int
-        Datagrams from an address other than the client that held no valid
-        MAVLink frame (dropped, not relayed, the client not changed).
+        Datagrams on the listen side from an address other than the client (dropped,
+        not relayed, the client not changed; :mod:`ipi_mav.mavlink.peer`).
+    forward_foreign_drops : int
+        Datagrams on the forward socket from an address other than the server
+        (dropped, not relayed).
+    client_changes : int
+        Clients adopted after the first (restarted clients, after their silence).
     """
 
     stats: LinkStats
@@ -159,13 +164,17 @@ class LinkRunResult:
     wall_s: float
     stop_reason: str
     foreign_drops: int = 0
+    forward_foreign_drops: int = 0
+    client_changes: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: the core's statistics plus the shell's counters."""
         out = self.stats.to_dict()
         out["shell"] = {"no_peer_drops": self.no_peer_drops, "send_dropped": self.send_dropped,
                         "wall_s": self.wall_s, "stop_reason": self.stop_reason,
-                        "foreign_drops": self.foreign_drops}
+                        "foreign_drops": self.foreign_drops,
+                        "forward_foreign_drops": self.forward_foreign_drops,
+                        "client_changes": self.client_changes}
         return out
 
 
@@ -213,6 +222,8 @@ def run_link(config: LinkProcessConfig, *,
         result = LinkRunResult(
             stats=program.core.stats(), no_peer_drops=program.no_peer_drops,
             foreign_drops=program.foreign_drops,
+            forward_foreign_drops=program.forward_foreign_drops,
+            client_changes=max(0, program.latch.adopted - 1),
             send_dropped=lsock.stats.send_dropped + fsock.stats.send_dropped,
             wall_s=time.perf_counter() - t_start, stop_reason=stop["reason"],
         )
@@ -321,24 +332,28 @@ def _io(program: LinkProgram, lsock: UdpTransport, fsock: UdpTransport, *, stamp
             else:
                 lsend(data, addr)
 
+    look = program.look
+
     def drain_plain() -> None:
+        look(clock())  # (before reading: what queued during a stall meets a live client)
         for data, addr in lsock.recv_all():
             out = on_up(data, addr, clock())
             if out.datagrams:
                 send(out)
-        for data, _ in fsock.recv_all():
-            out = on_down(data, clock())
+        for data, addr in fsock.recv_all():
+            out = on_down(data, clock(), addr)
             if out.datagrams:
                 send(out)
 
     def drain_stamped() -> None:
         # the hold starts at the kernel's arrival time, not at this wake-up
+        look(clock())
         for data, addr, t_rx in lsock.recv_all_stamped():
             out = on_up(data, addr, t_rx)
             if out.datagrams:
                 send(out)
-        for data, _, t_rx in fsock.recv_all_stamped():
-            out = on_down(data, t_rx)
+        for data, addr, t_rx in fsock.recv_all_stamped():
+            out = on_down(data, t_rx, addr)
             if out.datagrams:
                 send(out)
 
