@@ -11,7 +11,15 @@ every parameter and the depth setpoint unchanged), and the loop still stepping
 after the fuzz. The rates before/during/after are printed (``-s``), never
 asserted (speed figures are the tool's business).
 
-``IPI_MAV_PORT_FUZZ_COUNT`` overrides the count (default 100 000).
+From a **foreign socket** (issue 14: the simulator link authenticated by its peer): the
+simulator's port, and the link emulator's forward socket (the port it talks to the sim
+from), each burst opening with an intact forgery (an answer with full planes or a
+HEARTBEAT as the autopilot's system at the sim; a HIL_SENSOR at the current sim time
+with abs_pressure 1e30 hPa at the link's forward socket). Besides the checks above,
+every hostile datagram must be counted as foreign by the victim.
+
+``IPI_MAV_PORT_FUZZ_COUNT`` overrides the count (default 100 000);
+``IPI_MAV_PORT_FUZZ_FOREIGN_COUNT`` that of the foreign-socket runs (default 50 000).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import pytest
 pytestmark = pytest.mark.integration
 
 COUNT = int(os.environ.get("IPI_MAV_PORT_FUZZ_COUNT", "100000"))
+FOREIGN_COUNT = int(os.environ.get("IPI_MAV_PORT_FUZZ_FOREIGN_COUNT", "50000"))
 MAX_WALL_S = 240.0  # a bound, not a target: a run this long has a problem worth seeing
 
 
@@ -43,10 +52,10 @@ def _tool() -> ModuleType:
 fuzz_ports = _tool()
 
 
-def _check(res: object) -> None:
+def _check(res: object, count: int = COUNT) -> None:
     print(res.line())  # type: ignore[attr-defined]  # the figures, for -s runs
     d = res.as_dict()  # type: ignore[attr-defined]
-    assert d["datagrams_sent"] >= COUNT, d["notes"]
+    assert d["datagrams_sent"] >= count, d["notes"]
     assert d["alive"], f"a process died under fuzz: {d['exit_codes']} {d['notes']}"
     failed = {k: v for k, v in d["checks"].items() if not v}
     assert not failed, f"state or liveness checks failed: {failed}; notes: {d['notes']}"
@@ -66,6 +75,22 @@ def test_simulator_port_survives_fuzz_and_its_sensor_stream_is_unchanged() -> No
 def test_link_emulator_port_survives_fuzz_and_the_relayed_stream_is_unchanged() -> None:
     _check(fuzz_ports.fuzz_lockstep(target="link", count=COUNT, seed=202,
                                     max_wall_s=MAX_WALL_S))
+
+
+@pytest.mark.timeout(600)
+def test_simulator_port_ignores_a_foreign_socket_whatever_it_sends() -> None:
+    res = fuzz_ports.fuzz_lockstep(target="sim-foreign", count=FOREIGN_COUNT, seed=404,
+                                   max_wall_s=MAX_WALL_S)
+    _check(res, FOREIGN_COUNT)
+    assert res.checks["foreign_datagrams_counted"] and res.kinds.get("forged", 0) > 0
+
+
+@pytest.mark.timeout(600)
+def test_link_forward_port_relays_nothing_from_a_foreign_socket() -> None:
+    res = fuzz_ports.fuzz_lockstep(target="link-forward", count=FOREIGN_COUNT, seed=505,
+                                   max_wall_s=MAX_WALL_S)
+    _check(res, FOREIGN_COUNT)
+    assert res.checks["foreign_datagrams_counted"] and res.kinds.get("forged", 0) > 0
 
 
 @pytest.mark.timeout(600)

@@ -12,6 +12,21 @@ sim
 link
     The same through ``ipi-mav link --mode lockstep`` (which decodes the
     stream to hold actuator commands); the link relays the garbage on to the sim.
+sim-foreign
+    ``ipi-mav sim`` in lockstep, as ``sim``, but every hostile datagram comes from a
+    *foreign* socket (another port on the same host), and each burst opens with an
+    intact forgery: a HIL_ACTUATOR_CONTROLS echoing the current HIL_SENSOR with full
+    planes, or a HEARTBEAT as the autopilot's system (the restart sign of
+    ``ipi_mav.mavlink.peer``). State checks: the sensor stream is byte-identical to the
+    reference, and the sim counted every hostile datagram as foreign (issue 14).
+link-forward
+    ``ipi-mav sim`` + ``ipi-mav link --mode lockstep``; this tool plays the autopilot on
+    the link's listen side, and the hostile datagrams go from a foreign socket to the
+    link's *forward* socket (the port it sends to the sim from), each burst opening with
+    a forged HIL_SENSOR at the current sim time (abs_pressure 1e30 hPa, the issue's
+    attack). State checks: the sensor stream the autopilot side sees is byte-identical
+    to the reference, and the link counted every hostile datagram as a forward-side
+    foreign drop.
 autopilot-gcs
     ``ipi-mav sim`` + ``ipi-mav autopilot --gcs udpin:...``: hostile datagrams
     at the ground-station port from one socket, while an observer ground station
@@ -44,7 +59,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,7 +71,9 @@ from ipi_mav.mavlink.fuzz import DatagramFuzzer, FuzzConfig
 from ipi_mav.mavlink.hil import HilCommand, actuator_command_to_msg
 from ipi_mav.mavlink.transport import UdpTransport, free_udp_port
 
-TARGETS = ("sim", "link", "autopilot-gcs")
+TARGETS = ("sim", "link", "sim-foreign", "link-forward", "autopilot-gcs")
+#: The targets whose hostile datagrams come from a foreign socket.
+FOREIGN_TARGETS = ("sim-foreign", "link-forward")
 _LOOPBACK = "127.0.0.1"
 _READY_TIMEOUT_S = 20.0
 _STEP_TIMEOUT_S = 5.0
@@ -229,10 +246,19 @@ def _send_burst(tr: UdpTransport, fuzzer: DatagramFuzzer, n: int, res: PortFuzzR
         res.bytes_sent += len(data)
 
 
+def _send_forgery(tr: UdpTransport, data: bytes, res: PortFuzzResult) -> None:
+    """An intact forged frame (kind ``forged``)."""
+    tr.send(data)
+    res.datagrams_sent += 1
+    res.bytes_sent += len(data)
+    res.kinds["forged"] = res.kinds.get("forged", 0) + 1
+
+
 # ---------------------------------------------------------- lockstep (sim, link) runs
 @dataclass
 class _LockstepLog:
     payloads: list[bytes] = field(default_factory=list)
+    last_t_us: int = 0
     phase_steps: Counter[str] = field(default_factory=Counter)
     phase_wall_s: dict[str, float] = field(default_factory=dict)
 
@@ -240,15 +266,21 @@ class _LockstepLog:
 def _drive_lockstep(dest: tuple[str, int], *, steps_before: int, steps_after: int,
                     fuzzer: DatagramFuzzer | None, count: int, burst: int, max_wall_s: float,
                     res: PortFuzzResult, ref_steps: int | None = None,
-                    foreign: bool = False) -> tuple[_LockstepLog, int]:
+                    foreign: bool = False, intruder_dest: tuple[str, int] | None = None,
+                    forge: Callable[[int, int], bytes] | None = None,
+                    ) -> tuple[_LockstepLog, int]:
     """Play the autopilot against a lockstep sim at ``dest``; fuzz between steps.
 
     ``foreign``: the last datagram of every burst comes from another socket (an
-    intruder on another port) instead of the autopilot's own.
+    intruder on another port) instead of the autopilot's own. ``intruder_dest``: every
+    datagram of every burst comes from an intruder socket, sent to ``intruder_dest``,
+    the burst opening with the intact forgery ``forge(burst_number, sim_time_us)``.
     Returns the log and the local port of the fuzzing socket.
     """
     tr = UdpTransport(host=_LOOPBACK, port=0, peer=dest)
-    intruder = UdpTransport(host=_LOOPBACK, port=0, peer=dest) if foreign else None
+    intruder = (UdpTransport(host=_LOOPBACK, port=0, peer=intruder_dest or dest)
+                if foreign or intruder_dest is not None else None)
+    bursts = 0
     codec = MavCodec(system_id=1, component_id=1)
     log = _LockstepLog()
     cmd = HilCommand(stern_rad=0.05, prop_rpm=600.0)
@@ -296,7 +328,13 @@ def _drive_lockstep(dest: tuple[str, int], *, steps_before: int, steps_after: in
             log.phase_steps[phase] += new
             if phase == "during" and new and fuzzer is not None:
                 n = min(burst, count - res.datagrams_sent)
-                if intruder is not None and n > 1:
+                if intruder is not None and intruder_dest is not None:
+                    if forge is not None and n > 0:
+                        _send_forgery(intruder, forge(bursts, log.last_t_us), res)
+                        n -= 1
+                    _send_burst(intruder, fuzzer, n, res, intruder_dest[1])
+                    bursts += 1
+                elif intruder is not None and n > 1:
                     _send_burst(tr, fuzzer, n - 1, res, dest[1])
                     _send_burst(intruder, fuzzer, 1, res, dest[1])
                 else:
@@ -319,6 +357,7 @@ def _answer(tr: UdpTransport, codec: MavCodec, data: bytes, cmd: HilCommand,
         tr.send(codec.encode(actuator_command_to_msg(cmd, time_usec=t_us)))
         if t_us not in seen:  # a re-sent sensor is answered again but is not a new step
             seen.add(t_us)
+            log.last_t_us = t_us
             log.payloads.append(bytes(msg.get_payload()))
             new += 1
     return new
@@ -328,54 +367,58 @@ def fuzz_lockstep(*, target: str, count: int, seed: int, burst: int = 50,
                   steps_before: int = 300, steps_after: int = 300, max_wall_s: float = 60.0,
                   reference: bool = True, foreign: bool = False,
                   workdir: Path | None = None) -> PortFuzzResult:
-    """Fuzz the sim's port (``target="sim"``) or the link emulator's (``"link"``).
+    """Fuzz the sim's port (``target="sim"``; ``"sim-foreign"`` from a foreign socket),
+    the link emulator's listen port (``"link"``) or its forward port (``"link-forward"``,
+    from a foreign socket).
 
     ``foreign``: one datagram per burst comes from a second socket (an intruder).
     """
     res = PortFuzzResult(target=target, seed=seed)
-    fuzzer = DatagramFuzzer(FuzzConfig(seed=seed, victim_system=hil.SIM_SYSTEM_ID,
-                                       victim_component=hil.SIM_COMPONENT_ID,
-                                       exclude_msg_ids=_SIM_PORT_EXCLUDE, pool_size=_POOL),
-                            templates=_sim_templates())
+    from_stranger = target in FOREIGN_TARGETS
+    via_link = target in ("link", "link-forward")
+    if target == "link-forward":  # the forward socket relays down, to the autopilot
+        fuzz_cfg = FuzzConfig(seed=seed, victim_system=1, victim_component=1,
+                              exclude_msg_ids=frozenset(), pool_size=_POOL)
+        templates, forge = _autopilot_templates(), _forge_sensor
+    else:  # a stranger's frames must be ignored whatever they hold: nothing excluded
+        fuzz_cfg = FuzzConfig(seed=seed, victim_system=hil.SIM_SYSTEM_ID,
+                              victim_component=hil.SIM_COMPONENT_ID,
+                              exclude_msg_ids=frozenset() if from_stranger
+                              else _SIM_PORT_EXCLUDE, pool_size=_POOL)
+        templates, forge = _sim_templates(), _forge_answer
+    fuzzer = DatagramFuzzer(fuzz_cfg, templates=templates)
     with tempfile.TemporaryDirectory(prefix="fuzz-ports-") as tmp:
         wd = workdir or Path(tmp)
 
-        def start(tag: str) -> tuple[_Procs, tuple[str, int], int]:
+        def start(tag: str) -> _Started:
             procs = _Procs(wd)
             try:
-                return _start(procs, tag)
+                return _start_lockstep(procs, wd, tag, seed=seed, via_link=via_link)
             except BaseException:
                 procs.stop_all()
                 raise
 
-        def _start(procs: _Procs, tag: str) -> tuple[_Procs, tuple[str, int], int]:
-            ready = wd / f"sim-{tag}.ready"
-            procs.spawn(f"sim-{tag}", _sim_args(seed, ready))
-            sim_port = int(procs.wait_ready(f"sim-{tag}", ready)["port"])
-            if target == "link":
-                lready = wd / f"link-{tag}.ready"
-                procs.spawn(f"link-{tag}", ["link", "--listen", f"udpin:{_LOOPBACK}:0",
-                                            "--forward", f"udpout:{_LOOPBACK}:{sim_port}",
-                                            "--mode", "lockstep", "--step-s", "0.01",
-                                            # no busy-poll: on 2 shared cores a spinning
-                                            # relay starves the sim and this driver
-                                            "--spin-us", "0", "--spin-after-us", "0",
-                                            "--ready-file", str(lready),
-                                            "--quiet"])
-                port = int(procs.wait_ready(f"link-{tag}", lready)["listen_port"])
-                return procs, (_LOOPBACK, port), port
-            return procs, (_LOOPBACK, sim_port), sim_port
-
-        procs, dest, victim_port = start("fuzz")
+        run = start("fuzz")
+        procs = run.procs
+        victim_port = run.dest[1]
+        intruder_dest = None
+        if from_stranger:
+            intruder_dest = run.forward_local if target == "link-forward" else run.dest
+            victim_port = intruder_dest[1]
         try:
-            log, _ = _drive_lockstep(dest, steps_before=steps_before, steps_after=steps_after,
-                                     fuzzer=fuzzer, count=count, burst=burst,
-                                     max_wall_s=max_wall_s, res=res, foreign=foreign)
+            log, _ = _drive_lockstep(run.dest, steps_before=steps_before,
+                                     steps_after=steps_after, fuzzer=fuzzer, count=count,
+                                     burst=burst, max_wall_s=max_wall_s, res=res,
+                                     foreign=foreign, intruder_dest=intruder_dest,
+                                     forge=forge if from_stranger else None)
             res.alive = procs.alive()
             res.udp_drops = udp_drops(victim_port)
         finally:
             res.exit_codes.update(procs.stop_all())
+        forged = res.kinds.get("forged", 0)
         res.kinds = {k: v for k, v in fuzzer.counts.items() if v}
+        if forged:
+            res.kinds["forged"] = forged
         res.rate_before = _rate(log, "before")
         res.rate_during = _rate(log, "during")
         res.rate_after = _rate(log, "after")
@@ -383,23 +426,84 @@ def fuzz_lockstep(*, target: str, count: int, seed: int, burst: int = 50,
         res.checks["all_datagrams_sent"] = res.datagrams_sent >= count
         res.checks["stepped_after_fuzz"] = log.phase_steps["after"] >= steps_after
         res.checks["clean_exit"] = all(c == 0 for c in res.exit_codes.values())
+        if from_stranger:
+            _check_counted(res, run, target)
         if reference:
-            ref_res = PortFuzzResult(target=target, seed=seed)
-            procs, dest, _ = start("ref")
-            try:
-                ref, _ = _drive_lockstep(dest, steps_before=0, steps_after=0, fuzzer=None,
-                                         count=0, burst=0, max_wall_s=max_wall_s, res=ref_res,
-                                         ref_steps=len(log.payloads))
-            finally:
-                procs.stop_all()
-            n = len(log.payloads)
-            same = ref.payloads[:n] == log.payloads
-            res.checks["sensor_stream_identical_to_reference"] = same and len(ref.payloads) >= n
-            if not same:
-                first = next(i for i, (a, b) in enumerate(zip(ref.payloads, log.payloads,
-                                                              strict=False)) if a != b)
-                res.notes.append(f"sensor stream differs from the reference at step {first}")
+            _check_reference(res, log, start, max_wall_s)
     return res
+
+
+@dataclass
+class _Started:
+    procs: _Procs
+    dest: tuple[str, int]  # where the autopilot (this tool) sends
+    forward_local: tuple[str, int]  # the link's forward socket (the sim's port without one)
+    sim_summary: Path
+    link_stats: Path | None
+
+
+def _start_lockstep(procs: _Procs, wd: Path, tag: str, *, seed: int,
+                    via_link: bool) -> _Started:
+    ready = wd / f"sim-{tag}.ready"
+    summary = wd / f"sim-{tag}.json"
+    procs.spawn(f"sim-{tag}", _sim_args(seed, ready, extra=("--summary-json", str(summary))))
+    sim_port = int(procs.wait_ready(f"sim-{tag}", ready)["port"])
+    if not via_link:
+        return _Started(procs, (_LOOPBACK, sim_port), (_LOOPBACK, sim_port), summary, None)
+    lready = wd / f"link-{tag}.ready"
+    stats = wd / f"link-{tag}.json"
+    procs.spawn(f"link-{tag}", ["link", "--listen", f"udpin:{_LOOPBACK}:0",
+                                "--forward", f"udpout:{_LOOPBACK}:{sim_port}",
+                                "--mode", "lockstep", "--step-s", "0.01",
+                                # no busy-poll: on 2 shared cores a spinning
+                                # relay starves the sim and this driver
+                                "--spin-us", "0", "--spin-after-us", "0",
+                                "--ready-file", str(lready), "--stats-json", str(stats),
+                                "--quiet"])
+    info = procs.wait_ready(f"link-{tag}", lready)
+    return _Started(procs, (_LOOPBACK, int(info["listen_port"])),
+                    (_LOOPBACK, int(info["forward_local_port"])), summary, stats)
+
+
+def _check_counted(res: PortFuzzResult, run: _Started, target: str) -> None:
+    """Every hostile datagram from the foreign socket was counted as foreign, none used."""
+    drops = res.udp_drops or 0
+    try:
+        if target == "link-forward":
+            assert run.link_stats is not None
+            counted = int(json.loads(run.link_stats.read_text())["shell"]
+                          ["forward_foreign_drops"])
+        else:
+            counted = int(json.loads(run.sim_summary.read_text())["foreign_datagrams"])
+    except (OSError, ValueError, KeyError) as exc:
+        res.notes.append(f"no foreign count: {exc}")
+        res.checks["foreign_datagrams_counted"] = False
+        return
+    res.checks["foreign_datagrams_counted"] = res.datagrams_sent - drops <= counted <= (
+        res.datagrams_sent)
+    if not res.checks["foreign_datagrams_counted"]:
+        res.notes.append(f"{counted} counted as foreign of {res.datagrams_sent} sent "
+                         f"({drops} kernel drops)")
+
+
+def _check_reference(res: PortFuzzResult, log: _LockstepLog,
+                     start: Callable[[str], _Started], max_wall_s: float) -> None:
+    """The sensor stream of a clean run, compared with the fuzzed run's."""
+    ref_res = PortFuzzResult(target=res.target, seed=res.seed)
+    run = start("ref")
+    try:
+        ref, _ = _drive_lockstep(run.dest, steps_before=0, steps_after=0, fuzzer=None,
+                                 count=0, burst=0, max_wall_s=max_wall_s, res=ref_res,
+                                 ref_steps=len(log.payloads))
+    finally:
+        run.procs.stop_all()
+    n = len(log.payloads)
+    same = ref.payloads[:n] == log.payloads
+    res.checks["sensor_stream_identical_to_reference"] = same and len(ref.payloads) >= n
+    if not same:
+        first = next(i for i, (a, b) in enumerate(zip(ref.payloads, log.payloads,
+                                                      strict=False)) if a != b)
+        res.notes.append(f"sensor stream differs from the reference at step {first}")
 
 
 def _rate(log: _LockstepLog, phase: str) -> float:
@@ -413,6 +517,39 @@ def _sim_templates() -> list[bytes]:
     cmd = HilCommand(stern_rad=0.3, prop_rpm=1500.0)
     return [c.encode(actuator_command_to_msg(cmd, time_usec=t)) for t in (0, 1, 2**63)] + [
         c.encode(c.mav.heartbeat_encode(12, 3, 0, 0, 3))]
+
+
+def _autopilot_templates() -> list[bytes]:
+    """Frames as the sim sends them (to mutate; the forward socket must drop them all)."""
+    c = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
+    return [_forge_sensor_with(c, t, p) for t, p in ((0, 1013.25), (500_000, 1e30))] + [
+        c.encode(c.mav.heartbeat_encode(18, 8, 0, 0, 0))]
+
+
+_FORGER = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
+_FORGER_AP = MavCodec(system_id=1, component_id=1)
+
+
+def _forge_sensor_with(codec: MavCodec, t_us: int, abs_pressure_hpa: float) -> bytes:
+    return codec.encode(mavlink2.MAVLink_hil_sensor_message(
+        t_us, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.45, abs_pressure_hpa,
+        0.0, 0.0, 10.0, 0x1FFF, 0))
+
+
+def _forge_sensor(burst: int, t_us: int) -> bytes:
+    """The issue's forgery at the link's forward port: a HIL_SENSOR from the sim's ids at
+    the current sim time (or the next step, or 0.5 s), abs_pressure 1e30 hPa."""
+    t = (t_us, t_us + 10_000, 500_000)[burst % 3]
+    return _forge_sensor_with(_FORGER, t, 1e30)
+
+
+def _forge_answer(burst: int, t_us: int) -> bytes:
+    """A stranger's forgery at the sim: the answer to the current HIL_SENSOR with the
+    planes full down, or (every other burst) a HEARTBEAT as the autopilot's system."""
+    if burst % 2:
+        return _FORGER_AP.encode(_FORGER_AP.mav.heartbeat_encode(12, 3, 0, 0, 4))
+    cmd = HilCommand(stern_rad=0.35, prop_rpm=1500.0)
+    return _FORGER_AP.encode(actuator_command_to_msg(cmd, time_usec=t_us))
 
 
 # ----------------------------------------------------------------- autopilot-gcs run
@@ -591,7 +728,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="bound of each fuzz phase [wall s] (default 600)")
     p.add_argument("--foreign", action="store_true",
                    help="sim/link: one datagram per burst from a second socket (an intruder "
-                        "on another port), to test that a port cannot be hijacked")
+                        "on another port), to test that a port cannot be hijacked "
+                        "(sim-foreign and link-forward send every datagram from one)")
     p.add_argument("--json", type=Path, default=None, help="write the results here (JSON)")
     args = p.parse_args(argv)
     if args.count < 1 or args.seed < 0 or not (args.max_wall_s > 0) or (

@@ -39,13 +39,6 @@ logged frames of each source are numbered contiguously
 (:class:`ipi_mav.mavlink.tlog.TlogPacker`); our own frames are logged as sent; and
 the hellos use a codec of their own (they never shift a logged sequence number).
 
-Only the simulator is heard on the simulator link: given its address (``sim_address``:
-the shell's ``udpout`` destination), a datagram from any other source is dropped before
-it is decoded (issue 14: a forged HIL_SENSOR from another socket must not reset the
-run or trip a failsafe), counted (:attr:`AutopilotRunStats.foreign_datagrams`) and
-announced to the ground stations by a STATUSTEXT, at the first one and then at most
-every :data:`FOREIGN_TEXT_INTERVAL_S` of wall time.
-
 Failsafes and side ports: a :class:`ipi_mav.autopilot.failsafe.FailsafeMonitor` is
 always the first side port. Side ports (:class:`SidePort`: the ground-station
 endpoints, which own their sockets) are serviced after every datagram that holds a
@@ -63,18 +56,13 @@ from ipi_mav import validate
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.failsafe import FailsafeMonitor
 from ipi_mav.autopilot.run_stats import AutopilotRunStats
+from ipi_mav.autopilot.sim_source import SimSource
 from ipi_mav.errors import LinkTimeout
 from ipi_mav.mavlink.codec import EncodedAhead, MavCodec
 from ipi_mav.mavlink.tlog import TlogPacker
 from ipi_mav.program import Address, Output
 
-__all__ = ["FOREIGN_TEXT_INTERVAL_S", "AutopilotProgram", "AutopilotProgramConfig",
-           "AutopilotRunStats", "SidePort"]
-
-#: The STATUSTEXT about datagrams from strangers on the simulator link comes at the first
-#: one, then at most this often [wall s of the caller's clock].
-FOREIGN_TEXT_INTERVAL_S = 10.0
-_SEVERITY_WARNING = 4  # MAV_SEVERITY_WARNING
+__all__ = ["AutopilotProgram", "AutopilotProgramConfig", "AutopilotRunStats", "SidePort"]
 
 
 class SidePort(Protocol):
@@ -142,8 +130,9 @@ class AutopilotProgram:
     side_ports
         Further endpoints to service after the failsafes (the ground-station side).
     sim_address
-        The simulator's address: datagrams from any other source are dropped and counted
-        (None: every source is the simulator, e.g. a test feeding the program).
+        The simulator's address: datagrams from any other source are dropped, counted and
+        announced (:class:`ipi_mav.autopilot.sim_source.SimSource`; None: every source is
+        the simulator, e.g. a test feeding the program).
 
     Attributes
     ----------
@@ -159,8 +148,7 @@ class AutopilotProgram:
                  side_ports: Sequence[SidePort] = (),
                  sim_address: Address | None = None) -> None:
         self.core = core
-        self.sim_address = sim_address
-        self._foreign_text_s: float | None = None  # when the last STATUSTEXT about them went
+        self.sim_source = SimSource(sim_address, core.state.post_status)
         self.config = cfg = config if config is not None else AutopilotProgramConfig()
         ids = core.config
         self.codec = MavCodec(system_id=ids.system_id, component_id=ids.component_id)
@@ -232,15 +220,14 @@ class AutopilotProgram:
         return min(self._last_side_s + self._idle_poll_s, now_s + self._idle_poll_s)
 
     def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
-        """Decode one datagram from the simulator; the answers to send at once. A datagram
-        from another ``source`` than ``sim_address`` is dropped (:meth:`_foreign`)."""
+        """Decode one datagram from the simulator (another ``source``: dropped); the
+        answers to send at once."""
         out = self._out
         dg = out.datagrams
         if dg:
             dg.clear()
-        if source != self.sim_address and self.sim_address is not None:
-            self._foreign(source, now_s)
-            return out
+        if source != self.sim_source.address and self.sim_source.address is not None:
+            return self._foreign(source, now_s, out)
         if self._start_s is None:
             self._start_s = self._last_hello_s = self._last_side_s = now_s
         self._rx_s = now_s
@@ -385,20 +372,14 @@ class AutopilotProgram:
         return out
 
     # ------------------------------------------------------------------ the parts
-    def _foreign(self, source: Address, now_s: float) -> None:
-        """A datagram from a stranger on the simulator link: not decoded, not answered,
-        not a sign of the simulator's life; counted, and told to the ground stations."""
+    def _foreign(self, source: Address, now_s: float, out: Output) -> Output:
+        """A stranger's datagram: not decoded, not answered, no sign of the simulator's
+        life; counted and told (:class:`SimSource`)."""
         self._sensed = False
         self._new_sensors = 0
-        st = self.stats
-        st.foreign_datagrams += 1
-        last = self._foreign_text_s
-        if last is None or now_s - last >= FOREIGN_TEXT_INTERVAL_S:
-            self._foreign_text_s = now_s
-            more = "" if st.foreign_datagrams == 1 else f" ({st.foreign_datagrams} so far)"
-            self.core.state.post_status(
-                _SEVERITY_WARNING, f"foreign sim datagram from {source[0]}:{source[1]} "
-                f"dropped{more}")
+        self.sim_source.drop(source, now_s)
+        self.stats.foreign_datagrams = self.sim_source.dropped
+        return out
 
     def _hello(self, out: Output, now_s: float) -> None:
         encode = self.hello_codec.encode
