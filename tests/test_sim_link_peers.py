@@ -129,6 +129,8 @@ def test_a_forged_sensor_from_a_foreign_socket_changes_nothing(tmp_path: Path) -
         procs.wait_autopilot(120.0)
         procs.wait_sim(10.0)
     ap = _stats(work, "autopilot.json")
+    print(f"forged HIL_SENSOR at the autopilot: {sent} sent, {ap['foreign_datagrams']} "
+          f"dropped, sim resets {ap['core']['sim_resets']}")
     assert sent >= 1 and 1 <= ap["foreign_datagrams"] <= sent
     assert ap["core"]["sim_resets"] == 0
     assert ap["failsafe"]["rejected_samples"] == 0  # no forged sample reached the gate
@@ -161,6 +163,8 @@ def test_forged_frames_at_the_links_forward_port_reach_nobody(tmp_path: Path) ->
     assert ap["foreign_datagrams"] == 0  # nothing reached the autopilot's socket from it
     assert link is not None
     shell = link["shell"]
+    print(f"forged frames at the link's forward socket: {sent} sent, "
+          f"{shell['forward_foreign_drops']} dropped, sim resets {ap['core']['sim_resets']}")
     assert 500 <= shell["forward_foreign_drops"] <= sent
     assert shell["foreign_drops"] == 0 and shell["client_changes"] == 0
     assert _digests(work) == _digests(plain)
@@ -199,6 +203,9 @@ def test_a_stalled_sim_keeps_its_autopilot_and_a_stranger_gets_nothing(tmp_path:
         procs.wait_sim(10.0)
     assert received == []  # the stranger got nothing
     sim, ap = _stats(work, "sim.json"), _stats(work, "autopilot.json")
+    print(f"sim stopped 1.5 s: stranger sent {sent} (received {len(received)}), sim refused "
+          f"{sim['foreign_datagrams']}, stalls {sim['stalls']}, peers adopted "
+          f"{sim['peers_adopted']}, longest sensor gap {ap['sensor_interval_us']['max']:.0f} us")
     assert ap["sensor_interval_us"]["max"] > 1.0e6  # the stall was mid-flight
     assert sim["stalls"] >= 1 and sim["peers_adopted"] == 1
     assert sim["foreign_datagrams"] >= 1
