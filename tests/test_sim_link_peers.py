@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from gcs_harness import GcsLink
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.core import AutopilotCore
-from ipi_mav.autopilot.intent import StatusText
 from ipi_mav.autopilot.program import AutopilotProgram
 from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.experiments.processes import SitlProcesses
@@ -55,13 +55,17 @@ def _forged_sensor(codec: MavCodec, *, time_usec: int = 500_000,
 
 # ------------------------------------------------------------------ in memory: the autopilot
 def test_the_autopilot_drops_a_foreign_sensor_counts_it_and_says_so_once() -> None:
+    """In memory, the STATUSTEXT through a ground-station core and MAVLink bytes."""
     sim_at, stranger = ("sim.in-memory", 0), ("stranger.in-memory", 0)
     core = AutopilotCore(schedule=parse_depth_steps("0:20"))
-    texts: list[str] = []
-    core.state.commander.subscribe(
-        lambda ev: texts.append(ev.text) if isinstance(ev, StatusText) else None)
+    gcs = GcsLink(state=core.state)
     prog = AutopilotProgram(core, sim_address=sim_at)
     sim = MavCodec(system_id=hil.SIM_SYSTEM_ID, component_id=hil.SIM_COMPONENT_ID)
+
+    def texts(now_s: float) -> list[str]:
+        msgs = [m for m in gcs.tick(now_s) if m.get_type() == "STATUSTEXT"]
+        return ["".join(m.text for m in msgs if "foreign" in m.text or m.chunk_seq)]
+
     prog.on_idle(0.0)  # the opening hello
     assert len(prog.on_datagram(_forged_sensor(sim, time_usec=0, abs_pressure_hpa=2000.0),
                                 sim_at, 0.01).datagrams) == 1  # the simulator's: answered
@@ -72,9 +76,10 @@ def test_the_autopilot_drops_a_foreign_sensor_counts_it_and_says_so_once() -> No
         prog.after_send(0.02 + 0.001 * i)
     assert prog.stats.foreign_datagrams == 5
     assert core.stats.sim_resets == 0 and core.sim_time_us == 0
-    assert texts == ["foreign sim datagram from stranger.in-memory:0 dropped"]
+    assert texts(0.1) == ["foreign sim datagram from stranger.in-memory:0 dropped"]
+    assert texts(0.2) == [""]  # said once
     prog.on_datagram(_forged_sensor(sim), stranger, 11.0)  # 10 s on: said again, with the count
-    assert texts[-1] == "foreign sim datagram from stranger.in-memory:0 dropped (6 so far)"
+    assert texts(11.0) == ["foreign sim datagram from stranger.in-memory:0 dropped (6 so far)"]
     assert prog.stats_report()["foreign_datagrams"] == 6
 
 
