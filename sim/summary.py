@@ -100,10 +100,14 @@ class SimSummary:
         rtf_text = f"{rtf:.1f}x" if math.isfinite(rtf) else "no exchange"
         rtt_text = (f"RTT median {self.rtt_median_us:.0f} us (p90 {self.rtt_p90_us:.0f} us)"
                     if math.isfinite(self.rtt_median_us) else "no RTT samples")
+        peers = ""
+        if self.foreign_datagrams or self.peers_adopted > 1:
+            peers = (f", foreign datagrams {self.foreign_datagrams} refused, autopilots "
+                     f"adopted {self.peers_adopted}")
         return (
             f"{self.steps} steps, {self.sim_time_s:.2f} s sim in {self.wall_time_s:.2f} s wall "
             f"({rtf_text}), timeouts {self.timeouts}, resends {self.resends}, "
-            f"stale {self.stale_actuators}, {rtt_text}; {self.stop_reason}"
+            f"stale {self.stale_actuators}{peers}, {rtt_text}; {self.stop_reason}"
         )
 
     def as_dict(self) -> dict[str, object]:
