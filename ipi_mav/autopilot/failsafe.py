@@ -9,7 +9,7 @@ Two pieces, both free of sockets and clocks (times are arguments):
 
 :class:`FailsafeMonitor`
     Watches the shared :class:`~ipi_mav.autopilot.vehicle_state.VehicleState` and acts.
-    It has the :class:`ipi_mav.autopilot.shell.SidePort` shape
+    It has the :class:`ipi_mav.autopilot.side_port.SidePort` shape
     (``service(sim_time_s=, wall_s=)``), so the autopilot process shell
     services it after every simulator datagram with a sensor message and at least
     every ``idle_poll_s`` of wall time, whether or not the simulator talks.

@@ -50,12 +50,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 from ipi_mav import validate
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.failsafe import FailsafeMonitor
 from ipi_mav.autopilot.run_stats import AutopilotRunStats
+from ipi_mav.autopilot.side_port import SidePort
 from ipi_mav.autopilot.sim_source import SimSource
 from ipi_mav.errors import LinkTimeout
 from ipi_mav.mavlink.codec import EncodedAhead, MavCodec
@@ -63,16 +64,6 @@ from ipi_mav.mavlink.tlog import TlogPacker
 from ipi_mav.program import Address, Output
 
 __all__ = ["AutopilotProgram", "AutopilotProgramConfig", "AutopilotRunStats", "SidePort"]
-
-
-class SidePort(Protocol):
-    """Something else the autopilot serves (a ground-station endpoint, the failsafes)."""
-
-    def service(self, *, sim_time_s: float, wall_s: float) -> None:
-        """Handle whatever is waiting and send what is due; never block."""
-
-    def close(self) -> None:
-        """Release sockets (idempotent)."""
 
 
 @dataclass(frozen=True)

@@ -99,7 +99,7 @@ def build_side_ports(setup: AutopilotSetup, core: AutopilotCore) -> list[SidePor
     import importlib
 
     # The ground-station side provides ``build_gcs_ports(endpoints, *, core)`` returning
-    # :class:`ipi_mav.autopilot.shell.SidePort` objects.
+    # :class:`ipi_mav.autopilot.side_port.SidePort` objects.
     try:
         factory = getattr(importlib.import_module("ipi_mav.gcs.port"), "build_gcs_ports", None)
     except ImportError:

@@ -1,6 +1,6 @@
 """The ground-station endpoints of the autopilot process: UDP around one :class:`GcsCore`.
 
-:class:`GcsPort` is an :class:`ipi_mav.autopilot.shell.SidePort`: the autopilot
+:class:`GcsPort` is an :class:`ipi_mav.autopilot.side_port.SidePort`: the autopilot
 process shell calls :meth:`GcsPort.service` after every simulator sensor datagram and
 at least every ``idle_poll_s`` of wall time, with the current **sim time**. It
 then
