@@ -18,7 +18,14 @@ from hypothesis import strategies as st
 
 from ipi_mav import configfile
 from ipi_mav.autopilot.core import DepthLoopConfig
-from ipi_mav.autopilot.schedule import DepthSchedule, DepthStep, parse_depth_steps
+from ipi_mav.autopilot.schedule import (
+    DepthSchedule,
+    DepthStep,
+    SpeedSchedule,
+    SpeedStep,
+    parse_depth_steps,
+    parse_speed_steps,
+)
 from ipi_mav.autopilot.setup import AutopilotSetup
 from ipi_mav.autopilot.shell import AutopilotProcConfig
 from ipi_mav.errors import ConfigError
@@ -43,6 +50,8 @@ _BASES: dict[type, Any] = {
                                          forward=Endpoint("udpout", port=45602),
                                          link=LinkConfig()),
     DepthStep: DepthStep(0.0, 20.0),
+    SpeedStep: SpeedStep(0.0, 0.8),
+    SpeedSchedule: SpeedSchedule((SpeedStep(0.0, 0.8), SpeedStep(100.0, 1.5))),
     DepthSchedule: _SCHEDULE,
     RunSpec: RunSpec(schedule=_SCHEDULE, duration_s=30.0),
     AutopilotProcConfig: AutopilotProcConfig(sim=Endpoint("udpout", "127.0.0.1", 45601)),
@@ -208,6 +217,10 @@ def _probes(tp: Any) -> tuple[Any, ...]:
         return (parse_depth_steps("0:5,10:15.5"),)
     if tp == tuple[DepthStep, ...]:
         return (parse_depth_steps("0:5,10:15.5").steps,)
+    if tp is SpeedSchedule:
+        return (parse_speed_steps("0:0.8,100:1.5"),)
+    if tp == tuple[SpeedStep, ...]:
+        return (parse_speed_steps("0:0.6,50:1.2").steps,)
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return tuple(_variants(tp))
     if origin is tuple:

@@ -54,7 +54,8 @@ def test_heartbeat_at_1_hz_and_streams_at_their_rates_in_sim_time() -> None:
     assert count["ATTITUDE"] == 100
     assert count["GLOBAL_POSITION_INT"] == 50
     assert count["SCALED_PRESSURE2"] == 20
-    assert count["NAMED_VALUE_FLOAT"] == 20 * 6  # six controller signals per burst
+    # six controller signals and five of the gain schedule (issue 17) per burst
+    assert count["NAMED_VALUE_FLOAT"] == 20 * 11
     assert count["PID_TUNING"] == 0  # off unless GCS_PID_MASK has bit 8
     # A coarse tick (a slow sim) does not burst the missed messages.
     late = link.tick(20.0)
@@ -442,7 +443,8 @@ def test_telemetry_contents_follow_ardusub_conventions() -> None:
     (srv, *_) = of_type(sent, "SERVO_OUTPUT_RAW")
     assert (srv.servo1_raw, srv.servo2_raw, srv.servo3_raw, srv.servo5_raw) == (
         1600, 1000, 1500, 1700)
-    nvf = {m.name: m.value for m in of_type(sent, "NAMED_VALUE_FLOAT")}
+    nvf = {m.name: m.value for m in of_type(sent, "NAMED_VALUE_FLOAT")
+           if m.name.startswith("DEP_")}  # the SCH_* ones: tests/test_gain_schedule.py
     assert nvf == pytest.approx({"DEP_SP": 15.0, "DEP_Y": 12.3, "DEP_FFI": 0.1,
                                  "DEP_FBP": -0.05, "DEP_FBI": 0.02, "DEP_U": 0.07})
     (pid, *_) = of_type(sent, "PID_TUNING")

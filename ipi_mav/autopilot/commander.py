@@ -64,7 +64,7 @@ from ipi_mav.autopilot.modes import (
     check_disarm,
     check_mode_change,
 )
-from ipi_mav.autopilot.schedule import DepthSchedule
+from ipi_mav.autopilot.schedule import DepthSchedule, SpeedSchedule
 
 __all__ = [
     "DEPTH_HOLD_MODES",
@@ -110,6 +110,7 @@ class Commander:
         self._latches: dict[str, str] = {}
         self._listeners: list[Callable[[Event], None]] = []
         self._schedule: DepthSchedule | None = None
+        self._speed_schedule: SpeedSchedule | None = None
         self._held_by = ""
         #: Read-only view of the active failsafes (name -> reason).
         self.failsafes: Mapping[str, str] = MappingProxyType(self._latches)
@@ -292,11 +293,16 @@ class Commander:
         """A scripted depth schedule (``--depth-steps``) that sets the target in sim time."""
         self._schedule = schedule
 
+    def set_speed_schedule(self, schedule: SpeedSchedule | None) -> None:
+        """A scripted speed schedule (``--speed-steps``) that sets the surge target in sim
+        time, as DO_CHANGE_SPEED would."""
+        self._speed_schedule = schedule
+
     def advance(self, now_s: float, depth_m: float) -> Intent:
         """The intent for the control update at sim time ``now_s`` [s], depth ``depth_m`` [m].
 
         Applies the time-driven rules first: the schedule's target (if any, and no
-        failsafe holds its mode), and the
+        failsafe holds its mode), the speed schedule's surge target, and the
         mode-entry rule for an armed depth-hold mode that has no target yet (a
         scripted start, or a mode entered before the first depth).
         """
@@ -305,6 +311,11 @@ class Commander:
             target = schedule.target_at(now_s)
             if target is not None:
                 self._target(target)
+        speeds = self._speed_schedule
+        if speeds is not None:
+            speed = speeds.target_at(now_s)
+            if speed is not None:
+                self.set_speed_target(speed)
         it = self._intent
         if (it.armed and it.depth_target_m is None and math.isfinite(depth_m)
                 and it.mode in DEPTH_HOLD_MODES):

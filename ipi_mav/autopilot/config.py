@@ -54,6 +54,8 @@ from typing import Any
 from ipi_mav.autopilot.param_table import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
 from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.ipi import IpiConfig
+from ipi_mav.control.schedule_gains import SCHED_MEASURED, ScheduleConfig
+from ipi_mav.control.schedule_rule import DesignPoint
 from ipi_mav.control.tuning import IpiTuning, tune_ipi
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.pressure import ATMOSPHERE_HPA, SEAWATER_DENSITY_KG_M3
@@ -125,6 +127,14 @@ class DepthLoopConfig:
         Stern-plane saturation [rad], (0, the vehicle's plane limit] (NPS AUV II: 20°).
     stern_rate_limit_rad_s
         Optional slew limit of the command [rad/s]; None for none.
+    gain_schedule
+        ``IPI_SCHED``: 0 fixed gains; 1 (default) Kc, Ti re-derived from the vehicle's
+        IPDT schedule at the measured speed, 2 at the commanded speed
+        (:mod:`ipi_mav.control.schedule_gains`, ``docs/gain-scheduling.md``). The model
+        above is the design model, identified at the schedule's design speed.
+    guard_speed_m_s
+        ``IPI_GUARD_U`` [m/s]: below this measured speed depth hold is not flown on the
+        stern plane (planes neutral); 0 = no guard. Only for a vehicle with a schedule.
     """
 
     kp_m_s_per_rad: float = NPSAUV_KP_M_S_PER_RAD
@@ -135,6 +145,8 @@ class DepthLoopConfig:
     rate_hz: float = 10.0
     stern_limit_rad: float = PLANE_LIMIT_RAD
     stern_rate_limit_rad_s: float | None = None
+    gain_schedule: int = SCHED_MEASURED
+    guard_speed_m_s: float = 0.5
 
     def __post_init__(self) -> None:
         finite("kp_m_s_per_rad", self.kp_m_s_per_rad)
@@ -146,6 +158,15 @@ class DepthLoopConfig:
         if self.stern_rate_limit_rad_s is not None:
             _at_most("stern_rate_limit_rad_s", self.stern_rate_limit_rad_s, 1e3)
         self.tuning()  # validates zeta, wn_rad_s / k
+        self.schedule_config()
+
+    def schedule_config(self) -> ScheduleConfig:
+        """The gain scheduler's settings (mode and guard speed; the rest its defaults)."""
+        return ScheduleConfig(mode=self.gain_schedule, guard_speed_m_s=self.guard_speed_m_s)
+
+    def design_point(self) -> DesignPoint:
+        """The fixed tuning the gain schedule is anchored on."""
+        return DesignPoint(self.model(), self.zeta, wn_rad_s=self.wn_rad_s, k=self.k)
 
     @property
     def period_us(self) -> int:
@@ -191,7 +212,8 @@ def depth_changes_from_params(params: Mapping[str, Any]) -> dict[str, Any]:
 
     ``IPI_KP``, ``IPI_DEAD_T``, ``IPI_ZETA``, ``IPI_RATE_HZ`` map one to one;
     ``IPI_LIM_DEG`` [deg] to ``stern_limit_rad``; ``IPI_WN > 0`` selects ωn, else
-    ``IPI_K > 0`` the aggressiveness factor k (see :mod:`ipi_mav.autopilot.params`).
+    ``IPI_K > 0`` the aggressiveness factor k (see :mod:`ipi_mav.autopilot.params`);
+    ``IPI_SCHED`` to ``gain_schedule``, ``IPI_GUARD_U`` to ``guard_speed_m_s``.
     """
     changes: dict[str, Any] = {}
     names = {"IPI_KP": "kp_m_s_per_rad", "IPI_DEAD_T": "dead_time_s", "IPI_ZETA": "zeta",
@@ -201,6 +223,10 @@ def depth_changes_from_params(params: Mapping[str, Any]) -> dict[str, Any]:
             changes[fname] = float(params[pname])
     if "IPI_LIM_DEG" in params:
         changes["stern_limit_rad"] = math.radians(float(params["IPI_LIM_DEG"]))
+    if "IPI_SCHED" in params:
+        changes["gain_schedule"] = int(params["IPI_SCHED"])
+    if "IPI_GUARD_U" in params:
+        changes["guard_speed_m_s"] = float(params["IPI_GUARD_U"])
     wn = params.get("IPI_WN")
     k = params.get("IPI_K")
     if wn is not None and float(wn) > 0.0:

@@ -53,6 +53,15 @@ thrusters; ours has a rudder and a propeller, so:
   back = 0 (propeller stopped; no astern);
 * MANUAL stays ArduSub's pass-through (ArduSub/mode_manual.cpp: ``set_yaw(yaw stick)``,
   ``set_forward(forward stick)``): rudder and propeller straight from the sticks.
+
+Active gains (the hook for anything that changes the depth gains at run time: the
+``IPI_*`` parameters, the speed schedule, an auto-tuner): :meth:`ControlLaw.set_active_gains`
+is the one place where the I + PI's ``Kc`` and ``Ti`` are set (bumplessly,
+``IpiController.set_gains``). The gain scheduler (:mod:`ipi_mav.control.schedule_gains`,
+``docs/gain-scheduling.md``) runs at every update before the loops: it retunes through that
+hook, and its low-speed guard makes ``DEPTH_HOLD`` hold the stern plane neutral (the depth
+loop disengaged, re-engaged bumplessly when the speed is back) and reports it (STATUSTEXT,
+``Telemetry.depth_ctl_ok`` False: SYS_STATUS Z_ALTITUDE_CONTROL unhealthy).
 """
 
 from __future__ import annotations
@@ -67,6 +76,9 @@ from ipi_mav.autopilot.truth import Truth
 from ipi_mav.autopilot.vehicle_state import ControlKind, VehicleState
 from ipi_mav.control.ipi import Controller, ControllerStep, IpiController
 from ipi_mav.control.loops import DepthHold, HeadingHold, SurgeHold, clip
+from ipi_mav.control.schedule import vehicle_schedule
+from ipi_mav.control.schedule_gains import GainScheduler
+from ipi_mav.control.schedule_rule import ScheduledGains
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.hil import HilCommand
 
@@ -130,6 +142,10 @@ class ControlLaw:
         self._heading_ref: float | None = None
         self._pilot_heading: float | None = None  # STABILIZE: the heading the pilot left
         self._pilot_yaw_s = -math.inf  # STABILIZE: when the yaw stick was last out
+        #: speed schedule, retunes and low-speed guard (the module docstring)
+        self.scheduler = GainScheduler(vehicle_schedule(config.vehicle),
+                                       self.depth_config.design_point(),
+                                       self.depth_config.schedule_config())
 
     def reset(self) -> None:
         """Start over (a new run): every loop off, no heading reference."""
@@ -167,7 +183,16 @@ class ControlLaw:
         was_steering = self._kind in STEERING
         if truth.valid and (self._heading_ref is None or (steering and not was_steering)):
             self._heading_ref = heading  # hold the heading we have when the loop engages
-        stern, step = self._stern(kind, intent, depth_m, dt_s, prev)
+        tgt = intent.speed_target_m_s
+        u_ref = tgt if tgt is not None and math.isfinite(tgt) else self._config.surge.speed_m_s
+        point = self.scheduler.update(
+            now_s, dt_s, measured_m_s=truth.surge_m_s if truth.valid else math.nan,
+            commanded_m_s=u_ref, holding_depth=kind is ControlKind.DEPTH_HOLD)
+        if point.retuned:
+            self.set_active_gains(point.gains)
+        for severity, text in point.reports:
+            st.post_status(severity, text)
+        stern, step = self._stern(kind, intent, depth_m, dt_s, prev, guarded=point.guarded)
         rudder, bow, rpm = 0.0, 0.0, 0.0
         if kind is ControlKind.MANUAL:
             man = st.manual.effective(now_s)
@@ -191,8 +216,6 @@ class ControlLaw:
         if kind is not ControlKind.STABILIZE:
             self._pilot_heading, self._pilot_yaw_s = None, -math.inf
         if steering:
-            tgt = intent.speed_target_m_s
-            u_ref = tgt if tgt is not None and math.isfinite(tgt) else self._config.surge.speed_m_s
             if kind is ControlKind.STABILIZE:
                 man = st.manual.effective(now_s)
                 rudder = self._pilot_rudder(man.yaw, heading, intent, gyro[2], now_s)
@@ -242,27 +265,42 @@ class ControlLaw:
         return cruise_m_s * (1.0 + f)
 
     def _stern(self, kind: ControlKind, intent: Intent, depth_m: float, dt_s: float,
-               prev: HilCommand) -> tuple[float, ControllerStep | None]:
-        """The depth loop's stern plane [rad] and step (0 and None outside depth hold)."""
+               prev: HilCommand, *, guarded: bool) -> tuple[float, ControllerStep | None]:
+        """The depth loop's stern plane [rad] and step (0 and None outside depth hold, and
+        while the low-speed guard holds it off)."""
         loop = self.depth
-        if kind is ControlKind.DEPTH_HOLD and math.isfinite(depth_m):
+        if kind is ControlKind.DEPTH_HOLD and math.isfinite(depth_m) and not guarded:
             target = float(intent.depth_target_m)  # type: ignore[arg-type]
             step = loop.step(depth_m, target, dt_s, prev.stern_rad)
             return (loop.output if step is None else step.u), step
         if loop.engaged:
             loop.disengage()
-        if kind is ControlKind.DEPTH_HOLD:  # no depth yet: hold the last stern plane
+        if kind is ControlKind.DEPTH_HOLD and not guarded:  # no depth yet: hold the plane
             return prev.stern_rad, None
         return 0.0, None
 
     # ------------------------------------------------------------------ tuning
+    @property
+    def gains(self) -> ScheduledGains:
+        """The active depth-loop model and gains (the scheduler's; fixed when it is off)."""
+        return self.scheduler.gains
+
+    def set_active_gains(self, gains: ScheduledGains) -> None:
+        """THE place the depth loop's ``Kc``, ``Ti`` change at run time (bumpless,
+        :meth:`IpiController.set_gains`); a depth controller that is not an I + PI keeps
+        its own gains. Callers: the scheduler's retunes, :meth:`retune`; an auto-tuner
+        too (retune through :meth:`retune` so the schedule is re-anchored)."""
+        ctl = self.depth.controller
+        if isinstance(ctl, IpiController):
+            ctl.set_gains(gains.kc, gains.ti_s)
+
     def retune(self, **changes: Any) -> None:
         """Change depth-loop settings live (bumpless), e.g. ``retune(zeta=0.8, wn_rad_s=0.04)``.
 
-        Keywords are :class:`DepthLoopConfig` fields. Gains change by
-        :meth:`IpiController.set_gains` (no output jump); a new rate takes
-        effect at the next update; a new stern limit rebuilds the controller
-        from the current output (bumpless).
+        Keywords are :class:`DepthLoopConfig` fields. The new design re-anchors the gain
+        schedule; the gains for the current speed are set by :meth:`set_active_gains`
+        (no output jump); a new rate takes effect at the next update; a new stern limit
+        rebuilds the controller from the current output (bumpless).
 
         Raises
         ------
@@ -275,6 +313,7 @@ class ControlLaw:
         if not isinstance(ctl, IpiController):
             raise ConfigError(f"the depth controller is a {type(ctl).__name__}, not the "
                               "I + PI: it has no tuning to change")
+        gains = self.scheduler.reconfigure(new.design_point(), new.schedule_config())
         old = self.depth_config
         self.depth_config = new
         # (a limit that went through degrees and back may differ by an ulp: not a change)
@@ -286,9 +325,7 @@ class ControlLaw:
             rebuilt = IpiController(new.ipi_config())
             rebuilt.reset(output=u, measurement=y)
             self.depth.replace_controller(rebuilt)
-        else:
-            t = new.tuning()
-            ctl.set_gains(t.kc, t.ti_s)
+        self.set_active_gains(gains)
 
     def apply_params(self, st: VehicleState) -> None:
         """Retune from the ``IPI_*`` parameters; a refusal is posted as a STATUSTEXT."""

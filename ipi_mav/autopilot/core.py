@@ -60,7 +60,7 @@ from ipi_mav.autopilot.control_law import ControlLaw
 from ipi_mav.autopilot.modes import Mode
 from ipi_mav.autopilot.reports import AutopilotStats, Measurements, log_record, telemetry
 from ipi_mav.autopilot.runlog import LogRecord
-from ipi_mav.autopilot.schedule import DepthSchedule
+from ipi_mav.autopilot.schedule import DepthSchedule, SpeedSchedule
 from ipi_mav.autopilot.sensor_gate import SensorGate
 from ipi_mav.autopilot.simtime import classify_sensor_time
 from ipi_mav.autopilot.truth import Truth
@@ -97,6 +97,8 @@ class AutopilotCore:
         :class:`~ipi_mav.control.ipi.Controller`. Default: the I + PI of
         ``config.depth`` (:meth:`DepthLoopConfig.ipi_config`). :meth:`retune` and
         the ``IPI_*`` parameters apply only to an :class:`IpiController`.
+    speed_schedule
+        Optional surge-speed targets in sim time, set through the commander.
 
     Examples
     --------
@@ -108,12 +110,15 @@ class AutopilotCore:
     def __init__(self, config: AutopilotConfig | None = None, *,
                  state: VehicleState | None = None,
                  schedule: DepthSchedule | None = None,
-                 controller: Controller | None = None) -> None:
+                 controller: Controller | None = None,
+                 speed_schedule: SpeedSchedule | None = None) -> None:
         self.config = config if config is not None else AutopilotConfig()
         self.state = state if state is not None else VehicleState(mode=Mode.ALT_HOLD, armed=True)
         self.schedule = schedule
         if schedule is not None:  # the schedule sets targets through the commander
             self.state.commander.set_schedule(schedule)
+        if speed_schedule is not None:  # surge targets in sim time (``--speed-steps``)
+            self.state.commander.set_speed_schedule(speed_schedule)
         self.stats = AutopilotStats()
         #: the wire scaling and channel map of HIL_ACTUATOR_CONTROLS (one object: hil caches
         #: the controls of a repeated command by identity)
@@ -387,6 +392,7 @@ class AutopilotCore:
         self.state.telemetry = telemetry(
             now_s, dt_s, m, self._truth, self._cmd, self._controls,
             prop_channel=self._scaling.channels.prop, step=step, setpoint_m=setpoint,
-            sim_link_ok=not self._blind,
+            sim_link_ok=not self._blind, gains=self._law.gains,
+            depth_ctl_ok=not self._law.scheduler.guarded,
             sensor_ok=(math.isfinite(m.depth_m) and self.gate.consecutive == 0
                        and "depth_sensor" not in self.state.failsafes))

@@ -195,6 +195,12 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
        "depth-loop rate in sim time"),
     _p("IPI_LIM_DEG", _REAL32, 20.0, 1.0, 45.0, "deg",
        "stern-plane command limit (saturation) of the depth loop"),
+    _p("IPI_SCHED", _INT8, 1, 0, 2, "",
+       "depth gains scheduled on speed (docs/gain-scheduling.md): 0 fixed, 1 on the "
+       "measured surge speed, 2 on the commanded speed"),
+    _p("IPI_GUARD_U", _REAL32, 0.5, 0.0, 2.0, "m/s",
+       "depth hold is not flown below this surge speed (stern plane reverses at 0.40 m/s "
+       "on the NPS AUV II): planes neutral, SYS_STATUS depth control unhealthy; 0 = off"),
     _p("WP_DEPTH_TOL", _REAL32, 0.5, 0.05, 20.0, "m",
        "AUTO: a waypoint counts as reached within this depth error"),
     # --- failsafes this project adds (issue 7) ------------------------------------------
@@ -253,6 +259,19 @@ def tuning_error(values: Mapping[str, float]) -> str:
         return str(exc)
     except KeyError as exc:
         return f"missing tuning parameter {exc}"
+    return _guard_error(values.get("IPI_GUARD_U", 0.0))
+
+
+def _guard_error(guard_m_s: float) -> str:
+    """Empty unless ``IPI_GUARD_U`` [m/s] is on (> 0) but at or below the stern plane's
+    reversal speed of a vehicle with a gain schedule (there it would not guard anything)."""
+    from ipi_mav.control.schedule import SCHEDULE_FILES, vehicle_schedule
+
+    for vehicle in SCHEDULE_FILES:
+        sch = vehicle_schedule(vehicle)
+        if sch is not None and 0.0 < guard_m_s <= sch.reversal_speed_m_s:
+            return (f"IPI_GUARD_U {guard_m_s:g} m/s is at or below the {vehicle} stern plane's "
+                    f"reversal at {sch.reversal_speed_m_s:.2f} m/s")
     return ""
 
 

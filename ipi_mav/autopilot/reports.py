@@ -19,6 +19,7 @@ from ipi_mav.autopilot.truth import Truth
 from ipi_mav.autopilot.vehicle_state import Telemetry
 from ipi_mav.control.ipi import ControllerStep
 from ipi_mav.control.loops import step_terms
+from ipi_mav.control.schedule_rule import ScheduledGains
 from ipi_mav.mavlink.hil import HilCommand
 
 __all__ = ["AutopilotStats", "Measurements", "log_record", "telemetry"]
@@ -129,8 +130,10 @@ def log_record(now_s: float, setpoint_m: float, m: Measurements, truth: Truth,
 
 def telemetry(now_s: float, dt_s: float, m: Measurements, truth: Truth, cmd: HilCommand,
               controls: list[float], *, prop_channel: int, step: ControllerStep | None,
-              setpoint_m: float, sim_link_ok: bool, sensor_ok: bool) -> Telemetry:
-    """The telemetry snapshot after a control update (``cmd``: the command sent)."""
+              setpoint_m: float, sim_link_ok: bool, sensor_ok: bool,
+              gains: ScheduledGains | None = None, depth_ctl_ok: bool = True) -> Telemetry:
+    """The telemetry snapshot after a control update (``cmd``: the command sent; ``gains``
+    the depth loop's active ones)."""
     v = truth.v_ned_m_s
     _u_unsat, ff_i, fb_p, fb_i, saturated = step_terms(step, cmd.stern_rad)
     gyro = m.gyro
@@ -166,4 +169,10 @@ def telemetry(now_s: float, dt_s: float, m: Measurements, truth: Truth, cmd: Hil
         sim_link_ok=sim_link_ok,
         sensor_ok=sensor_ok,
         loop_rate_hz=1.0 / dt_s if dt_s > 0.0 else math.nan,
+        sched_speed_m_s=gains.speed_m_s if gains is not None else math.nan,
+        sched_kp_m_s_per_rad=gains.kp_m_s_per_rad if gains is not None else math.nan,
+        sched_dead_time_s=gains.dead_time_s if gains is not None else math.nan,
+        kc=gains.kc if gains is not None else math.nan,
+        ti_s=gains.ti_s if gains is not None else math.nan,
+        depth_ctl_ok=depth_ctl_ok,
     )

@@ -1,4 +1,4 @@
-"""Depth setpoint schedules: ``--depth-steps 0:20,60:30``.
+"""Depth and speed setpoint schedules: ``--depth-steps 0:20,60:30``, ``--speed-steps``.
 
 A schedule is a piecewise-constant depth target in **sim time**: a sorted list
 of ``(time_s, depth_m)`` steps, each holding from its time until the next.
@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 from ipi_mav.errors import ConfigError
 
-__all__ = ["MAX_DEPTH_M", "DepthSchedule", "DepthStep", "parse_depth_steps"]
+__all__ = ["MAX_DEPTH_M", "MAX_SPEED_M_S", "DepthSchedule", "DepthStep", "SpeedSchedule",
+           "SpeedStep", "parse_depth_steps", "parse_speed_steps"]
 
 #: Deepest target a schedule accepts [m]. The NPS AUV II is rated to far less;
 #: this only catches typos (``2000`` for ``20.00``) before a run starts.
@@ -149,3 +150,82 @@ def parse_depth_steps(text: str | Sequence[str]) -> DepthSchedule:
             ) from None
         steps.append(DepthStep(time_s, depth_m))
     return DepthSchedule(tuple(steps))
+
+
+#: Fastest speed target a speed schedule accepts [m/s] (the surge loop's range).
+MAX_SPEED_M_S = 3.0
+
+
+@dataclass(frozen=True)
+class SpeedStep:
+    """One step of a speed schedule: from ``time_s`` (sim time) on, the surge target is
+    ``speed_m_s`` [m/s] in ``[0, MAX_SPEED_M_S]``."""
+
+    time_s: float
+    speed_m_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.time_s) and self.time_s >= 0.0):
+            raise ConfigError(f"speed step time_s={self.time_s!r} is invalid: it must be a "
+                              "finite time >= 0 s")
+        if not (math.isfinite(self.speed_m_s) and 0.0 <= self.speed_m_s <= MAX_SPEED_M_S):
+            raise ConfigError(f"speed step speed_m_s={self.speed_m_s!r} is invalid: it must "
+                              f"be in [0, {MAX_SPEED_M_S:g}] m/s")
+
+
+@dataclass(frozen=True)
+class SpeedSchedule:
+    """A piecewise-constant surge-speed target over sim time (``--speed-steps 0:0.8,100:1.5``).
+
+    The commander sets the surge loop's target from it at each control update
+    (:meth:`ipi_mav.autopilot.commander.Commander.advance`), as DO_CHANGE_SPEED would.
+    """
+
+    steps: tuple[SpeedStep, ...]
+
+    def __post_init__(self) -> None:
+        if not self.steps:
+            raise ConfigError("speed schedule steps=() is empty: give at least one "
+                              "TIME:SPEED step")
+        for prev, nxt in zip(self.steps, self.steps[1:], strict=False):
+            if nxt.time_s <= prev.time_s:
+                raise ConfigError(f"speed schedule times must increase strictly: "
+                                  f"{nxt.time_s:g} s follows {prev.time_s:g} s")
+
+    @property
+    def first_speed_m_s(self) -> float:
+        """The first step's speed [m/s]."""
+        return self.steps[0].speed_m_s
+
+    def target_at(self, time_s: float) -> float | None:
+        """Speed target [m/s] at sim time ``time_s`` [s], or ``None`` before the first step."""
+        idx = bisect.bisect_right([s.time_s for s in self.steps], time_s) - 1
+        return None if idx < 0 else self.steps[idx].speed_m_s
+
+    def to_text(self) -> str:
+        """The ``--speed-steps`` form, e.g. ``'0.0:0.8,100.0:1.5'``."""
+        return ",".join(f"{s.time_s!r}:{s.speed_m_s!r}" for s in self.steps)
+
+
+def parse_speed_steps(text: str) -> SpeedSchedule:
+    """Parse ``"T:U,T:U,..."`` (seconds of sim time : m/s) into a :class:`SpeedSchedule`.
+
+    ConfigError on a malformed item, a non-finite or negative number, a speed outside
+    ``[0, MAX_SPEED_M_S]`` or times that do not increase strictly.
+    """
+    items = [item.strip() for item in text.split(",")]
+    if not text.strip() or any(not item for item in items):
+        raise ConfigError(f"--speed-steps {text!r} is malformed: give TIME_S:SPEED_M_S items "
+                          "separated by commas, e.g. 0:0.8,100:1.5")
+    steps: list[SpeedStep] = []
+    for item in items:
+        parts = item.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            time_s, speed = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise ConfigError(f"--speed-steps item {item!r} is malformed: expected "
+                              "TIME_S:SPEED_M_S, e.g. 100:1.5") from None
+        steps.append(SpeedStep(time_s, speed))
+    return SpeedSchedule(tuple(steps))

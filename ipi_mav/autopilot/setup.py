@@ -17,7 +17,7 @@ from typing import Any
 
 from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore
 from ipi_mav.autopilot.modes import Mode
-from ipi_mav.autopilot.schedule import DepthSchedule
+from ipi_mav.autopilot.schedule import DepthSchedule, SpeedSchedule
 from ipi_mav.autopilot.shell import AutopilotProcConfig, SidePort
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint, parse_endpoint
@@ -47,6 +47,8 @@ class AutopilotSetup:
     schedule
         Depth targets in sim time; None: hold the depth found at the start (or a ground
         station's).
+    speed_schedule
+        Surge-speed targets in sim time (``--speed-steps``); None: the configured speed.
     process
         The shell: the simulator's endpoint, duration, timeouts, output files.
     gcs
@@ -65,6 +67,7 @@ class AutopilotSetup:
     armed: bool = True
     heading_target_rad: float | None = None
     schedule: DepthSchedule | None = None
+    speed_schedule: SpeedSchedule | None = None
     process: AutopilotProcConfig = field(default_factory=_default_process)
     gcs: tuple[str, ...] = ()
     params_path: Path | None = None
@@ -86,7 +89,8 @@ def build_core(setup: AutopilotSetup) -> AutopilotCore:
 
     state = VehicleState(mode=setup.mode, armed=setup.armed,
                          heading_target_rad=setup.heading_target_rad)
-    return AutopilotCore(setup.config, state=state, schedule=setup.schedule)
+    return AutopilotCore(setup.config, state=state, schedule=setup.schedule,
+                         speed_schedule=setup.speed_schedule)
 
 
 def build_side_ports(setup: AutopilotSetup, core: AutopilotCore) -> list[SidePort]:

@@ -194,6 +194,12 @@ class Telemetry(NamedTuple):
         False when the last pressure sample was rejected as implausible.
     loop_rate_hz : float
         Measured control-loop rate [Hz] in sim time.
+    sched_speed_m_s, sched_kp_m_s_per_rad, sched_dead_time_s, kc, ti_s : float
+        The depth loop's active scheduling speed [m/s] (NaN: fixed gains), IPDT model
+        ``Kp`` [m/s per rad], ``d`` [s] and gains ``Kc`` [rad/m], ``Ti`` [s]
+        (:mod:`ipi_mav.control.schedule_gains`).
+    depth_ctl_ok : bool
+        False while the low-speed guard keeps depth hold off the stern plane.
     """
 
     valid: bool = False
@@ -229,6 +235,12 @@ class Telemetry(NamedTuple):
     sim_link_ok: bool = True
     sensor_ok: bool = True
     loop_rate_hz: float = math.nan
+    sched_speed_m_s: float = math.nan
+    sched_kp_m_s_per_rad: float = math.nan
+    sched_dead_time_s: float = math.nan
+    kc: float = math.nan
+    ti_s: float = math.nan
+    depth_ctl_ok: bool = True
 
 
 class VehicleState:

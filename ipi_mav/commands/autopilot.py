@@ -42,6 +42,10 @@ def add_depth_loop_arguments(p: argparse.ArgumentParser) -> None:
                    help="stern-plane saturation [deg] (default 20)")
     g.add_argument("--speed", type=float, default=0.8,
                    help="surge-speed target of the propeller loop [m/s] (default 0.8)")
+    g.add_argument("--gain-schedule", choices=("on", "off", "commanded"), default="on",
+                   help="IPI_SCHED: Kc, Ti re-derived from the vehicle's IPDT schedule at the "
+                        "measured speed (on, default), at the commanded speed, or fixed (off); "
+                        "docs/gain-scheduling.md")
 
 
 def depth_loop_from_args(args: argparse.Namespace) -> Any:
@@ -52,7 +56,8 @@ def depth_loop_from_args(args: argparse.Namespace) -> Any:
     return DepthLoopConfig(
         kp_m_s_per_rad=args.kp, dead_time_s=args.dead_time, zeta=args.zeta,
         wn_rad_s=wn, k=args.k, rate_hz=args.rate_hz,
-        stern_limit_rad=math.radians(args.stern_limit_deg))
+        stern_limit_rad=math.radians(args.stern_limit_deg),
+        gain_schedule={"off": 0, "on": 1, "commanded": 2}[getattr(args, "gain_schedule", "on")])
 
 
 def add_parser(subparsers: Any) -> None:

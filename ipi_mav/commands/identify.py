@@ -66,6 +66,10 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
                         "dead_time_s, lag_s, fit_rmse, r_squared, record_s} per speed")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE",
                    help="draw the response(s) and the fitted models to this image file")
+    p.add_argument("--schedule-out", type=Path, default=None, metavar="FILE.json",
+                   help="write the speeds' Kp, d as a gain-scheduling table "
+                        "(ipi_mav.control.schedule; speeds where Kp <= 0 only locate the "
+                        "stern plane's reversal; see docs/gain-scheduling.md)")
     p.set_defaults(func=run)
 
 
@@ -165,14 +169,44 @@ def _print_method(results: list[Any], method: str) -> None:
               f"{f.fit_rmse:9.2e} {f.r_squared:10.7f} {f.record_s:8.4g}")
 
 
+def write_schedule(results: list[Any], path: Path, *, argv: str = "") -> None:
+    """Write the identified ``Kp(u)``, ``d(u)`` as a gain schedule (``IpdtSchedule``).
+
+    Rows with ``Kp <= 0`` (below the stern plane's reversal) are left out of the table;
+    the reversal speed is where ``Kp`` crosses zero between the last such row and the
+    first positive one (linear interpolation), 0 if no row is below it. The design
+    speed is 0.8 m/s (the paper's, where the vehicle profile's Kp and d were identified)
+    when the table covers it, else its first speed. ConfigError if fewer than two rows
+    have ``Kp > 0``.
+    """
+    from ipi_mav.control.schedule import IpdtSchedule
+
+    rows = sorted((r.config.speed_m_s, r.kp, r.dead_time_s) for r in results)
+    good = [row for row in rows if row[1] > 0.0]
+    below = [row for row in rows if row[1] <= 0.0 and (not good or row[0] < good[0][0])]
+    reversal = 0.0
+    if below and good:
+        (u1, k1, _), (u2, k2, _) = below[-1], good[0]
+        reversal = u1 + (u2 - u1) * (-k1) / (k2 - k1)
+    speeds = [row[0] for row in good]
+    design = 0.8 if speeds and speeds[0] <= 0.8 <= speeds[-1] else (speeds or [0.0])[0]
+    text = argv or "ipi-mav identify --speeds " + ",".join(f"{r[0]:g}" for r in rows)
+    IpdtSchedule(speeds_m_s=tuple(speeds), kp_m_s_per_rad=tuple(r[1] for r in good),
+                 dead_time_s=tuple(r[2] for r in good), design_speed_m_s=design,
+                 reversal_speed_m_s=reversal,
+                 source=f"{text} --step-rad {results[0].config.step_rad!r} (sim.identify, "
+                        "tangent fit, held surge)").write(path)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the step test(s), print the table or JSON, optionally draw the figure."""
     from ipi_mav.errors import ConfigError
 
     speeds = _parse_speeds(args)
     step = _step_rad(args)
-    if args.plot is not None and not args.plot.parent.resolve().is_dir():
-        raise ConfigError(f"--plot {args.plot}: directory {args.plot.parent} does not exist")
+    for opt, path in (("--plot", args.plot), ("--schedule-out", args.schedule_out)):
+        if path is not None and not path.parent.resolve().is_dir():
+            raise ConfigError(f"{opt} {path}: directory {path.parent} does not exist")
 
     from sim.identify import IdentifyConfig, identify_ipdt
 
@@ -187,6 +221,8 @@ def run(args: argparse.Namespace) -> int:
                   "two windows; lengthen --duration", file=sys.stderr)
     if args.plot is not None:
         plot_identification(results, args.plot)
+    if args.schedule_out is not None:
+        write_schedule(results, args.schedule_out, argv=getattr(args, "argv_text", ""))
     if args.json:
         rows = ([r.method_dict(args.method) for r in results] if args.method is not None
                 else [r.to_dict() for r in results])

@@ -36,6 +36,10 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
     p.add_argument("--depth-steps", required=steps_required, default=None, metavar="T:D,...",
                    help="depth schedule in sim time: 0:20,60:30 = 20 m from t = 0 s, "
                         "30 m from t = 60 s")
+    p.add_argument("--speed-steps", default=None, metavar="T:U,...",
+                   help="surge-speed targets in sim time: 0:0.8,100:1.5 = 0.8 m/s from t = 0 s, "
+                        "1.5 m/s from t = 100 s (the sim's surge is then free, driven by the "
+                        "propeller; without it the sim holds --speed)")
     p.add_argument("--duration-s", type=float, default=None,
                    help="sim time to fly [s] (default: 240 s after the last step)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -137,7 +141,7 @@ def add_parser(subparsers: Any) -> None:
 
 def spec_from_args(args: argparse.Namespace, *, depth_steps: str) -> Any:
     """The :class:`ipi_mav.experiments.runner.RunSpec` the options describe."""
-    from ipi_mav.autopilot.schedule import parse_depth_steps
+    from ipi_mav.autopilot.schedule import parse_depth_steps, parse_speed_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
     from ipi_mav.errors import ConfigError
     from ipi_mav.experiments.specs import RunSpec
@@ -154,7 +158,9 @@ def spec_from_args(args: argparse.Namespace, *, depth_steps: str) -> Any:
                    depth_loop=depth_loop_from_args(args), surge_speed_m_s=args.speed,
                    initial_depth_m=args.initial_depth, sim_rate_hz=args.sim_rate_hz,
                    link=link_from_args(args), cpu=cpu_from_args(args.cpu),
-                   model_backend=args.model_backend)
+                   model_backend=args.model_backend,
+                   speed_schedule=(parse_speed_steps(args.speed_steps)
+                                   if getattr(args, "speed_steps", None) else None))
 
 
 def _fmt(v: Any, spec: str = ".2f", unit: str = "") -> str:
@@ -174,8 +180,12 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
         f"  controller: Kp {_fmt(ctl.get('kp_m_s_per_rad'), '.4g')} m/s/rad, "
         f"d {_fmt(ctl.get('dead_time_s'), '.3g', ' s')}, zeta {_fmt(ctl.get('zeta'), '.3g')}, "
         f"wn {_fmt(ctl.get('wn_rad_s'), '.3g', ' rad/s')} -> Kc {_fmt(ctl.get('kc'), '.4g')} "
-        f"rad/m, Ti {_fmt(ctl.get('ti_s'), '.4g', ' s')}, {_fmt(ctl.get('rate_hz'), 'g')} Hz",
+        f"rad/m, Ti {_fmt(ctl.get('ti_s'), '.4g', ' s')}, {_fmt(ctl.get('rate_hz'), 'g')} Hz"
+        + {0: " (fixed)", 1: ", scheduled on the measured speed",
+           2: ", scheduled on the commanded speed"}.get(int(ctl.get("gain_schedule", -1)), ""),
     ]
+    if summary.get("speed_schedule"):
+        lines.append(f"  speed schedule {summary['speed_schedule']} m/s (free surge)")
     for st in summary.get("steps", []):
         lines.append(
             f"  step at {_fmt(st.get('step_time_s'), '.1f')} s, {_fmt(st.get('from_m'), '.2f')}"

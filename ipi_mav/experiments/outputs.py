@@ -152,7 +152,8 @@ def write_run_plot(
     log: RunLog, path: str | os.PathLike[str], *, title: str | None = None,
     truth: Mapping[str, NDArray[np.float64]] | None = None,
 ) -> None:
-    """Draw depth/setpoint, stern plane, θ, q and w against time into a PNG (atomically).
+    """Draw depth/setpoint, speed and Kc, stern plane, θ, q and w against time into a PNG
+    (atomically).
 
     Parameters
     ----------
@@ -173,10 +174,14 @@ def write_run_plot(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8.0, 10.0), dpi=100)
+    from ipi_mav.experiments.schedule_plot import draw_speed_gains
+
+    fig = Figure(figsize=(8.0, 11.5), dpi=100)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(5, 1, sharex=True)
-    _draw_depth(axes[0], log)
+    all_axes = fig.subplots(6, 1, sharex=True)
+    _draw_depth(all_axes[0], log)
+    draw_speed_gains(all_axes[1], log)
+    axes = all_axes[1:]
     axes[1].plot(log.time_s, np.degrees(log.stern_rad), "r", lw=1.2)
     axes[1].set_ylabel("stern plane δs [deg]")
     if truth is not None and all(k in truth for k in ("time_s", "pitch_rad", "q_rad_s", "w_m_s")):
@@ -190,7 +195,7 @@ def write_run_plot(
     axes[4].plot(tt, w, "c", lw=1.2)
     axes[4].set_ylabel("heave w [m/s]")
     axes[4].set_xlabel("time [s] (sim)")
-    for a in axes:
+    for a in all_axes:
         a.grid(True, alpha=0.3)
     if title:
         fig.suptitle(title, fontsize=10)

@@ -115,7 +115,11 @@ def spec_summary(spec: RunSpec) -> dict[str, Any]:
         "controller": {"kp_m_s_per_rad": d.kp_m_s_per_rad, "dead_time_s": d.dead_time_s,
                        "zeta": d.zeta, "wn_rad_s": t.wn_rad_s, "k": d.k, "kc": t.kc,
                        "ti_s": t.ti_s, "rate_hz": d.rate_hz,
-                       "stern_limit_deg": math.degrees(d.stern_limit_rad)},
+                       "stern_limit_deg": math.degrees(d.stern_limit_rad),
+                       "gain_schedule": d.gain_schedule,
+                       "guard_speed_m_s": d.guard_speed_m_s},
+        "speed_schedule": (None if spec.speed_schedule is None
+                           else spec.speed_schedule.to_text()),
     }
 
 

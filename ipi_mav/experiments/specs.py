@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 from ipi_mav.autopilot.core import DepthLoopConfig
 from ipi_mav.autopilot.depth_limit import check_schedule_depth
-from ipi_mav.autopilot.schedule import DepthSchedule
+from ipi_mav.autopilot.schedule import DepthSchedule, SpeedSchedule
 from ipi_mav.errors import ConfigError
 from ipi_mav.vehicles import vehicle_names
 
@@ -129,6 +129,10 @@ class RunSpec:
         The autopilot's depth-loop settings.
     surge_speed_m_s
         Surge speed the simulator holds (and the autopilot's propeller target) [m/s].
+    speed_schedule
+        Surge-speed targets in sim time (``run --speed-steps``); None: hold
+        ``surge_speed_m_s``. With one, the simulator's surge is free (driven by the
+        propeller through the autopilot's surge loop), starting at the first step's speed.
     initial_depth_m
         Depth the simulator starts at (trim) [m]; None: the simulator's default.
     sim_rate_hz
@@ -173,6 +177,7 @@ class RunSpec:
     cpu: int | str = "none"
     model_backend: str | None = None
     heading_loop: bool = True
+    speed_schedule: SpeedSchedule | None = None
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (
@@ -259,7 +264,9 @@ def sim_setup(spec: RunSpec, *, work: Path, duration_s: float | None) -> SimSetu
     sim = SimConfig(vehicle=spec.vehicle,
                     initial_depth_m=(20.0 if spec.initial_depth_m is None
                                      else spec.initial_depth_m),
-                    u_m_s=spec.surge_speed_m_s,
+                    u_m_s=(spec.surge_speed_m_s if spec.speed_schedule is None
+                           else spec.speed_schedule.first_speed_m_s),
+                    surge="hold" if spec.speed_schedule is None or ipdt else "free",
                     ipdt_kp=d.kp_m_s_per_rad if ipdt else 0.0506,
                     ipdt_dead_time_s=d.dead_time_s if ipdt else 6.0,
                     seed=spec.seed, model_backend=backend)  # type: ignore[arg-type]
@@ -298,15 +305,18 @@ def autopilot_setup(spec: RunSpec, *, sim_port: int, work: Path,
     from ipi_mav.autopilot.shell import AutopilotProcConfig
     from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint
 
+    # the vehicle flown: its gain schedule and low-speed guard (none for the IPDT plant,
+    # whose simulator reports no surge speed); same limits and channel map as before
     config = AutopilotConfig(depth=spec.depth_loop,
                              heading=HeadingLoopConfig(enabled=spec.heading_loop),
                              surge=SurgeLoopConfig(speed_m_s=spec.surge_speed_m_s),
-                             lockstep=spec.lockstep)
+                             lockstep=spec.lockstep, vehicle=spec.vehicle)
     process = AutopilotProcConfig(
         sim=Endpoint("udpout", LOOPBACK, sim_port), duration_s=duration_s,
         csv_path=work / "run.csv", tlog_path=work / "run.tlog",
         stats_path=work / "autopilot.json", ready_path=work / "autopilot.ready")
-    return AutopilotSetup(config=config, schedule=spec.schedule, process=process)
+    return AutopilotSetup(config=config, schedule=spec.schedule, process=process,
+                          speed_schedule=spec.speed_schedule)
 
 
 def link_setup(spec: RunSpec, *, forward_port: int, work: Path) -> LinkSetup:

@@ -35,6 +35,8 @@ def params_from_depth_loop(depth: Any) -> dict[str, float]:
         "IPI_ZETA": float(depth.zeta),
         "IPI_RATE_HZ": float(depth.rate_hz),
         "IPI_LIM_DEG": math.degrees(float(depth.stern_limit_rad)),
+        "IPI_SCHED": float(getattr(depth, "gain_schedule", 1)),
+        "IPI_GUARD_U": float(getattr(depth, "guard_speed_m_s", 0.5)),
     }
     if depth.wn_rad_s is not None:
         values["IPI_WN"], values["IPI_K"] = float(depth.wn_rad_s), 0.0

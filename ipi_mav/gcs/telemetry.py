@@ -112,6 +112,8 @@ class TelemetryMixin(GcsBase):
         if not (tel.valid and tel.sensor_ok and math.isfinite(tel.depth_m)):
             health &= ~_M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
             health &= ~_M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+        if tel.valid and not tel.depth_ctl_ok:  # the low-speed guard (docs/gain-scheduling.md)
+            health &= ~_M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
         if prearm_failures(self.facts(now_s)):
             health &= ~_M.MAV_SYS_STATUS_PREARM_CHECK
         return _M.MAVLink_sys_status_message(
@@ -265,7 +267,9 @@ def _named_value_float(g: TelemetryMixin, tel: Telemetry, now_s: float,
                        forced: bool) -> list[Msg]:
     values = (("DEP_SP", tel.setpoint_m), ("DEP_Y", tel.measurement_m),
               ("DEP_FFI", tel.ff_i), ("DEP_FBP", tel.fb_p), ("DEP_FBI", tel.fb_i),
-              ("DEP_U", tel.output))
+              ("DEP_U", tel.output), ("SCH_U", tel.sched_speed_m_s),
+              ("SCH_KP", tel.sched_kp_m_s_per_rad), ("SCH_D", tel.sched_dead_time_s),
+              ("SCH_KC", tel.kc), ("SCH_TI", tel.ti_s))
     boot_ms = _boot_ms(now_s)
     return [_M.MAVLink_named_value_float_message(boot_ms, n.encode(), g.f32_field(v))
             for n, v in values]

@@ -109,6 +109,10 @@ _AXIS_LIST: tuple[Axis, ...] = (
          lo=0.0, hi=10.0, lo_open=True),
     Axis("speed_m_s", "float", "surge speed held (npsauv) [m/s]", lo=0.0, hi=3.0,
          lo_open=True),
+    Axis("gain_schedule", "str",
+         "depth gains scheduled on speed (npsauv; docs/gain-scheduling.md): on (measured "
+         "speed, the default), commanded, off (the fixed tuning)",
+         choices=("on", "off", "commanded")),
     Axis("step_m", "float", "depth setpoint step [m] (positive: dive)", lo=-100.0, hi=100.0),
     Axis("step_time_s", "float", "sim time of the depth step [s]", lo=0.0, hi=1e4),
     Axis("initial_depth_m", "float", "depth the run starts (and holds before the step) [m]",

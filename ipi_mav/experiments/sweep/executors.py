@@ -109,7 +109,9 @@ def _run_spec(p: SweepPoint, *, cpu: int | str = "none") -> Any:
     d0, d1 = p.initial_depth_m, p.initial_depth_m + p.step_m
     schedule = parse_depth_steps(f"0:{d0!r},{p.step_time_s!r}:{d1!r}")
     loop = DepthLoopConfig(kp_m_s_per_rad=p.model_kp, dead_time_s=p.model_dead_time_s,
-                           zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz)
+                           zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz,
+                           gain_schedule={"off": 0, "on": 1, "commanded": 2}[
+                               p.gain_schedule or "off"])
     return runner.RunSpec(schedule=schedule, duration_s=p.duration_s, vehicle=p.vehicle,
                           lockstep=p.lockstep, speedup=p.speedup or 1.0, seed=p.seed,
                           depth_loop=loop, surge_speed_m_s=p.speed_m_s or 0.8,

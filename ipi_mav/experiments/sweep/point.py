@@ -31,6 +31,7 @@ class SweepPoint:
     ``duration_s``          900 s                1500 s
     ``speed_m_s``           (not used)           0.8 m/s
     ``model``               linear (the plant)   linear (the linearised 6-DOF)
+    ``gain_schedule``       (not used)           on
     ======================  ===================  ================================
 
     ``model`` only chooses the prediction (:mod:`sim.loop_models`); the controller is
@@ -51,6 +52,7 @@ class SweepPoint:
     k: float | None = None
     wn_rad_s: float | None = None
     speed_m_s: float | None = None
+    gain_schedule: str | None = None
     step_m: float | None = None
     step_time_s: float = 10.0
     initial_depth_m: float = 20.0
@@ -90,9 +92,12 @@ class SweepPoint:
         if p.duration_s is None:
             p = replace(p, duration_s=900.0 if ipdt else 1500.0)
         if ipdt:
-            p = replace(p, speed_m_s=None)
-        elif p.speed_m_s is None:
-            p = replace(p, speed_m_s=0.8)
+            p = replace(p, speed_m_s=None, gain_schedule=None)
+        else:
+            if p.speed_m_s is None:
+                p = replace(p, speed_m_s=0.8)
+            if p.gain_schedule is None:
+                p = replace(p, gain_schedule="on")
         if p.model is None or ipdt:
             p = replace(p, model="linear")  # ipdt: every model is the plant itself
         if p.mode == "lockstep":
@@ -131,6 +136,8 @@ class SweepPoint:
         for name, default in _KEY_DEFAULTS.items():
             if p.get(name) == default:
                 del p[name]  # axes added later: at their default, a point keeps its old key
+        if p["gain_schedule"] is None:  # (issue 17) only where it applies: older keys unchanged
+            del p["gain_schedule"]
         canon = json.dumps({"schema": KEY_SCHEMA, **{k: _canon(v) for k, v in p.items()}},
                            sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canon.encode("utf-8")).hexdigest()[:16]
