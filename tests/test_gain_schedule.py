@@ -380,3 +380,24 @@ def test_the_sweep_axis_gain_schedule() -> None:
     assert on.key() != off.key()  # different flights, different cache entries
     assert SweepPoint(vehicle="ipdt").key() == SweepPoint(vehicle="ipdt",
                                                           gain_schedule="on").key()
+
+
+def test_a_short_lockstep_flight_retunes_on_a_speed_step(tmp_path: Path) -> None:
+    """The one flight (in process, lockstep, full model): --speed-steps reaches the sim (free
+    surge) and the autopilot, the flown Kc (-fb_p/y) falls as the vehicle speeds up, and the
+    depth is held."""
+    from ipi_mav.autopilot.runlog import RunLog
+    from ipi_mav.autopilot.schedule import parse_depth_steps
+    from ipi_mav.experiments.inprocess import run_inprocess
+    from ipi_mav.experiments.schedule_plot import flown_kc
+    from ipi_mav.experiments.specs import RunSpec
+
+    spec = RunSpec(schedule=parse_depth_steps("0:20"), duration_s=60.0, sim_rate_hz=20.0,
+                   speed_schedule=parse_speed_steps("0:0.8,5:1.2"))
+    res = run_inprocess(spec, tmp_path / "run", plot=False)
+    log = RunLog.from_csv(res.csv_path)
+    kc = flown_kc(log)
+    assert kc[10] == pytest.approx(DepthLoopConfig().tuning().kc)
+    assert log.surge_m_s[-1] > 1.1 and kc[-1] < 0.5 * kc[10]
+    assert max(abs(d - 20.0) for d in log.true_depth_m[5:]) < 0.5
+    assert res.summary["speed_schedule"] == "0.0:0.8,5.0:1.2"
