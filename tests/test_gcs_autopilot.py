@@ -102,7 +102,7 @@ def test_depth_target_over_mavlink_is_flown(rig: Rig) -> None:
     assert rig.depth_m == pytest.approx(12.0, abs=0.1)
     gpi = of_type(rig.sent, "GLOBAL_POSITION_INT")[-1]
     assert gpi.relative_alt == pytest.approx(-1000 * rig.depth_m, abs=60)  # 0.5 s of lag
-    nvf = {m.name: m.value for m in of_type(rig.sent, "NAMED_VALUE_FLOAT")[-6:]}
+    nvf = {m.name: m.value for m in of_type(rig.sent, "NAMED_VALUE_FLOAT")[-11:]}  # one burst
     assert nvf["DEP_SP"] == pytest.approx(12.0)
     assert nvf["DEP_Y"] == pytest.approx(rig.depth_m, abs=0.05)
     assert nvf["DEP_U"] == pytest.approx(nvf["DEP_FFI"] + nvf["DEP_FBP"] + nvf["DEP_FBI"],
