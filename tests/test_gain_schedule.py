@@ -401,3 +401,23 @@ def test_a_short_lockstep_flight_retunes_on_a_speed_step(tmp_path: Path) -> None
     assert log.surge_m_s[-1] > 1.1 and kc[-1] < 0.5 * kc[10]
     assert max(abs(d - 20.0) for d in log.true_depth_m[5:]) < 0.5
     assert res.summary["speed_schedule"] == "0.0:0.8,5.0:1.2"
+
+
+def test_a_speed_retune_keeps_the_commanded_depth_rate() -> None:
+    """Mid-dive (plane deflected), the speed rises: the plane is scaled by Kp_old/Kp_new at
+    each retune, so the depth rate the autopilot commands (scheduled Kp * plane) follows
+    the flight that stayed at 0.8 m/s (unscaled it would grow with Kp)."""
+    rates = []
+    for accelerate in (False, True):
+        rig = SpeedRig()
+        rig.state.commander.set_depth_target(30.0)
+        rig.fly(20.0)
+        assert abs(rig.ap.command.stern_rad) > 0.05
+        for k in range(10):  # 0.8 -> 0.9 m/s in 1 s
+            rig.u = 0.8 + (0.01 * (k + 1) if accelerate else 0.0)
+            rig.fly(0.1)
+        rig.fly(1.0)
+        tel = rig.state.telemetry
+        assert (tel.sched_speed_m_s > 0.81) == accelerate  # retuned (the 5 s filter lags)
+        rates.append(tel.sched_kp_m_s_per_rad * rig.ap.command.stern_rad)
+    assert rates[1] == pytest.approx(rates[0], rel=0.03)

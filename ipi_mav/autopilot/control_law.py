@@ -185,11 +185,13 @@ class ControlLaw:
             self._heading_ref = heading  # hold the heading we have when the loop engages
         tgt = intent.speed_target_m_s
         u_ref = tgt if tgt is not None and math.isfinite(tgt) else self._config.surge.speed_m_s
+        prev_kp = self.scheduler.gains.kp_m_s_per_rad
         point = self.scheduler.update(
             now_s, dt_s, measured_m_s=truth.surge_m_s if truth.valid else math.nan,
             commanded_m_s=u_ref, holding_depth=kind is ControlKind.DEPTH_HOLD)
-        if point.retuned:
-            self.set_active_gains(point.gains)
+        if point.retuned:  # the plant's gain moved with the speed: keep Kp * plane
+            self.set_active_gains(point.gains, plant_ratio=(
+                prev_kp / point.gains.kp_m_s_per_rad))
         for severity, text in point.reports:
             st.post_status(severity, text)
         stern, step = self._stern(kind, intent, depth_m, dt_s, prev, guarded=point.guarded)
@@ -285,14 +287,26 @@ class ControlLaw:
         """The active depth-loop model and gains (the scheduler's; fixed when it is off)."""
         return self.scheduler.gains
 
-    def set_active_gains(self, gains: ScheduledGains) -> None:
-        """THE place the depth loop's ``Kc``, ``Ti`` change at run time (bumpless,
-        :meth:`IpiController.set_gains`); a depth controller that is not an I + PI keeps
-        its own gains. Callers: the scheduler's retunes, :meth:`retune`; an auto-tuner
-        too (retune through :meth:`retune` so the schedule is re-anchored)."""
+    def set_active_gains(self, gains: ScheduledGains, *, plant_ratio: float = 1.0) -> None:
+        """THE place the depth loop's ``Kc``, ``Ti`` change at run time; a depth controller
+        that is not an I + PI keeps its own gains. Callers: the scheduler's retunes,
+        :meth:`retune`; an auto-tuner too (through :meth:`retune`, so that the schedule is
+        re-anchored on its design).
+
+        ``plant_ratio`` = 1 (a retune of the design): bumpless in the plane,
+        :meth:`IpiController.set_gains`. A speed retune passes ``Kp_old / Kp_new``: the
+        plane the loop holds is scaled by it (``IpiController.reset``), so the depth rate
+        it commands, ``Kp δ``, continues without a bump while the plane's authority changes
+        (the plane at 18° of a dive would otherwise dive 8 times faster at 1.5 m/s than at
+        0.8 m/s); retunes come in 0.01 m/s steps, so the plane moves by 3 Δu/u each.
+        """
         ctl = self.depth.controller
-        if isinstance(ctl, IpiController):
-            ctl.set_gains(gains.kc, gains.ti_s)
+        if not isinstance(ctl, IpiController):
+            return
+        ctl.set_gains(gains.kc, gains.ti_s)
+        if plant_ratio != 1.0 and math.isfinite(plant_ratio) and self.depth.engaged:
+            ctl.reset(output=ctl.output * plant_ratio,
+                      measurement=ctl.state().last_measurement)
 
     def retune(self, **changes: Any) -> None:
         """Change depth-loop settings live (bumpless), e.g. ``retune(zeta=0.8, wn_rad_s=0.04)``.
