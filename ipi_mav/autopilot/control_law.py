@@ -185,16 +185,8 @@ class ControlLaw:
             self._heading_ref = heading  # hold the heading we have when the loop engages
         tgt = intent.speed_target_m_s
         u_ref = tgt if tgt is not None and math.isfinite(tgt) else self._config.surge.speed_m_s
-        prev_kp = self.scheduler.gains.kp_m_s_per_rad
-        point = self.scheduler.update(
-            now_s, dt_s, measured_m_s=truth.surge_m_s if truth.valid else math.nan,
-            commanded_m_s=u_ref, holding_depth=kind is ControlKind.DEPTH_HOLD)
-        if point.retuned:  # the plant's gain moved with the speed: keep Kp * plane
-            self.set_active_gains(point.gains, plant_ratio=(
-                prev_kp / point.gains.kp_m_s_per_rad))
-        for severity, text in point.reports:
-            st.post_status(severity, text)
-        stern, step = self._stern(kind, intent, depth_m, dt_s, prev, guarded=point.guarded)
+        guarded = self._schedule(kind, st, truth, u_ref, now_s, dt_s)
+        stern, step = self._stern(kind, intent, depth_m, dt_s, prev, guarded=guarded)
         rudder, bow, rpm = 0.0, 0.0, 0.0
         if kind is ControlKind.MANUAL:
             man = st.manual.effective(now_s)
@@ -265,6 +257,20 @@ class ControlLaw:
             top = max(cruise_m_s, surge.rpm_limit / surge.rpm_per_m_s)
             return cruise_m_s + f * (top - cruise_m_s)
         return cruise_m_s * (1.0 + f)
+
+    def _schedule(self, kind: ControlKind, st: VehicleState, truth: Truth, u_ref: float,
+                  now_s: float, dt_s: float) -> bool:
+        """The gain scheduler's update: retune, report; True while the guard holds."""
+        prev_kp = self.scheduler.gains.kp_m_s_per_rad
+        point = self.scheduler.update(
+            now_s, dt_s, measured_m_s=truth.surge_m_s if truth.valid else math.nan,
+            commanded_m_s=u_ref, holding_depth=kind is ControlKind.DEPTH_HOLD)
+        if point.retuned:  # the plant's gain moved with the speed: keep Kp * plane
+            self.set_active_gains(point.gains, plant_ratio=(
+                prev_kp / point.gains.kp_m_s_per_rad))
+        for severity, text in point.reports:
+            st.post_status(severity, text)
+        return point.guarded
 
     def _stern(self, kind: ControlKind, intent: Intent, depth_m: float, dt_s: float,
                prev: HilCommand, *, guarded: bool) -> tuple[float, ControllerStep | None]:
