@@ -16,11 +16,12 @@ import bisect
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 from ipi_mav.errors import ConfigError
 
 __all__ = ["MAX_DEPTH_M", "MAX_SPEED_M_S", "DepthSchedule", "DepthStep", "SpeedSchedule",
-           "SpeedStep", "parse_depth_steps", "parse_speed_steps"]
+           "SpeedStep", "parse_depth_steps", "parse_speed_steps", "sim_surge"]
 
 #: Deepest target a schedule accepts [m]. The NPS AUV II is rated to far less;
 #: this only catches typos (``2000`` for ``20.00``) before a run starts.
@@ -229,3 +230,13 @@ def parse_speed_steps(text: str) -> SpeedSchedule:
                               "TIME_S:SPEED_M_S, e.g. 100:1.5") from None
         steps.append(SpeedStep(time_s, speed))
     return SpeedSchedule(tuple(steps))
+
+
+def sim_surge(schedule: SpeedSchedule | None, held_m_s: float, *,
+              free_ok: bool = True) -> tuple[Literal["hold", "free"], float]:
+    """The simulator's surge mode and initial speed [m/s] for a run: held at ``held_m_s``
+    without a speed schedule; with one (and a vehicle with surge, ``free_ok``) free, driven
+    by the propeller through the autopilot's surge loop, from the first step's speed."""
+    if schedule is None:
+        return "hold", held_m_s
+    return ("free" if free_ok else "hold"), schedule.first_speed_m_s

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 from ipi_mav.autopilot.core import DepthLoopConfig
 from ipi_mav.autopilot.depth_limit import check_schedule_depth
-from ipi_mav.autopilot.schedule import DepthSchedule, SpeedSchedule
+from ipi_mav.autopilot.schedule import DepthSchedule, SpeedSchedule, sim_surge
 from ipi_mav.errors import ConfigError
 from ipi_mav.vehicles import vehicle_names
 
@@ -127,12 +127,9 @@ class RunSpec:
         Seed of the simulator's noise.
     depth_loop
         The autopilot's depth-loop settings.
-    surge_speed_m_s
-        Surge speed the simulator holds (and the autopilot's propeller target) [m/s].
-    speed_schedule
-        Surge-speed targets in sim time (``run --speed-steps``); None: hold
-        ``surge_speed_m_s``. With one, the simulator's surge is free (driven by the
-        propeller through the autopilot's surge loop), starting at the first step's speed.
+    surge_speed_m_s, speed_schedule
+        Surge speed the simulator holds (and the autopilot's propeller target) [m/s]; or
+        surge targets in sim time (``run --speed-steps``), the simulator's surge then free.
     initial_depth_m
         Depth the simulator starts at (trim) [m]; None: the simulator's default.
     sim_rate_hz
@@ -261,12 +258,10 @@ def sim_setup(spec: RunSpec, *, work: Path, duration_s: float | None) -> SimSetu
     ipdt = spec.vehicle == "ipdt"
     backend = (spec.model_backend if spec.model_backend is not None and spec.vehicle == "npsauv"
                else "auto" if MODEL_BACKEND_ENV in os.environ else "python")
+    surge, u0 = sim_surge(spec.speed_schedule, spec.surge_speed_m_s, free_ok=not ipdt)
     sim = SimConfig(vehicle=spec.vehicle,
                     initial_depth_m=(20.0 if spec.initial_depth_m is None
-                                     else spec.initial_depth_m),
-                    u_m_s=(spec.surge_speed_m_s if spec.speed_schedule is None
-                           else spec.speed_schedule.first_speed_m_s),
-                    surge="hold" if spec.speed_schedule is None or ipdt else "free",
+                                     else spec.initial_depth_m), u_m_s=u0, surge=surge,
                     ipdt_kp=d.kp_m_s_per_rad if ipdt else 0.0506,
                     ipdt_dead_time_s=d.dead_time_s if ipdt else 6.0,
                     seed=spec.seed, model_backend=backend)  # type: ignore[arg-type]
@@ -305,8 +300,6 @@ def autopilot_setup(spec: RunSpec, *, sim_port: int, work: Path,
     from ipi_mav.autopilot.shell import AutopilotProcConfig
     from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint
 
-    # the vehicle flown: its gain schedule and low-speed guard (none for the IPDT plant,
-    # whose simulator reports no surge speed); same limits and channel map as before
     config = AutopilotConfig(depth=spec.depth_loop,
                              heading=HeadingLoopConfig(enabled=spec.heading_loop),
                              surge=SurgeLoopConfig(speed_m_s=spec.surge_speed_m_s),
