@@ -42,6 +42,7 @@ The configs (:class:`AutopilotConfig` and the loops') live in
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -374,6 +375,12 @@ class AutopilotCore:
         cmd, step = self._law.update(kind, intent, st, self._truth, gyro=self._m.gyro,
                                      depth_m=depth, start_depth_m=self.gate.dead_reckoned_depth_m,
                                      now_s=now_s, dt_s=dt_s, prev=prev)
+        if st.autotune.active:  # issue 18: the auto-tune's plane replaces the depth loop's
+            plane = st.autotune.update(now_s, depth, intent, st.failsafes, cmd.stern_rad)
+            if plane is not None:  # the loop is off; it re-engages bumplessly from this plane
+                self._law.depth.disengage()
+                lim = self._law.depth_config.stern_limit_rad
+                cmd, step = replace(cmd, stern_rad=max(-lim, min(lim, plane))), None
         try:
             self._controls = hil.controls_from_command(cmd, self._scaling)
             self._cmd = cmd

@@ -230,6 +230,19 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _p("FS_SURF_TMAX", _REAL32, 1200.0, 10.0, 3600.0, "s",
        "open-loop surfacing: longest climb (sim time; 100 m at 15 deg and 0.8 m/s take "
        "about 730 s of budget); then planes neutral, propeller off"),
+    # --- auto-tune (issue 18; ipi_mav.autopilot.autotune) ---------------------------------
+    _p("ATUN_BAND_M", _REAL32, 2.0, 0.2, 20.0, "m",
+       "auto-tune: depth band around the start depth; leaving it aborts the experiment"),
+    _p("ATUN_PLANE_DEG", _REAL32, 1.0, 0.5, 10.0, "deg",
+       "auto-tune: stern-plane excitation around its trim"),
+    _p("ATUN_TMAX_S", _REAL32, 600.0, 60.0, 3600.0, "s",
+       "auto-tune: longest experiment (sim time); then it aborts"),
+    _p("ATUN_METHOD", _INT8, 0, 0, 1, "",
+       "auto-tune excitation: 0 doublet (pulse), 1 relay with hysteresis (Astrom-Hagglund)"),
+    _p("ATUN_OLD_KP", _REAL32, NPSAUV_KP_M_S_PER_RAD, -100.0, 100.0, "m/s/rad",
+       "auto-tune: IPI_KP before the last auto-tune wrote it (set IPI_KP to it to revert)"),
+    _p("ATUN_OLD_DEAD_T", _REAL32, NPSAUV_DEAD_TIME_S, 0.0, 120.0, "s",
+       "auto-tune: IPI_DEAD_T before the last auto-tune wrote it (set IPI_DEAD_T to revert)"),
 )
 
 

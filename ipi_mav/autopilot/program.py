@@ -194,6 +194,9 @@ class AutopilotProgram:
             report = getattr(port, "report", None)
             if callable(report):
                 data.setdefault("gcs", []).append(report())
+        autotune = self.core.state.autotune.report()
+        if autotune is not None:  # issue 18: what the auto-tune identified and applied
+            data["autotune"] = autotune
         return data
 
     def close(self) -> None:

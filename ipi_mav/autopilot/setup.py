@@ -60,6 +60,12 @@ class AutopilotSetup:
         :mod:`ipi_mav.gcs.tlog`); None: not logged.
     cpu
         Run on this CPU only (Linux affinity); None: the scheduler's choice.
+    autotune_at_s
+        Start an auto-tune at this sim time [s] (issue 18; as if a ground station had sent
+        MAV_CMD_DO_AUTOTUNE_ENABLE); None: only on a ground station's command.
+    param_overrides
+        ``(NAME, value)`` parameters of a headless run (no ``gcs``), e.g. the ``ATUN_*`` of a
+        scripted auto-tune; checked by the parameter store as any override.
     """
 
     config: AutopilotConfig = field(default_factory=AutopilotConfig)
@@ -73,8 +79,12 @@ class AutopilotSetup:
     params_path: Path | None = None
     cpu: int | None = None
     gcs_tlog_path: Path | None = None
+    autotune_at_s: float | None = None
+    param_overrides: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        if self.autotune_at_s is not None:
+            finite("autotune_at_s", self.autotune_at_s, "s")
         if self.heading_target_rad is not None:
             finite("heading_target_rad", self.heading_target_rad, "rad")
         for ep in self.gcs:
@@ -89,6 +99,7 @@ def build_core(setup: AutopilotSetup) -> AutopilotCore:
 
     state = VehicleState(mode=setup.mode, armed=setup.armed,
                          heading_target_rad=setup.heading_target_rad)
+    state.autotune.start_at_s = setup.autotune_at_s
     return AutopilotCore(setup.config, state=state, schedule=setup.schedule,
                          speed_schedule=setup.speed_schedule)
 
@@ -99,7 +110,8 @@ def build_side_ports(setup: AutopilotSetup, core: AutopilotCore) -> list[SidePor
     if not setup.gcs:
         from ipi_mav.gcs.port import headless_gcs
 
-        return [headless_gcs(core=core, params_path=setup.params_path)]
+        return [headless_gcs(core=core, params_path=setup.params_path,
+                             overrides=dict(setup.param_overrides))]
     import importlib
 
     # The ground-station side provides ``build_gcs_ports(endpoints, *, core)`` returning

@@ -78,6 +78,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from ipi_mav.autopilot.autotune import AutotuneSession
 from ipi_mav.autopilot.commander import DEPTH_HOLD_MODES, Commander, ControlKind, Intent
 from ipi_mav.autopilot.modes import Mode
 from ipi_mav.autopilot.param_table import param_or_default
@@ -273,6 +274,9 @@ class VehicleState:
         Latest snapshot from the control side.
     commander : Commander
         The one writer of the intent.
+    autotune : AutotuneSession
+        The auto-tune experiment (issue 18): started and aborted by the ground-station
+        side, driven by the control side at each control update.
     """
 
     def __init__(self, *, mode: Mode = Mode.MANUAL, armed: bool = False,
@@ -295,6 +299,7 @@ class VehicleState:
         self.commander = Commander(mode=mode, armed=armed, depth_target_m=depth_target_m,
                                    heading_target_rad=heading_target_rad,
                                    speed_target_m_s=speed_target_m_s, param=self.param)
+        self.autotune = AutotuneSession()
 
     def __repr__(self) -> str:
         return f"VehicleState({self.commander.intent()!r}, telemetry.valid={self.telemetry.valid})"

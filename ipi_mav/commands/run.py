@@ -25,8 +25,8 @@ from typing import Any
 
 from ipi_mav.vehicles import vehicle_names
 
-__all__ = ["add_parser", "add_run_arguments", "cpu_from_args", "format_summary", "link_from_args",
-           "run", "spec_from_args"]
+__all__ = ["add_link_arguments", "add_parser", "add_run_arguments", "cpu_from_args",
+           "format_summary", "link_from_args", "run", "spec_from_args"]
 
 
 def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> None:
@@ -71,6 +71,12 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
                         "IPI_MAV_MODEL is set), numba (pip install 'ipi-mav[fast]'; lockstep "
                         "about 1.4x faster, ~1 s start-up, ~110 MB more in the sim process) "
                         "or auto (numba when installed); every choice flies the same bytes")
+    add_link_arguments(p)
+    add_depth_loop_arguments(p)
+
+
+def add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``--link-*`` options (``run``, and ``up``'s simulator link): :func:`link_from_args`."""
     g = p.add_argument_group(
         "link emulator", "any of these puts `ipi-mav link` between the autopilot and the "
         "simulator (a third process); the same impairment each way; times are sim time "
@@ -86,7 +92,6 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
     g.add_argument("--link-reorder-delay-ms", type=float, default=None, metavar="MS",
                    help="extra hold of a reordered datagram [ms of sim time] (default 1.5 "
                         "exchange periods: it moves one or two places)")
-    add_depth_loop_arguments(p)
 
 
 _LINK_OPTIONS = ("link_delay_ms", "link_jitter_ms", "link_loss", "link_reorder",

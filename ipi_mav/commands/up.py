@@ -32,6 +32,7 @@ DEFAULT_GCS = "udpout:127.0.0.1:14550"
 def add_parser(subparsers: Any) -> None:
     """Register ``ipi-mav up``."""
     from ipi_mav.commands.autopilot import add_depth_loop_arguments
+    from ipi_mav.commands.run import add_link_arguments
     from ipi_mav.commands.up_link import add_gcs_link_arguments
 
     p = subparsers.add_parser(
@@ -58,6 +59,7 @@ def add_parser(subparsers: Any) -> None:
                         "links, process logs) in this directory")
     add_depth_loop_arguments(p)
     add_gcs_link_arguments(p)
+    add_link_arguments(p)  # the simulator link (issue 18: watch the auto-tune absorb a delay)
     p.set_defaults(func=run)
 
 
@@ -69,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from ipi_mav.api import gcs_available
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
+    from ipi_mav.commands.run import link_from_args
     from ipi_mav.errors import SimulationError
     from ipi_mav.experiments.processes import SitlProcesses
     from ipi_mav.experiments.specs import RunSpec
@@ -96,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                    duration_s=None, vehicle=args.vehicle, lockstep=False, speedup=args.speedup,
                    seed=args.seed, depth_loop=depth_loop,
                    surge_speed_m_s=args.speed, initial_depth_m=args.initial_depth,
-                   autopilot_args=tuple(ap_args),
+                   autopilot_args=tuple(ap_args), link=link_from_args(args),
                    sim_args=("--surge", "free") if args.surge == "free" else ())
     fresh_out = args.out is not None and not Path(args.out).exists()
     work = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="ipi-mav-up-"))
@@ -120,10 +123,11 @@ def run(args: argparse.Namespace) -> int:
         pids = procs.pids()
         print(f"ipi-mav up: sim pid {pids['sim']} on udpin:127.0.0.1:{procs.sim_port} "
               f"(real time x{args.speedup:g}), autopilot pid {pids['autopilot']}", flush=True)
+        _print_link(spec, pids)
         _print_ground_stations(endpoints, has_gcs, relays)
         print(f"ipi-mav up: logs in {work}; Ctrl-C stops both", flush=True)
         while not stop:
-            for child in (procs.sim, procs.autopilot):
+            for child in (procs.sim, procs.link, procs.autopilot):
                 if child is not None and child.poll() is not None:
                     raise SimulationError(f"stopped: {child.failure()}")
             time.sleep(0.1)
@@ -182,6 +186,14 @@ def _print_ground_stations(endpoints: list[str], has_gcs: bool, relays: list[Any
 
         print(f"ipi-mav up: bad ground-station link on {', '.join(endpoints)}: "
               f"{describe(relays[0].program.config)} (wall time)", flush=True)
+
+
+def _print_link(spec: Any, pids: dict[str, int]) -> None:
+    """The link emulator's line of the start-up report (``--link-*``; nothing without)."""
+    if spec.link is not None:
+        print(f"ipi-mav up: link emulator pid {pids.get('link')} on the simulator link "
+              f"({1e3 * spec.link.delay_s:g} ms each way, jitter "
+              f"{1e3 * spec.link.jitter_s:g} ms, loss {spec.link.loss:g})", flush=True)
 
 
 def _warn_params_file(path: Path, depth_loop: Any) -> None:

@@ -112,6 +112,9 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
             atomic_write_text(work / "link.json",
                               json.dumps(stats, indent=2, sort_keys=True) + "\n")
             extra["link"] = emulator_summary(spec, stats)
+        autotune = flight.ap.core.state.autotune.report()
+        if autotune is not None:
+            extra["autotune"] = autotune
         return publish_run(spec, work, out, extra=extra, plot=plot, title=title)
     finally:
         shutil.rmtree(work, ignore_errors=True)

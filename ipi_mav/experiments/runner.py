@@ -141,6 +141,8 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
                  **link_summary(sim_stats, ap_stats)}
         if spec.link is not None and link_stats is not None:
             extra["link"] = emulator_summary(spec, link_stats)
+        if "autotune" in ap_stats:
+            extra["autotune"] = ap_stats["autotune"]
         return publish_run(spec, work, out, extra=extra, plot=plot, title=title)
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -93,8 +93,9 @@ class GcsBase:
         self.counters: dict[str, int] = {"ignored": 0, "unhandled": 0, "handled": 0}
 
     def has_pending(self) -> bool:
-        """True if the commander has announced something :meth:`tick` has not sent yet."""
-        return bool(self._events)
+        """True if the commander (or the auto-tune) has announced something :meth:`tick` has
+        not sent yet."""
+        return bool(self._events) or self.state.autotune.needs_ground_side
 
     def facts(self, now_s: float) -> VehicleFacts:
         """The :class:`~ipi_mav.autopilot.modes.VehicleFacts` the mode/arming rules see now."""

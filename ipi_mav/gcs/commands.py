@@ -24,6 +24,7 @@ from ipi_mav.gcs.wire import (
     DEFAULT_RATES_HZ,
     DENIED,
     FAILED,
+    INFO,
     NAME_BY_ID,
     UNSUPPORTED,
     WARNING,
@@ -241,6 +242,66 @@ class CommandsMixin(GcsBase):
             return ACCEPTED
         return UNSUPPORTED
 
+    def _cmd_autotune(self, c: Command, now_s: float, out: Out) -> int:
+        """MAV_CMD_DO_AUTOTUNE_ENABLE: param1 1 start, 0 abort. ACCEPTED at once, the
+        experiment reports by STATUSTEXT (ArduPlane's handle_MAV_CMD_DO_AUTOTUNE_ENABLE,
+        ArduPlane/GCS_Mavlink.cpp, answers ACCEPTED and runs the tune in the background);
+        FAILED with the reason when it cannot start now, DENIED for a bad param1."""
+        p1 = c.params[0]
+        session = self.state.autotune
+        if p1 == 0.0:
+            if not session.abort("aborted by ground station"):
+                self._text(out, INFO, "Autotune: not running")
+            return ACCEPTED
+        if p1 != 1.0:
+            self._text(out, WARNING, f"Autotune: param1 must be 1 (start) or 0 (abort), "
+                       f"got {p1!r}")
+            return DENIED
+        if self._autotune_start(out):
+            return FAILED
+        self._autotune_tick(now_s, out)
+        return ACCEPTED
+
+    def _autotune_start(self, out: Out) -> str:
+        """Start the experiment if the rules allow it; "" or the refusal (sent as STATUSTEXT)."""
+        from ipi_mav.autopilot.autotune_apply import config_from_params, start_refusal
+
+        tel = self.state.telemetry
+        why = start_refusal(self.state.intent(), self.state.failsafes,
+                            tel.valid and tel.sensor_ok and math.isfinite(tel.depth_m))
+        if not why:
+            try:
+                why = self.state.autotune.start(config_from_params(self.params.get))
+            except ConfigError as exc:
+                why = str(exc)
+        if why:
+            self._text(out, WARNING, f"Autotune: refused: {why}")
+        return why
+
+    def _autotune_tick(self, now_s: float, out: Out) -> None:
+        """Announce the experiment's phases (STATUSTEXT + NAMED_VALUE_FLOAT ``ATUN_PH``) and
+        apply its result (:func:`ipi_mav.autopilot.autotune_apply.apply_result`)."""
+        from ipi_mav.autopilot.autotune_apply import apply_result
+
+        if self.state.autotune.due(now_s):
+            self._autotune_start(out)
+        boot_ms = max(0, int(now_s * 1000.0)) & 0xFFFFFFFF
+        for ev in self.state.autotune.drain():
+            failed = ev.text.startswith("Autotune: failed")
+            self._text(out, WARNING if failed else INFO, ev.text)
+            values = [("ATUN_PH", float(ev.phase))]
+            if ev.result is not None:
+                applied = apply_result(self.params, ev.result)
+                self.state.params_revision += 1
+                self._text(out, INFO if applied.ok else WARNING, applied.text)
+                self.state.autotune.note(text=applied.text, applied=applied.ok,
+                                         kc=applied.kc, ti_s=applied.ti_s)
+                if applied.ok:
+                    values += [("ATUN_KP", applied.kp), ("ATUN_D", applied.dead_time_s),
+                               ("ATUN_KC", applied.kc), ("ATUN_TI", applied.ti_s)]
+            out.msgs.extend(_M.MAVLink_named_value_float_message(boot_ms, n.encode(), v)
+                            for n, v in values)
+
     _COMMANDS: ClassVar[dict[int, Callable[[CommandsMixin, Command, float, Out], int]]] = {
         _M.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
         _M.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm,
@@ -258,4 +319,5 @@ class CommandsMixin(GcsBase):
         _M.MAV_CMD_NAV_LOITER_UNLIM: _cmd_loiter_unlim,
         _M.MAV_CMD_NAV_LAND: _cmd_land,
         _M.MAV_CMD_PREFLIGHT_STORAGE: _cmd_storage,
+        _M.MAV_CMD_DO_AUTOTUNE_ENABLE: _cmd_autotune,
     }

@@ -143,6 +143,7 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin):
         self._pilot_depth_rate(now_s, dt)
         self._run_mission(now_s, out)
         self._flush(out)  # status texts and failsafe latches
+        self._autotune_tick(now_s, out)
         mrep = self.mission.tick(now_s)
         out.msgs.extend(mrep.messages)
         for sev, text in mrep.statustexts:

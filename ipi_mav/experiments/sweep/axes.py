@@ -138,6 +138,9 @@ _AXIS_LIST: tuple[Axis, ...] = (
          choices=("tangent", "ipdt-lsq", "ipdt-lag", "linear")),
     Axis("seed", "int", "seed of the sensor noise and the link's random draws", lo=0,
          hi=2**31 - 1),
+    Axis("autotune", "str",
+         "on: the vehicle auto-tunes (issue 18) through its link at 30 s, then flies the step "
+         "(step_time_s >= 400 s); off: the fixed tuning", choices=("off", "on")),
 )
 
 #: Every sweepable axis by name.

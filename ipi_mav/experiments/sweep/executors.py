@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ipi_mav.errors import ConfigError
-from ipi_mav.experiments.sweep.point import SweepPoint
+from ipi_mav.experiments.sweep.point import AUTOTUNE_AT_S, SweepPoint
 from ipi_mav.experiments.sweep.results import finite_or_none
 
 __all__ = ["Measurement", "PointExecutor", "init_worker", "link_argv", "link_spec",
@@ -116,7 +116,8 @@ def _run_spec(p: SweepPoint, *, cpu: int | str = "none") -> Any:
                           lockstep=p.lockstep, speedup=p.speedup or 1.0, seed=p.seed,
                           depth_loop=loop, surge_speed_m_s=p.speed_m_s or 0.8,
                           initial_depth_m=p.initial_depth_m, sim_rate_hz=p.sim_rate_hz,
-                          link=link_spec(p), cpu=cpu, heading_loop=p.heading_loop == "on")
+                          link=link_spec(p), cpu=cpu, heading_loop=p.heading_loop == "on",
+                          autotune_at_s=AUTOTUNE_AT_S if p.autotune == "on" else None)
 
 
 #: The CPU this sweep worker process pins its points to (set by the pool's initializer).
@@ -209,6 +210,7 @@ def _measurement(p: SweepPoint, result: Any, work_dir: Path) -> Measurement:
         "overshoot_pct": s.get("overshoot_pct"), "iae": s.get("iae_m_s"),
         "peak_stern_deg": s.get("peak_stern_deg"), "realtime_factor": s.get("realtime_factor"),
     }
+    metrics.update(_autotune_metrics(p, s))
     lat = s.get("link_latency_us")
     if isinstance(lat, dict):
         med, p99 = finite_or_none(lat.get("median")), finite_or_none(lat.get("p99"))
@@ -239,3 +241,17 @@ def _measurement(p: SweepPoint, result: Any, work_dir: Path) -> Measurement:
                        depth_m=np.asarray(depth, dtype=np.float64),
                        setpoint_m=np.asarray(log.setpoint_m, dtype=np.float64),
                        aborted=aborted, run_dir=str(work_dir), channels=channels)
+
+
+def _autotune_metrics(p: SweepPoint, summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The identified Kp and d of an ``autotune = "on"`` point (SimulationError: it failed)."""
+    if p.autotune != "on":
+        return {}
+    from ipi_mav.errors import SimulationError
+
+    at = summary.get("autotune")
+    if not isinstance(at, dict) or at.get("phase") != "done" or not at.get("applied"):
+        text = at.get("text") if isinstance(at, dict) else "the auto-tune did not run"
+        raise SimulationError(f"auto-tune: {text}")
+    return {"autotune_kp": finite_or_none(at.get("kp")),
+            "autotune_dead_time_s": finite_or_none(at.get("dead_time_s"))}

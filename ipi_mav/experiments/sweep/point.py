@@ -9,10 +9,15 @@ from typing import Any
 
 from ipi_mav.errors import ConfigError
 
-__all__ = ["KEY_SCHEMA", "SweepPoint"]
+__all__ = ["AUTOTUNE_AT_S", "AUTOTUNE_LEAD_S", "KEY_SCHEMA", "SweepPoint"]
 
 #: Bumped when the meaning of a point's parameters changes (it enters every key).
 KEY_SCHEMA = "ipi-mav-sweep-1"
+#: Sim time an ``autotune = "on"`` point starts its auto-tune [s].
+AUTOTUNE_AT_S = 30.0
+#: Earliest step time of an ``autotune = "on"`` point [s] (the auto-tune's defaults take
+#: about 280 s of sim time on the NPS AUV II, at most ATUN_TMAX_S = 600 s).
+AUTOTUNE_LEAD_S = 400.0
 
 
 @dataclass(frozen=True)
@@ -36,6 +41,11 @@ class SweepPoint:
 
     ``model`` only chooses the prediction (:mod:`sim.loop_models`); the controller is
     always tuned on ``model_kp``, ``model_dead_time_s``.
+
+    ``autotune = "on"`` (issue 18): the auto-tune starts at :data:`AUTOTUNE_AT_S` through
+    the point's link and writes the identified Kp and d before the step (so the step
+    must come at :data:`AUTOTUNE_LEAD_S` or later); the model fields are then only
+    where the auto-tune starts from.
 
     The default steps keep the stern plane inside its ±20° limit over the stable
     range (0.5 m: peak 17.8° at the ipdt's own d; 2 m: peak 3.9° on the NPS AUV II's
@@ -64,6 +74,7 @@ class SweepPoint:
     seed: int = 0
     heading_loop: str = "on"
     model: str | None = None
+    autotune: str = "off"
 
     def resolved(self) -> SweepPoint:
         """Fill the vehicle defaults in and normalise what does not apply.
@@ -113,6 +124,10 @@ class SweepPoint:
         if p.step_time_s >= p.duration_s:
             raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is not before the end of "
                               f"the run (duration_s={p.duration_s!r})")
+        if p.autotune == "on" and p.step_time_s < AUTOTUNE_LEAD_S:
+            raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is too early for "
+                              f"autotune=on: the auto-tune runs from {AUTOTUNE_AT_S:g} s for "
+                              f"up to about 330 s; use step_time_s >= {AUTOTUNE_LEAD_S:g}")
         if p.model_kp == 0.0:
             raise ConfigError("axis model_kp: bad value 0.0; valid: a non-zero gain")
         physics_us = 10_000  # the sim's physics step, 0.01 s
@@ -170,7 +185,7 @@ class SweepPoint:
 
 
 #: Axes added after :data:`KEY_SCHEMA` was fixed, with the value every earlier point had.
-_KEY_DEFAULTS: dict[str, Any] = {"heading_loop": "on", "model": "linear"}
+_KEY_DEFAULTS: dict[str, Any] = {"heading_loop": "on", "model": "linear", "autotune": "off"}
 
 
 def _canon(v: Any) -> Any:

@@ -30,7 +30,8 @@ __all__ = ["CSV_COLUMNS", "MEASURED", "PREDICTED", "WATCHED", "SweepResult", "fi
 
 #: The measured columns of a row (what a point executor reports).
 MEASURED = ("rise_s", "settling_s", "overshoot_pct", "iae", "peak_stern_deg",
-            "latency_median_s", "latency_p99_s", "realtime_factor")
+            "latency_median_s", "latency_p99_s", "realtime_factor",
+            "autotune_kp", "autotune_dead_time_s")
 #: The predicted columns of a row (:func:`ipi_mav.control.predict.predict_point`).
 PREDICTED = ("pred_rise_s", "pred_settling_s", "pred_overshoot_pct", "pred_iae",
              "pred_stable", "pred_sim_stable", "pred_envelope_ratio", "pred_peak_stern_deg",
