@@ -71,7 +71,6 @@ def run(args: argparse.Namespace) -> int:
     from ipi_mav.api import gcs_available
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
-    from ipi_mav.commands.run import link_from_args
     from ipi_mav.errors import SimulationError
     from ipi_mav.experiments.processes import SitlProcesses
     from ipi_mav.experiments.specs import RunSpec
@@ -99,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
                    duration_s=None, vehicle=args.vehicle, lockstep=False, speedup=args.speedup,
                    seed=args.seed, depth_loop=depth_loop,
                    surge_speed_m_s=args.speed, initial_depth_m=args.initial_depth,
-                   autopilot_args=tuple(ap_args), link=link_from_args(args),
+                   autopilot_args=tuple(ap_args), link=_sim_link(args),
                    sim_args=("--surge", "free") if args.surge == "free" else ())
     fresh_out = args.out is not None and not Path(args.out).exists()
     work = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="ipi-mav-up-"))
@@ -186,6 +185,13 @@ def _print_ground_stations(endpoints: list[str], has_gcs: bool, relays: list[Any
 
         print(f"ipi-mav up: bad ground-station link on {', '.join(endpoints)}: "
               f"{describe(relays[0].program.config)} (wall time)", flush=True)
+
+
+def _sim_link(args: argparse.Namespace) -> Any:
+    """The simulator link's emulator (``--link-*``, as ``run`` has), None without."""
+    from ipi_mav.commands.run import link_from_args
+
+    return link_from_args(args)
 
 
 def _print_link(spec: Any, pids: dict[str, int]) -> None:

@@ -105,16 +105,13 @@ def run_inprocess(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool 
                 "through the router, MAVLink bytes, no sockets; set-up excluded)"),
             "flight_wall_time_s": fly_s,
             "cpu_s": cpu_s,
-            **{f"sim_{k}": v for k, v in flight.sim_stats().items()},
+            **{f"sim_{k}": v for k, v in flight.sim_stats().items()}, **flight.autotune(),
         }
         if flight.link is not None:
             stats = flight.link.core.stats().to_dict()
             atomic_write_text(work / "link.json",
                               json.dumps(stats, indent=2, sort_keys=True) + "\n")
             extra["link"] = emulator_summary(spec, stats)
-        autotune = flight.ap.core.state.autotune.report()
-        if autotune is not None:
-            extra["autotune"] = autotune
         return publish_run(spec, work, out, extra=extra, plot=plot, title=title)
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -208,6 +205,11 @@ class _Flight:
                 "in-process loop stalled at sim time "
                 f"{self.ap_sim_time_s:g} s, short of the autopilot's {self.spec.duration_s:g} s "
                 f"(sim: {self.sim.core.stop_reason or 'waiting for an answer'})")
+
+    def autotune(self) -> dict[str, Any]:
+        """``{"autotune": outcome}`` if the flight auto-tuned (issue 18), else ``{}``."""
+        report = self.ap.core.state.autotune.report()
+        return {} if report is None else {"autotune": report}
 
     def sim_stats(self) -> dict[str, Any]:
         sim = self.sim
