@@ -250,3 +250,11 @@ def test_sweep_axis_autotune_and_up_link_options() -> None:
     link = link_from_args(args)
     assert (link.delay_s, link.loss) == (1.0, 0.1)
     assert link_from_args(build_parser().parse_args(["up"])) is None
+
+
+def test_up_refuses_a_bad_link_option_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    from ipi_mav.cli import main
+
+    assert main(["up", "--link-delay-ms", "-5", "--gcs", "udpin:127.0.0.1:0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["ipi-mav up: error: link delay_s=-0.005 is invalid: valid range [0, 600] s"]

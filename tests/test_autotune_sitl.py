@@ -1,7 +1,8 @@
 """Auto-tune on the whole vehicle (issue 18): through ``ipi-mav up`` and a pymavlink ground
 station, and through a lockstep link with delay.
 
-* ``ipi-mav up --speedup 20``, zero link delay: MAV_CMD_DO_AUTOTUNE_ENABLE starts it, the
+* ``ipi-mav up --speedup 20``, zero link delay (and, slow, ``--link-delay-ms 1000``: d
+  then includes the 2 s round trip): MAV_CMD_DO_AUTOTUNE_ENABLE starts it, the
   ``Autotune:`` STATUSTEXTs and NAMED_VALUE_FLOATs come, the identified Kp and d are
   within 10 % and 15 % of ``ipi-mav identify``'s (the tangent method, the paper's: Kp
   0.5888 m/s/rad, d 11.47 s, the vehicle profile's constants, which
@@ -21,6 +22,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from gcs_emulator import MavClient, free_ports
@@ -33,12 +35,17 @@ SPEEDUP = 20.0
 
 
 @pytest.mark.integration
-def test_autotune_through_up_and_a_pymavlink_ground_station(tmp_path: Path) -> None:
+@pytest.mark.parametrize("link_ms", [0, pytest.param(1000, marks=pytest.mark.slow)])
+def test_autotune_through_up_and_a_pymavlink_ground_station(tmp_path: Path,
+                                                            link_ms: int) -> None:
     (listen,) = free_ports(1)
     params = tmp_path / "vehicle.parm"
     argv = [sys.executable, "-m", "ipi_mav", "up", "--speedup", f"{SPEEDUP:g}",
             "--gcs", f"udpin:127.0.0.1:{listen}", "--params", str(params),
             "--out", str(tmp_path / "up")]
+    if link_ms:  # the simulator link's emulator: 2 x link_ms of loop delay
+        argv += ["--link-delay-ms", str(link_ms)]
+    loop_delay_s = 2e-3 * link_ms
     with subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                           cwd=ROOT) as proc:
         client = None
@@ -51,8 +58,12 @@ def test_autotune_through_up_and_a_pymavlink_ground_station(tmp_path: Path) -> N
             t0 = time.monotonic()
             ack = client.command(212, 1)  # MAV_CMD_DO_AUTOTUNE_ENABLE, start
             assert ack.result == 0  # ACCEPTED (ArduPlane answers so, then reports)
-            end = client.wait_type("STATUSTEXT", 150.0, lambda m: m.text.startswith(
-                ("Autotune: done", "Autotune: failed")))
+            try:
+                end = client.wait_type("STATUSTEXT", 150.0, lambda m: m.text.startswith(
+                    ("Autotune: done", "Autotune: failed")))
+            except TimeoutError:
+                _skip_if_slow(client.seen[mark:], time.monotonic() - t0)
+                raise
             wall_s = time.monotonic() - t0
             if end.text.startswith("Autotune: done"):  # the values follow the text
                 client.wait_type("NAMED_VALUE_FLOAT", 10.0, lambda m: m.name == "ATUN_TI")
@@ -89,8 +100,10 @@ def test_autotune_through_up_and_a_pymavlink_ground_station(tmp_path: Path) -> N
     factor = sim_s / wall_s
     print(f"identified Kp {kp:.4f} (identify {NPSAUV_KP_M_S_PER_RAD}), d {d:.2f} s "
           f"(identify {NPSAUV_DEAD_TIME_S}); {sim_s:.0f} s of sim time, x{factor:.1f}")
+    if factor < 0.8 * SPEEDUP and link_ms:  # the link holds wall time: d depends on it
+        pytest.skip(f"the machine did not keep time: x{factor:.1f} instead of x{SPEEDUP:g}")
     assert kp == pytest.approx(NPSAUV_KP_M_S_PER_RAD, rel=0.10)
-    assert d == pytest.approx(NPSAUV_DEAD_TIME_S, rel=0.15)
+    assert d == pytest.approx(NPSAUV_DEAD_TIME_S + loop_delay_s, rel=0.15)
     if wall_s >= 100.0:
         if factor < 0.8 * SPEEDUP:
             pytest.skip(f"the machine did not keep time: about x{factor:.1f} instead of "
@@ -109,3 +122,16 @@ def test_autotune_through_a_delayed_lockstep_link_absorbs_the_delay() -> None:
     delayed = flight(2.0, autotune=True, step=False)
     grow = delayed["dead_time_s"] - base["dead_time_s"]
     assert grow == pytest.approx(2.0, rel=0.10), (base, delayed)
+
+
+def _skip_if_slow(seen: list[Any], wall_s: float) -> None:
+    """Skip (with the measured factor) when the sim ran slower than 0.8 x SPEEDUP: the
+    messages' ``time_boot_ms`` is sim time."""
+    stamps = [int(m.time_boot_ms) for m in seen if hasattr(m, "time_boot_ms")]
+    if len(stamps) < 2:
+        return
+    factor = (max(stamps) - min(stamps)) / 1e3 / wall_s
+    if factor < 0.8 * SPEEDUP:
+        pytest.skip(f"the machine did not keep time: the sim ran x{factor:.1f} instead of "
+                    f"x{SPEEDUP:g} ({wall_s:.0f} s wall), the auto-tune's 280 s of sim time "
+                    "did not fit the wait")
