@@ -27,12 +27,15 @@ import json
 import math
 import tempfile
 import time
+from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from ipi_mav.autopilot.core import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD, DepthLoopConfig
 from ipi_mav.autopilot.schedule import parse_depth_steps
 from ipi_mav.control.predict import predict_point
 from ipi_mav.experiments.inprocess import run_inprocess
+from ipi_mav.experiments.runner import run_sitl
 from ipi_mav.experiments.specs import LinkSpec, RunSpec
 
 K_FORM = 0.16
@@ -51,11 +54,16 @@ def flight(loop_delay_s: float, *, autotune: bool, method: int = 0,
     spec = RunSpec(schedule=parse_depth_steps(steps), duration_s=duration,
                    depth_loop=loop, sim_rate_hz=sim_rate_hz,
                    link=LinkSpec(delay_s=0.5 * loop_delay_s) if loop_delay_s > 0.0 else None,
-                   autotune_at_s=30.0 if autotune else None,
-                   autopilot_params=(("ATUN_METHOD", float(method)),))
+                   autotune_at_s=30.0 if autotune else None)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
-        summary = run_inprocess(spec, out, plot=False).summary
+        if method == 0:  # the default doublet: the programs in this process
+            summary = run_inprocess(spec, out, plot=False).summary
+        else:  # ATUN_METHOD through a parameter file: the programs as processes
+            parm = Path(out) / "atun.parm"
+            parm.write_text(f"ATUN_METHOD {method}\n", encoding="utf-8")
+            spec = replace(spec, autopilot_args=("--params", str(parm)))
+            summary = run_sitl(spec, Path(out) / "run", plot=False).summary
     metrics = next((s for s in summary["steps"] if s.get("to_m") == 30.0), {})
     at = summary.get("autotune") or {}
     kp = float(at["kp"]) if at.get("phase") == "done" else NPSAUV_KP_M_S_PER_RAD

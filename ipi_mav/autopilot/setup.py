@@ -63,9 +63,6 @@ class AutopilotSetup:
     autotune_at_s
         Start an auto-tune at this sim time [s] (issue 18; as if a ground station had sent
         MAV_CMD_DO_AUTOTUNE_ENABLE); None: only on a ground station's command.
-    param_overrides
-        ``(NAME, value)`` parameters of a headless run (no ``gcs``), e.g. the ``ATUN_*`` of a
-        scripted auto-tune; checked by the parameter store as any override.
     """
 
     config: AutopilotConfig = field(default_factory=AutopilotConfig)
@@ -80,7 +77,6 @@ class AutopilotSetup:
     cpu: int | None = None
     gcs_tlog_path: Path | None = None
     autotune_at_s: float | None = None
-    param_overrides: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.autotune_at_s is not None:
@@ -110,8 +106,7 @@ def build_side_ports(setup: AutopilotSetup, core: AutopilotCore) -> list[SidePor
     if not setup.gcs:
         from ipi_mav.gcs.port import headless_gcs
 
-        return [headless_gcs(core=core, params_path=setup.params_path,
-                             overrides=dict(setup.param_overrides))]
+        return [headless_gcs(core=core, params_path=setup.params_path)]
     import importlib
 
     # The ground-station side provides ``build_gcs_ports(endpoints, *, core)`` returning

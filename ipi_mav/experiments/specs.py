@@ -156,11 +156,7 @@ class RunSpec:
         that a link delay reaches the depth loop only (``ipi-mav sweep --set
         heading_loop=off``, docs/experiments.md).
     autotune_at_s
-        Start an auto-tune at this sim time [s] (issue 18, ``AutopilotSetup.autotune_at_s``);
-        the schedule's targets should wait until it is over. None (default): none.
-    autopilot_params
-        ``(NAME, value)`` autopilot parameters (``AutopilotSetup.param_overrides``), e.g.
-        ``(("ATUN_METHOD", 1),)``.
+        Issue 18: start an auto-tune at this sim time [s] (``AutopilotSetup``'s); None: none.
     """
 
     schedule: DepthSchedule | None
@@ -182,7 +178,6 @@ class RunSpec:
     heading_loop: bool = True
     speed_schedule: SpeedSchedule | None = None
     autotune_at_s: float | None = None
-    autopilot_params: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (
@@ -318,8 +313,7 @@ def autopilot_setup(spec: RunSpec, *, sim_port: int, work: Path,
         stats_path=work / "autopilot.json", ready_path=work / "autopilot.ready")
     return AutopilotSetup(config=config, schedule=spec.schedule, process=process,
                           speed_schedule=spec.speed_schedule,
-                          autotune_at_s=spec.autotune_at_s,
-                          param_overrides=spec.autopilot_params)
+                          autotune_at_s=spec.autotune_at_s)
 
 
 def link_setup(spec: RunSpec, *, forward_port: int, work: Path) -> LinkSetup:
