@@ -125,9 +125,8 @@ class SweepPoint:
             raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is not before the end of "
                               f"the run (duration_s={p.duration_s!r})")
         if p.autotune == "on" and p.step_time_s < AUTOTUNE_LEAD_S:
-            raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is too early for "
-                              f"autotune=on: the auto-tune runs from {AUTOTUNE_AT_S:g} s for "
-                              f"up to about 330 s; use step_time_s >= {AUTOTUNE_LEAD_S:g}")
+            raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is too early for autotune=on"
+                              f" (it runs from {AUTOTUNE_AT_S:g} s): use >= {AUTOTUNE_LEAD_S:g}")
         if p.model_kp == 0.0:
             raise ConfigError("axis model_kp: bad value 0.0; valid: a non-zero gain")
         physics_us = 10_000  # the sim's physics step, 0.01 s
