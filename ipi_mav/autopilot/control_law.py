@@ -67,6 +67,7 @@ loop disengaged, re-engaged bumplessly when the speed is back) and reports it (S
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 from ipi_mav.autopilot.config import AutopilotConfig, DepthLoopConfig, depth_changes_from_params
@@ -223,6 +224,16 @@ class ControlLaw:
         cmd = HilCommand(stern_rad=stern, rudder_rad=rudder, bow_port_rad=bow,
                          bow_stbd_rad=bow, prop_rpm=rpm)
         return cmd, step
+
+    def take_stern(self, cmd: HilCommand, step: ControllerStep | None, plane_rad: float | None,
+                   ) -> tuple[HilCommand, ControllerStep | None]:
+        """Issue 18: an auto-tune's stern plane [rad] (None: none) replaces the depth loop's in
+        ``cmd``; the loop is then off and re-engages bumplessly from that plane."""
+        if plane_rad is None:
+            return cmd, step
+        self.depth.disengage()
+        lim = self.depth_config.stern_limit_rad
+        return replace(cmd, stern_rad=max(-lim, min(lim, plane_rad))), None
 
     def _pilot_rudder(self, yaw: float, heading_rad: float, intent: Intent,
                       yaw_rate_rad_s: float, now_s: float) -> float:

@@ -33,16 +33,13 @@ station) starts with ``VehicleState(mode=Mode.ALT_HOLD, armed=True)`` and a
 to the depth target at each control update.
 
 Open-loop surfacing and the bumpless engage of the depth loop: see
-:mod:`ipi_mav.autopilot.control_law`.
-
-The configs (:class:`AutopilotConfig` and the loops') live in
-:mod:`ipi_mav.autopilot.config` and are importable from here too.
+:mod:`ipi_mav.autopilot.control_law`. The configs (:class:`AutopilotConfig` and the
+loops') live in :mod:`ipi_mav.autopilot.config` and are importable from here too.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -377,10 +374,7 @@ class AutopilotCore:
                                      now_s=now_s, dt_s=dt_s, prev=prev)
         if st.autotune.active:  # issue 18: the auto-tune's plane replaces the depth loop's
             plane = st.autotune.update(now_s, depth, intent, st.failsafes, cmd.stern_rad)
-            if plane is not None:  # the loop is off; it re-engages bumplessly from this plane
-                self._law.depth.disengage()
-                lim = self._law.depth_config.stern_limit_rad
-                cmd, step = replace(cmd, stern_rad=max(-lim, min(lim, plane))), None
+            cmd, step = self._law.take_stern(cmd, step, plane)
         try:
             self._controls = hil.controls_from_command(cmd, self._scaling)
             self._cmd = cmd

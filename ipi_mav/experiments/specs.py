@@ -123,10 +123,8 @@ class RunSpec:
         Lockstep (default; deterministic) or real time paced by the wall clock × ``speedup``.
     speedup
         Real-time speed-up factor (real time only), > 0.
-    seed
-        Seed of the simulator's noise.
-    depth_loop
-        The autopilot's depth-loop settings.
+    seed, depth_loop
+        Seed of the simulator's noise; the autopilot's depth-loop settings.
     surge_speed_m_s, speed_schedule
         Surge speed the simulator holds (and the autopilot's propeller target) [m/s]; or
         surge targets in sim time (``run --speed-steps``), the simulator's surge then free.
@@ -137,7 +135,7 @@ class RunSpec:
     sim_args, autopilot_args
         Extra command-line arguments for ``ipi-mav sim`` / ``ipi-mav autopilot``.
     wall_timeout_s
-        Bound on the whole run's wall time [s] (None: derived from the duration).
+        Bound on the run's wall time [s] (None: derived from the duration).
     link
         The link emulator between autopilot and simulator (None: direct).
     cpu
@@ -147,14 +145,12 @@ class RunSpec:
     model_backend
         The simulator's NPS AUV II step (``ipi-mav sim --model-backend``): ``"python"``,
         ``"numba"`` (``pip install 'ipi-mav[fast]'``) or ``"auto"``; None (default): the
-        simulator's own default (python, unless ``IPI_MAV_MODEL`` is set). Every backend
-        flies the same bytes; in lockstep numba makes the run about 1.4x faster and
-        costs about 1 s of start-up and 110 MB in the sim process.
+        simulator's own default (python, unless ``IPI_MAV_MODEL`` is set); every backend
+        flies the same bytes (docs/npsauv.md "Model backends").
     heading_loop
         The autopilot's PD heading hold on the rudder (default True); False: the rudder
-        held at zero (:class:`ipi_mav.autopilot.config.HeadingLoopConfig` ``enabled``), so
-        that a link delay reaches the depth loop only (``ipi-mav sweep --set
-        heading_loop=off``, docs/experiments.md).
+        held at zero (``HeadingLoopConfig.enabled``): a link delay then reaches the depth
+        loop only (``ipi-mav sweep --set heading_loop=off``, docs/experiments.md).
     autotune_at_s
         Issue 18: start an auto-tune at this sim time [s] (``AutopilotSetup``'s); None: none.
     """

@@ -115,29 +115,7 @@ class SweepPoint:
             p = replace(p, speedup=None)
         elif p.speedup is None:
             p = replace(p, speedup=1.0)
-        assert p.step_m is not None and p.duration_s is not None
-        if p.step_m == 0.0:
-            raise ConfigError("axis step_m: bad value 0.0; valid: a non-zero step [m]")
-        if p.initial_depth_m + p.step_m < 0.0:
-            raise ConfigError(f"axis step_m: {p.step_m!r} from initial_depth_m="
-                              f"{p.initial_depth_m!r} would leave the surface")
-        if p.step_time_s >= p.duration_s:
-            raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is not before the end of "
-                              f"the run (duration_s={p.duration_s!r})")
-        if p.autotune == "on" and p.step_time_s < AUTOTUNE_LEAD_S:
-            raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is too early for autotune=on"
-                              f" (it runs from {AUTOTUNE_AT_S:g} s): use >= {AUTOTUNE_LEAD_S:g}")
-        if p.model_kp == 0.0:
-            raise ConfigError("axis model_kp: bad value 0.0; valid: a non-zero gain")
-        physics_us = 10_000  # the sim's physics step, 0.01 s
-        period_us = 1e6 / p.sim_rate_hz
-        if abs(period_us / physics_us - round(period_us / physics_us)) > 1e-9:
-            raise ConfigError(f"axis sim_rate_hz: bad value {p.sim_rate_hz!r}; valid: 100 Hz "
-                              "divided by a whole number (100, 50, 25, 20, 10, ...)")
-        ratio = p.sim_rate_hz / p.rate_hz
-        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
-            raise ConfigError(f"axis rate_hz: bad value {p.rate_hz!r}; valid: sim_rate_hz="
-                              f"{p.sim_rate_hz:g} Hz divided by a whole number")
+        _check_resolved(p)
         return p
 
     def params(self) -> dict[str, Any]:
@@ -192,3 +170,30 @@ def _canon(v: Any) -> Any:
     if isinstance(v, float) and v.is_integer():
         return int(v)
     return v
+
+
+def _check_resolved(p: SweepPoint) -> None:
+    """The checks of :meth:`SweepPoint.resolved` on the filled-in point (ConfigError)."""
+    assert p.step_m is not None and p.duration_s is not None
+    if p.step_m == 0.0:
+        raise ConfigError("axis step_m: bad value 0.0; valid: a non-zero step [m]")
+    if p.initial_depth_m + p.step_m < 0.0:
+        raise ConfigError(f"axis step_m: {p.step_m!r} from initial_depth_m="
+                          f"{p.initial_depth_m!r} would leave the surface")
+    if p.step_time_s >= p.duration_s:
+        raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is not before the end of "
+                          f"the run (duration_s={p.duration_s!r})")
+    if p.autotune == "on" and p.step_time_s < AUTOTUNE_LEAD_S:
+        raise ConfigError(f"axis step_time_s: {p.step_time_s!r} is too early for autotune=on"
+                          f" (it runs from {AUTOTUNE_AT_S:g} s): use >= {AUTOTUNE_LEAD_S:g}")
+    if p.model_kp == 0.0:
+        raise ConfigError("axis model_kp: bad value 0.0; valid: a non-zero gain")
+    physics_us = 10_000  # the sim's physics step, 0.01 s
+    period_us = 1e6 / p.sim_rate_hz
+    if abs(period_us / physics_us - round(period_us / physics_us)) > 1e-9:
+        raise ConfigError(f"axis sim_rate_hz: bad value {p.sim_rate_hz!r}; valid: 100 Hz "
+                          "divided by a whole number (100, 50, 25, 20, 10, ...)")
+    ratio = p.sim_rate_hz / p.rate_hz
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+        raise ConfigError(f"axis rate_hz: bad value {p.rate_hz!r}; valid: sim_rate_hz="
+                          f"{p.sim_rate_hz:g} Hz divided by a whole number")
