@@ -137,3 +137,48 @@ def test_out_is_a_file_is_a_one_line_config_error(
 def test_bad_dt_is_rejected(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="dt_s"):
         run_paper(tmp_path, dt_s=0.0)
+
+
+def test_auv_section_is_produced(quick_out: tuple[Path, int, str]) -> None:
+    """The AUV section (quick: two speeds, 120 s flights): identification figure and fits,
+    the paper's Kp = 0.7918 beside the identified Kp, both flown on the 6-DOF model."""
+    from ipi_mav.experiments.paper.auv import AUV_FILES, PAPER_AUV_KP, QUICK_SPEEDS
+
+    out, _, stdout = quick_out
+    for name in (*AUV_FILES, "auv.json", "auv.md", "auv.csv", "auv_identification.csv"):
+        data = (out / name).read_bytes()
+        assert data, name
+        if name.endswith(".png"):
+            assert data.startswith(PNG_MAGIC), name
+    auv = json.loads((out / "auv.json").read_text())
+    assert auv == json.loads((out / "table.json").read_text())["auv"]
+    assert auv["quick"] is True
+    assert [r["speed_m_s"] for r in auv["identification"]] == list(QUICK_SPEEDS)
+    at08 = next(r for r in auv["identification"] if r["speed_m_s"] == 0.8)["fits"]
+    assert set(at08) == {"tangent", "ipdt-lsq", "ipdt-lag"}
+    assert at08["tangent"]["kp"] == pytest.approx(0.5888, abs=1e-4)
+    assert at08["ipdt-lag"]["lag_s"] > 0.0
+    paper, ours = auv["cases"]
+    assert paper["kp_m_s_per_rad"] == PAPER_AUV_KP
+    assert ours["kp_m_s_per_rad"] == at08["tangent"]["kp"]
+    for case in (paper, ours):  # eq. (10): Kc = 2 zeta wn / Kp, Ti = 2 zeta / wn
+        assert case["kc_rad_per_m"] == pytest.approx(2 * 0.7 * 0.03 / case["kp_m_s_per_rad"])
+        assert case["ti_s"] == pytest.approx(2 * 0.7 / 0.03)
+        summary = json.loads((out / "auv_runs" / case["run_dir"] / "summary.json").read_text())
+        assert summary["vehicle"] == "npsauv" and summary["duration_s"] == 120.0
+        assert case["rise_s"] == summary["steps"][0]["rise_time_s"]
+        assert case["overshoot_pct"] == summary["steps"][0]["overshoot_pct"]
+    # the gains give the designed damping on the identified plant only for the identified Kp
+    assert ours["zeta_on_plant"] == pytest.approx(0.7)
+    assert paper["zeta_on_plant"] == pytest.approx(0.7 * math.sqrt(0.5888 / PAPER_AUV_KP),
+                                                   rel=1e-3)
+    assert paper["overshoot_pct"] > ours["overshoot_pct"]  # the less damped loop
+    with (out / "auv.csv").open() as fh:
+        assert [r["key"] for r in csv.DictReader(fh)] == ["paper_kp", "identified_kp"]
+    assert "paper's Kp = 0.7918" in stdout and "Kp(u)" in stdout
+
+
+def test_no_auv_skips_the_section(tmp_path: Path) -> None:
+    report = run_paper(tmp_path, quick=True, dt_s=0.1, auv=False)
+    assert report.auv is None and not (tmp_path / "auv.json").exists()
+    assert "auv" not in json.loads((tmp_path / "table.json").read_text())

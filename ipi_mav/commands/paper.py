@@ -5,7 +5,9 @@ Example::
     ipi-mav paper --out results/paper
 
 writes ``table.csv``, ``table.md``, ``table.json``, ``search.csv`` and five PNG
-figures into ``results/paper`` (created if missing) and prints a summary. See
+figures into ``results/paper`` (created if missing), then the AUV section (``auv.*``,
+``auv_identification.csv``, four ``fig_auv_*.png``, the flights in ``auv_runs/``;
+``--no-auv`` skips it) and prints a summary. See
 :mod:`ipi_mav.experiments.paper` and ``docs/paper.md`` for what is computed and how.
 """
 
@@ -32,7 +34,11 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output directory (created if missing)")
     parser.add_argument("--quick", action="store_true",
-                        help="coarse zeta/k search and 0.1 s simulation step (a fast check)")
+                        help="coarse zeta/k search and 0.1 s simulation step, and a short "
+                             "AUV section (two speeds, 120 s flights): a fast check")
+    parser.add_argument("--no-auv", action="store_true",
+                        help="skip the AUV section (identification, the paper's and the "
+                             "identified Kp flown on the 6-DOF NPS AUV II, Kp(u) and d(u))")
     parser.set_defaults(func=run)
 
 
@@ -45,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         quick=args.quick,
         dt_s=0.1 if args.quick else 0.02,
         progress=lambda msg: print(f"ipi-mav paper: {msg} ...", file=sys.stderr),
+        auv=not args.no_auv,
     )
     print(format_summary(report))
     return 0

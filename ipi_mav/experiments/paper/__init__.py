@@ -8,7 +8,12 @@
 * ``search.csv``: every point of the search for the I + PI row's ``zeta`` and ``k``;
 * five PNG figures like the paper's: ``fig_setpoint_tracking.png``,
   ``fig_regulatory.png``, ``fig_zeta_sweep.png``, ``fig_k_sweep.png``,
-  ``fig_dead_time_mismatch.png``.
+  ``fig_dead_time_mismatch.png``;
+* the AUV section (:mod:`~ipi_mav.experiments.paper.auv`; ``auv=False`` skips it): the
+  NPS AUV II's identification (tangent and least-squares fits) with its figure, the
+  paper's ``Kp = 0.7918`` beside the identified ``Kp`` flown on the 6-DOF model
+  (``auv.json``, ``auv.md``, ``auv.csv``, ``auv_identification.csv``, four
+  ``fig_auv_*.png``, the flights under ``auv_runs/``) and Kp(u), d(u) over 0.5-2 m/s.
 
 Nothing is adjusted to match the paper: a row that does not reproduce is
 reported as such, with the likely reason.
@@ -51,9 +56,12 @@ Modules
 :mod:`~ipi_mav.experiments.paper.search` (the zeta/k search),
 :mod:`~ipi_mav.experiments.paper.rows` (our Table and its files),
 :mod:`~ipi_mav.experiments.paper.figures` (the five figures),
+:mod:`~ipi_mav.experiments.paper.auv` and :mod:`~ipi_mav.experiments.paper.auv_figures`
+(the AUV section),
 :mod:`~ipi_mav.experiments.paper.run` (:func:`run_paper`, :func:`format_summary`).
 """
 
+from ipi_mav.experiments.paper.auv import AUV_FILES, AuvCase, AuvSection, run_auv_section
 from ipi_mav.experiments.paper.figures import FIGURE_FILES
 from ipi_mav.experiments.paper.published import PAPER_TABLE, PaperRow
 from ipi_mav.experiments.paper.rows import TableRow
@@ -61,14 +69,18 @@ from ipi_mav.experiments.paper.run import PaperReport, format_summary, run_paper
 from ipi_mav.experiments.paper.search import IpiSearchResult, SearchPoint, search_ipi_row
 
 __all__ = [
+    "AUV_FILES",
     "FIGURE_FILES",
     "PAPER_TABLE",
+    "AuvCase",
+    "AuvSection",
     "IpiSearchResult",
     "PaperReport",
     "PaperRow",
     "SearchPoint",
     "TableRow",
     "format_summary",
+    "run_auv_section",
     "run_paper",
     "search_ipi_row",
 ]

@@ -14,7 +14,7 @@ from ipi_mav.experiments.paper.search import IpiSearchResult
 from ipi_mav.experiments.paper.simulate import simulate_ipi
 from ipi_mav.fileio import atomic_write_bytes
 
-__all__ = ["FIGURE_FILES", "draw_figures"]
+__all__ = ["FIGURE_FILES", "draw_figures", "new_figure", "save_figure"]
 
 #: Figure files written by :func:`ipi_mav.experiments.paper.run_paper`, in order.
 FIGURE_FILES: tuple[str, ...] = (
@@ -26,7 +26,7 @@ FIGURE_FILES: tuple[str, ...] = (
 )
 
 
-def _save_figure(fig: Any, path: Path) -> None:
+def save_figure(fig: Any, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
@@ -35,7 +35,7 @@ def _save_figure(fig: Any, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _new_figure(rows: int = 1) -> tuple[Any, list[Any]]:
+def new_figure(rows: int = 1) -> tuple[Any, list[Any]]:
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(8.0, 3.2 + 2.2 * (rows - 1)), layout="constrained")
@@ -87,7 +87,7 @@ def draw_figures(
 def _setpoint_tracking(c: _Context) -> Path:
     """1. Setpoint tracking."""
     kc, ti = c.search.kc, c.search.ti_s
-    fig, (ax_y, ax_u) = _new_figure(2)
+    fig, (ax_y, ax_u) = new_figure(2)
     ipi = simulate_ipi(c.model, kc, ti, dt_s=c.dt_s)
     pi = simulate_ipi(c.model, kc, ti, dt_s=c.dt_s, proportional_on_error=True)
     ax_y.plot(ipi.time_s, ipi.y, label=c.label_best)
@@ -105,7 +105,7 @@ def _setpoint_tracking(c: _Context) -> Path:
     ax_u.set_xlabel("time (s)")
     ax_u.legend(loc="upper right", fontsize=8)
     path = c.out / "fig_setpoint_tracking.png"
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return path
 
 
@@ -113,7 +113,7 @@ def _regulatory(c: _Context) -> tuple[Path, DisturbanceMetrics]:
     """2. Regulatory: unit step load disturbance at the plant input, setpoint 0."""
     kc, ti = c.search.kc, c.search.ti_s
     t_d = 20.0
-    fig, (ax_y, ax_u) = _new_figure(2)
+    fig, (ax_y, ax_u) = new_figure(2)
     reg = simulate_ipi(c.model, kc, ti, dt_s=c.dt_s, setpoint=0.0, disturbance=1.0,
                        disturbance_time_s=t_d)
     reg_m = disturbance_metrics(reg.time_s, reg.y, setpoint=0.0, disturbance_time_s=t_d)
@@ -129,7 +129,7 @@ def _regulatory(c: _Context) -> tuple[Path, DisturbanceMetrics]:
     ax_u.set_ylabel("u")
     ax_u.set_xlabel("time (s)")
     path = c.out / "fig_regulatory.png"
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return path, reg_m
 
 
@@ -138,7 +138,7 @@ def _zeta_sweep(c: _Context) -> tuple[Path, list[dict[str, Any]]]:
     from ipi_mav.control.analysis import max_stable_k
     from ipi_mav.control.tuning import tune_ipi
 
-    fig, (ax,) = _new_figure(1)
+    fig, (ax,) = new_figure(1)
     k_fix = c.search.k
     zeta_rows: list[dict[str, Any]] = []
     for z in (0.5, 0.6, 0.7, 0.8, 1.0):
@@ -156,7 +156,7 @@ def _zeta_sweep(c: _Context) -> tuple[Path, list[dict[str, Any]]]:
     ax.set_ylabel("y")
     ax.legend(fontsize=8)
     path = c.out / "fig_zeta_sweep.png"
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return path, zeta_rows
 
 
@@ -165,7 +165,7 @@ def _k_sweep(c: _Context) -> tuple[Path, list[dict[str, Any]]]:
     from ipi_mav.control.analysis import max_stable_k
     from ipi_mav.control.tuning import tune_ipi
 
-    fig, (ax,) = _new_figure(1)
+    fig, (ax,) = new_figure(1)
     z_fix = c.search.zeta
     k_rows: list[dict[str, Any]] = []
     k_max = max_stable_k(c.model, zeta=z_fix)
@@ -184,7 +184,7 @@ def _k_sweep(c: _Context) -> tuple[Path, list[dict[str, Any]]]:
     ax.set_ylabel("y")
     ax.legend(fontsize=8)
     path = c.out / "fig_k_sweep.png"
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return path, k_rows
 
 
@@ -193,7 +193,7 @@ def _dead_time_mismatch(c: _Context) -> tuple[Path, dict[str, Any]]:
     from ipi_mav.control.analysis import loop_margins
 
     kc, ti = c.search.kc, c.search.ti_s
-    fig, (ax,) = _new_figure(1)
+    fig, (ax,) = new_figure(1)
     margins = loop_margins(c.model, kc=kc, ti_s=ti)
     d_rows: list[dict[str, Any]] = []
     for d_real in (3.0, 4.5, 6.0, 7.5, 9.0, 10.5):
@@ -214,7 +214,7 @@ def _dead_time_mismatch(c: _Context) -> tuple[Path, dict[str, Any]]:
     ax.set_ylim(-0.2, 2.2)
     ax.legend(fontsize=8)
     path = c.out / "fig_dead_time_mismatch.png"
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return path, {"dead_time_mismatch": d_rows,
                   "critical_dead_time_s": margins.critical_dead_time_s,
                   "delay_margin_s": margins.delay_margin_s,

@@ -13,6 +13,7 @@ from typing import Any
 from ipi_mav.control.ipdt import PAPER_BENCHMARK, IpdtModel
 from ipi_mav.control.metrics import DisturbanceMetrics
 from ipi_mav.errors import ConfigError
+from ipi_mav.experiments.paper.auv import AuvSection, run_auv_section
 from ipi_mav.experiments.paper.figures import FIGURE_FILES, draw_figures
 from ipi_mav.experiments.paper.rows import (
     TableRow,
@@ -41,6 +42,7 @@ class PaperReport:
     files: tuple[Path, ...]
     elapsed_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+    auv: AuvSection | None = None
 
 
 def _prepare_out_dir(out_dir: str | os.PathLike[str]) -> Path:
@@ -63,6 +65,7 @@ def run_paper(
     quick: bool = False,
     dt_s: float = DT_S,
     progress: Callable[[str], None] | None = None,
+    auv: bool = True,
 ) -> PaperReport:
     """Regenerate the paper's Table and figures into ``out_dir`` (created if missing).
 
@@ -76,6 +79,9 @@ def run_paper(
         Simulation step for the table and figures, s (> 0, <= 0.1).
     progress : callable, optional
         Called with a short message at each stage (the CLI prints them).
+    auv : bool
+        Also the AUV section (:mod:`ipi_mav.experiments.paper.auv`: identification, the
+        paper's and the identified Kp flown on the 6-DOF model, Kp(u) and d(u)).
 
     Returns
     -------
@@ -101,22 +107,27 @@ def run_paper(
     say("drawing figures")
     fig_paths, extra, reg_m = draw_figures(out, model, search, float(dt_s))
 
+    section = run_auv_section(out, quick=quick, progress=say) if auv else None
+    if section is not None:
+        extra = {**extra, "auv": section.as_json()}
+
     say("writing the table")
-    table_json = _table_json(model, float(dt_s), rows, search, reg_m, extra)
+    paths = _write_tables(out, _table_json(model, float(dt_s), rows, search, reg_m, extra),
+                          rows, search)
+    return PaperReport(out_dir=out, rows=rows, search=search, regulatory=reg_m,
+                       files=tuple(paths + fig_paths + list(section.files if section else ())),
+                       elapsed_s=time.perf_counter() - t0, extra=extra, auv=section)
+
+
+def _write_tables(out: Path, table_json: dict[str, Any], rows: tuple[TableRow, ...],
+                  search: IpiSearchResult) -> list[Path]:
+    """``table.csv``, ``table.md``, ``table.json``, ``search.csv`` into ``out``."""
     paths = [out / "table.csv", out / "table.md", out / "table.json", out / "search.csv"]
     atomic_write_text(paths[0], table_csv(rows))
     atomic_write_text(paths[1], table_md(rows, search))
     atomic_write_json(paths[2], table_json, indent=2)
     atomic_write_text(paths[3], search_csv(search))
-    return PaperReport(
-        out_dir=out,
-        rows=rows,
-        search=search,
-        regulatory=reg_m,
-        files=tuple(paths + fig_paths),
-        elapsed_s=time.perf_counter() - t0,
-        extra=extra,
-    )
+    return paths
 
 
 def _table_json(model: IpdtModel, dt_s: float, rows: tuple[TableRow, ...],
@@ -181,5 +192,23 @@ def format_summary(report: PaperReport) -> str:
         f"{g.peak_time_s:.1f} s after the step; recovery {fmt_or_dash(g.recovery_time_s, 1)} s, "
         f"IAE {g.iae:.1f}"
     )
+    if report.auv is not None:
+        lines += _auv_summary(report.auv)
     lines.append(f"  {len(report.files)} files in {report.elapsed_s:.1f} s")
     return "\n".join(lines)
+
+
+def _auv_summary(section: AuvSection) -> list[str]:
+    """The AUV section's lines of :func:`format_summary`."""
+    lines = ["NPS AUV II at 0.8 m/s, zeta = 0.7, wn = 0.03, 10 m step, 6-DOF "
+             f"({section.flight_duration_s:g} s{', quick' if section.quick else ''}):"]
+    for c in section.cases:
+        m = {k: (math.nan if v is None else float(v)) for k, v in c.metrics.items()}
+        lines.append(
+            f"  {c.label:<34} Kc = {c.kc_rad_per_m:.4f}: rise {fmt_or_dash(m['rise_s'])} s, "
+            f"settling {fmt_or_dash(m['settling_s'])} s, overshoot "
+            f"{fmt_or_dash(m['overshoot_pct'])} %, peak stern {fmt_or_dash(m['peak_stern_deg'], 1)}"
+            " deg")
+    kps = ", ".join(f"{u:g}: {r.kp:.4g}" for u, r in sorted(section.identification.items()))
+    lines.append(f"  Kp(u) by the tangent, m/s per rad: {kps}")
+    return lines
