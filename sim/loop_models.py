@@ -41,7 +41,7 @@ from ipi_mav.validate import positive
 from sim.actuators import DEFAULT_TIME_CONSTANT_S
 
 __all__ = ["DEFAULT_MODEL", "MODELS", "LoopPredictions", "depth_plant", "identified_fits",
-           "loop_predictions", "model_gain"]
+           "loop_predictions", "model_gain", "vehicle_depth_plant"]
 
 #: The depth-plant models, in the order they are offered.
 MODELS: tuple[str, ...] = ("tangent", "ipdt-lsq", "ipdt-lag", "linear")
@@ -77,6 +77,25 @@ def depth_plant(model: str, speed_m_s: float) -> LinearPlant:
         return plant
     fit = identified_fits(speed_m_s)[model]
     return ipdt_plant(fit.kp, max(fit.dead_time_s, 0.0), fit.lag_s)
+
+
+def vehicle_depth_plant(*, vehicle: str, model: str, speed_m_s: float | None = None,
+                        ipdt_kp: float = 0.0506, ipdt_dead_time_s: float = 6.0) -> LinearPlant:
+    """The depth plant a prediction for ``vehicle`` uses: for ``ipdt`` the plant itself,
+    ``Kp e^{-ds}/s`` behind the simulator's actuator lag (whatever ``model``); for the NPS
+    AUV II :func:`depth_plant` at ``speed_m_s`` (default 0.8 m/s).
+
+    Raises
+    ------
+    ConfigError
+        Unknown model or vehicle.
+    """
+    _check_model(model)
+    if vehicle == "ipdt":
+        return ipdt_plant(ipdt_kp, ipdt_dead_time_s, DEFAULT_TIME_CONSTANT_S)
+    if vehicle != "npsauv":
+        raise ConfigError(f"vehicle={vehicle!r} has no loop model: use npsauv or ipdt")
+    return depth_plant(model, 0.8 if speed_m_s is None else float(speed_m_s))
 
 
 def model_gain(model: str, speed_m_s: float) -> tuple[float, float]:
@@ -128,15 +147,12 @@ def loop_predictions(*, vehicle: str, model: str, kc: float, ti_s: float, rate_h
         Unknown model or vehicle, bad rate.
     """
     h = 1.0 / positive("rate_hz", rate_hz, "Hz")
-    _check_model(model)
+    plant = vehicle_depth_plant(vehicle=vehicle, model=model, speed_m_s=speed_m_s,
+                                ipdt_kp=ipdt_kp, ipdt_dead_time_s=ipdt_dead_time_s)
+    depth = sampled_loop_margin(plant, ipi_feedback(kc, ti_s, h), h)
     if vehicle == "ipdt":
-        plant = ipdt_plant(ipdt_kp, ipdt_dead_time_s, DEFAULT_TIME_CONSTANT_S)
-        depth = sampled_loop_margin(plant, ipi_feedback(kc, ti_s, h), h)
         return LoopPredictions(model, depth, None, depth.delay_margin_s, None)
-    if vehicle != "npsauv":
-        raise ConfigError(f"vehicle={vehicle!r} has no loop model: use npsauv or ipdt")
     u = 0.8 if speed_m_s is None else float(speed_m_s)
-    depth = sampled_loop_margin(depth_plant(model, u), ipi_feedback(kc, ti_s, h), h)
     heading = None
     if heading_gains is not None:
         from sim.linearise import heading_loop_margin

@@ -43,7 +43,8 @@ PHYSICS_DT_S = 0.05  # the plant steps twice per 10 Hz control period
 
 
 def stepping_executor(point: SweepPoint, work: Path) -> Measurement:
-    """Fly the point against ``sim.vehicles.ipdt.IpdtPlant`` with the total dead time."""
+    """Fly the point against ``sim.vehicles.ipdt.IpdtPlant`` with the total dead time, behind
+    the simulator's first-order actuator lag (0.1 s; its step mean exact, as sim.core)."""
     from sim.vehicles.ipdt import IpdtPlant
 
     p = point.resolved()
@@ -57,7 +58,9 @@ def stepping_executor(point: SweepPoint, work: Path) -> Measurement:
     per = round(1.0 / (p.rate_hz * PHYSICS_DT_S))
     n = round(p.duration_s / PHYSICS_DT_S)
     ts, ys, rs = [], [], []
-    u = 0.0
+    u = act = 0.0
+    lag = math.exp(-PHYSICS_DT_S / 0.1)
+    mean_of = 0.1 / PHYSICS_DT_S * (1.0 - lag)  # mean of (act - u) over a step / (act0 - u)
     ctrl.reset(output=0.0, measurement=p.initial_depth_m)
     y = p.initial_depth_m
     for i in range(n + 1):
@@ -68,7 +71,9 @@ def stepping_executor(point: SweepPoint, work: Path) -> Measurement:
             ts.append(t)
             ys.append(y)
             rs.append(r)
-        y = plant.step(u)
+        mean = u + (act - u) * mean_of
+        act = u + (act - u) * lag
+        y = plant.step(mean)
     t_arr, y_arr, r_arr = np.array(ts), np.array(ys), np.array(rs)
     sel = t_arr >= p.step_time_s
     m = step_metrics(t_arr[sel], y_arr[sel], setpoint=p.initial_depth_m + p.step_m,

@@ -68,11 +68,14 @@ from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.ipi import IpiConfig, IpiController
 from ipi_mav.control.loopsim import LoopResult, simulate_ipdt_loop
 from ipi_mav.control.metrics import step_metrics
+from ipi_mav.control.plant_loopsim import PlantLoopRun, simulate_plant_loop
+from ipi_mav.control.sampled_loop import LinearPlant, ipi_feedback, sampled_loop_margin
 from ipi_mav.control.tuning import IpiTuning
 from ipi_mav.errors import ConfigError, SimulationError
 from ipi_mav.validate import finite, nonnegative, positive
 
-__all__ = ["Prediction", "StabilityVerdict", "classify_stability", "predict_point"]
+__all__ = ["Prediction", "StabilityVerdict", "classify_stability", "predict_plant_point",
+           "predict_point"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -314,7 +317,34 @@ def predict_point(
                        d_plant=model.dead_time_s)
 
 
-def _prediction(res: LoopResult | None, a: float, *, d_tot: float, half: float,
+def predict_plant_point(plant: LinearPlant, tuning: IpiTuning, *, extra_delay_s: float,
+                        step: float, duration_s: float, rate_hz: float = 10.0,
+                        u_limit: float | None = math.radians(20.0)) -> Prediction:
+    """:func:`predict_point` on any linear plant (a sweep's chosen model, ``sim.loop_models``):
+    the same I + PI simulated on ``plant`` behind the hold with ``extra_delay_s`` (the link's)
+    beyond the plant's own dead time (:func:`ipi_mav.control.plant_loopsim.simulate_plant_loop`),
+    the margins exact (:func:`ipi_mav.control.sampled_loop.sampled_loop_margin`, hold and
+    plant lags included). ``critical_dead_time_s`` is ``d_plant + critical_link_delay_s +
+    sampling_delay_s``, so the module's relations between the fields still hold."""
+    extra = nonnegative("extra_delay_s", extra_delay_s, "s")
+    a = _nonzero_step(step)
+    dur = positive("duration_s", duration_s)
+    dt = 1.0 / positive("rate_hz", rate_hz)
+    crit = sampled_loop_margin(plant, ipi_feedback(tuning.kc, tuning.ti_s, dt),
+                               dt).delay_margin_s
+    ctrl = IpiController(IpiConfig.from_tuning(tuning, u_limit=u_limit))
+    res: PlantLoopRun | None
+    try:
+        res = simulate_plant_loop(plant, ctrl, t_end_s=dur, dt_s=dt, setpoint=a,
+                                  extra_delay_s=extra)
+    except SimulationError:
+        res = None
+    d_plant, half = plant.dead_time_s, 0.5 * dt
+    return _prediction(res, a, d_tot=d_plant + extra, half=half, d_crit=d_plant + crit + half,
+                       dm=crit - extra, d_plant=d_plant)
+
+
+def _prediction(res: LoopResult | PlantLoopRun | None, a: float, *, d_tot: float, half: float,
                 d_crit: float, dm: float, d_plant: float) -> Prediction:
     """Theory and simulation together; ``res`` None: the simulated loop diverged."""
     nan = math.nan

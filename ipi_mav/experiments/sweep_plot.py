@@ -74,22 +74,23 @@ def _label(rows: list[Mapping[str, Any]]) -> str:
 
 def _dense_prediction(row: Mapping[str, Any], lo: float, hi: float, n: int
                       ) -> dict[str, list[float]]:
-    """Predicted metrics of the series of ``row`` on ``n`` total dead times in [lo, hi]."""
-    from ipi_mav.autopilot.core import DepthLoopConfig
-    from ipi_mav.control.predict import predict_point
+    """Predicted metrics of the series of ``row`` on ``n`` total dead times in [lo, hi], from
+    the row's chosen model (:func:`ipi_mav.experiments.sweep.evaluate.predict_for_point`:
+    the link delay is the total dead time less ``model_dead_time_s``)."""
+    from dataclasses import fields
 
-    loop = DepthLoopConfig(kp_m_s_per_rad=_f(row["model_kp"]),
-                           dead_time_s=_f(row["model_dead_time_s"]), zeta=_f(row["zeta"]),
-                           wn_rad_s=None if row.get("wn_rad_s") is None else _f(row["wn_rad_s"]),
-                           k=None if row.get("k") is None else _f(row["k"]),
-                           rate_hz=_f(row["rate_hz"]))
-    model, tuning = loop.model(), loop.tuning()
+    from ipi_mav.experiments.sweep.evaluate import predict_for_point
+    from ipi_mav.experiments.sweep.point import SweepPoint
+
+    point = SweepPoint(**{f.name: row[f.name] for f in fields(SweepPoint)
+                          if row.get(f.name) is not None})
+    d_model = _f(row["model_dead_time_s"])
     out: dict[str, list[float]] = {"dead_time_s": [], **{k: [] for k, _ in _PANELS}}
     for i in range(n):
         d = lo + (hi - lo) * i / max(1, n - 1)
-        pred = predict_point(model, tuning, dead_time_s=d, step=_f(row["step_m"]),
-                             duration_s=_f(row["duration_s"]) - _f(row["step_time_s"]),
-                             rate_hz=_f(row["rate_hz"]), u_limit=loop.stern_limit_rad)
+        if d < d_model:
+            continue
+        pred = predict_for_point(point, d - d_model)
         out["dead_time_s"].append(d)
         out["overshoot_pct"].append(pred.overshoot_pct)
         out["settling_s"].append(pred.settling_s)

@@ -1,7 +1,8 @@
 """One point's result row: run it, judge its stability, add the model's prediction.
 
-For every point the row gets the step metrics the identified IPDT model predicts with
-the total dead time (:mod:`ipi_mav.control.predict`: simulated metrics), the delay
+For every point the row gets the step metrics the chosen model (``model`` axis) predicts
+with the point's link delay (:func:`predict_for_point`: the model's plant simulated under
+the same I + PI, :func:`ipi_mav.control.predict.predict_plant_point`), the delay
 margins of every delayed loop from the chosen model (``model`` axis, :mod:`.loops`,
 :mod:`sim.loop_models`: ``critical_link_delay_s``, ``delay_margin_s``, ``pred_stable``
 and each model's boundary), the measured response's stability verdict
@@ -17,7 +18,7 @@ import os
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ipi_mav.errors import ConfigError, IpiMavError
 from ipi_mav.experiments.sweep.executors import Measurement, PointExecutor, run_point
@@ -25,7 +26,10 @@ from ipi_mav.experiments.sweep.loops import predicted_loop_columns, watched_colu
 from ipi_mav.experiments.sweep.point import SweepPoint
 from ipi_mav.experiments.sweep.results import MEASURED, finite_or_none
 
-__all__ = ["evaluate_point"]
+if TYPE_CHECKING:
+    from ipi_mav.control.predict import Prediction
+
+__all__ = ["evaluate_point", "predict_for_point"]
 
 
 def evaluate_point(point: SweepPoint, out_dir: str | os.PathLike[str],
@@ -72,7 +76,7 @@ def evaluate_point(point: SweepPoint, out_dir: str | os.PathLike[str],
     row["transport_delay_s"] = None if p.lockstep else transport
     dead = p.model_dead_time_s + (link_applied or 0.0) + transport
     row["dead_time_s"] = dead
-    row.update(_prediction_columns(p, dead))
+    row.update(_prediction_columns(p, (link_applied or 0.0) + transport))
     try:
         row.update(predicted_loop_columns(p, (link_applied or 0.0) + transport))
     except IpiMavError as exc:
@@ -113,20 +117,13 @@ def _stability_columns(p: SweepPoint, meas: Measurement) -> dict[str, Any]:
             "envelope_ratio": finite_or_none(v.envelope_ratio)}
 
 
-def _prediction_columns(p: SweepPoint, dead_time_s: float) -> dict[str, Any]:
-    """The predicted columns of a row: the IPDT model with the total dead time."""
-    from ipi_mav.autopilot.core import DepthLoopConfig
-    from ipi_mav.control.predict import predict_point
-
-    assert p.model_kp is not None and p.model_dead_time_s is not None
-    assert p.step_m is not None and p.duration_s is not None
-    loop = DepthLoopConfig(kp_m_s_per_rad=p.model_kp, dead_time_s=p.model_dead_time_s,
-                           zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz)
+def _prediction_columns(p: SweepPoint, extra_delay_s: float) -> dict[str, Any]:
+    """The predicted columns of a row: the point's chosen depth model (``model`` axis,
+    :func:`sim.loop_models.vehicle_depth_plant`) under the point's I + PI with
+    ``extra_delay_s`` of link (and transport) delay (:func:`predict_for_point`)."""
     try:
-        pred = predict_point(loop.model(), loop.tuning(), dead_time_s=dead_time_s,
-                             step=p.step_m, duration_s=p.duration_s - p.step_time_s,
-                             rate_hz=p.rate_hz, u_limit=loop.stern_limit_rad)
-    except ConfigError as exc:
+        pred = predict_for_point(p, extra_delay_s)
+    except IpiMavError as exc:
         return {"pred_error": str(exc)}
     num = finite_or_none
     return {
@@ -139,3 +136,31 @@ def _prediction_columns(p: SweepPoint, dead_time_s: float) -> dict[str, Any]:
         "critical_link_delay_s": pred.critical_link_delay_s,
         "delay_margin_s": pred.delay_margin_s, "sampling_delay_s": pred.sampling_delay_s,
     }
+
+
+def predict_for_point(p: SweepPoint, extra_delay_s: float) -> Prediction:
+    """What the point's chosen model predicts with ``extra_delay_s`` beyond the plant's own
+    dead time: the controller tuned on ``model_kp``, ``model_dead_time_s``, the plant
+    ``tangent`` / ``ipdt-lsq`` (``Kp e^{-ds}/s`` as identified at the speed), ``ipdt-lag``
+    (integrator + lag + dead time) or ``linear`` (the linearised heave-pitch loop with the
+    actuator lag); for the ``ipdt`` vehicle the plant itself behind the actuator lag.
+
+    Raises
+    ------
+    IpiMavError
+        A bad point or a model that cannot be built.
+    """
+    from ipi_mav.autopilot.core import DepthLoopConfig
+    from ipi_mav.control.predict import predict_plant_point
+    from sim.loop_models import vehicle_depth_plant
+
+    p = p.resolved()
+    assert p.model_kp is not None and p.model_dead_time_s is not None and p.model is not None
+    assert p.step_m is not None and p.duration_s is not None
+    loop = DepthLoopConfig(kp_m_s_per_rad=p.model_kp, dead_time_s=p.model_dead_time_s,
+                           zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz)
+    plant = vehicle_depth_plant(vehicle=p.vehicle, model=p.model, speed_m_s=p.speed_m_s,
+                                ipdt_kp=p.model_kp, ipdt_dead_time_s=p.model_dead_time_s)
+    return predict_plant_point(plant, loop.tuning(), extra_delay_s=extra_delay_s,
+                               step=p.step_m, duration_s=p.duration_s - p.step_time_s,
+                               rate_hz=p.rate_hz, u_limit=loop.stern_limit_rad)
