@@ -9,6 +9,7 @@ also subclasses the builtin a caller would naturally catch, so
     ├── SimulationError(RuntimeError)    a simulation diverged or left its valid envelope
     ├── LinkError(OSError)               transport trouble: cannot bind, peer unreachable
     │   └── LinkTimeout(TimeoutError)    a bounded wait ran out (no reply, no sensor message)
+    ├── FileSystemError(OSError)         a path cannot be read, created or written (names it)
     └── ProtocolError
         ├── RemoteProtocolError          the peer sent something invalid (bad target, NaN setpoint)
         └── LocalProtocolError           we were about to send something invalid
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 __all__ = [
     "ConfigError",
+    "FileSystemError",
     "IpiMavError",
     "LinkError",
     "LinkTimeout",
@@ -46,6 +48,11 @@ class SimulationError(IpiMavError, RuntimeError):
 
 class LinkError(IpiMavError, OSError):
     """A transport problem: a port cannot be bound, a peer cannot be reached."""
+
+
+class FileSystemError(IpiMavError, OSError):
+    """A path cannot be read, created or written: the message names the path and the cause
+    (the command line exits 3, as for a link problem; see :mod:`ipi_mav.cli`)."""
 
 
 class LinkTimeout(LinkError, TimeoutError):

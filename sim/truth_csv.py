@@ -9,10 +9,10 @@ One row per HIL_STATE_QUATERNION sent (:data:`TRUTH_CSV_COLUMNS`: SI units, NED,
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import IO, NamedTuple
 
+from ipi_mav.fileio import StreamingFile, temp_path
 from sim.core import TruthState
 
 __all__ = ["TRUTH_CSV_COLUMNS", "TruthCsvWriter", "TruthRow"]
@@ -33,19 +33,20 @@ class TruthRow(NamedTuple):
     stern_cmd_rad: float
 
 
-class TruthCsvWriter:
+class TruthCsvWriter(StreamingFile):
     """The sim's ground-truth CSV (:data:`TRUTH_CSV_COLUMNS`, SI units, NED, full ``repr``
-    precision): rows written to a temp file beside ``path``, moved into place on close
-    (``keep=False`` discards them). Also used by :mod:`ipi_mav.experiments.inprocess`, which must
-    write the sim process's bytes."""
+    precision): rows written to a temp file beside ``path``
+    (:func:`ipi_mav.fileio.temp_path`: ``.truth.PID-N.tmp.csv``, so a parent may salvage it
+    after a kill -9 and the next start removes it if not), moved into place on close
+    (``keep=False`` discards them). A full disk stops the rows, not the simulator
+    (:class:`ipi_mav.fileio.StreamingFile`; the rows written are kept). Also used by
+    :mod:`ipi_mav.experiments.inprocess`, which must write the sim process's bytes."""
 
     def __init__(self, path: Path) -> None:
-        self._path = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=".truth-", suffix=".csv",
-                                   dir=self._path.parent or Path("."))
-        self._tmp = Path(tmp)
-        self._fh: IO[str] = os.fdopen(fd, "w", encoding="utf-8", newline="")
-        self._fh.write(",".join(TRUTH_CSV_COLUMNS) + "\n")
+        self.path = Path(path)
+        self._tmp = temp_path(self.path)
+        self._fh: IO[str] | None = open(self._tmp, "x", encoding="utf-8", newline="")  # noqa: SIM115
+        self._put(",".join(TRUTH_CSV_COLUMNS) + "\n")
 
     def write(self, tr: TruthState, stern_cmd_rad: float) -> None:
         """Append the row of ``tr`` with the stern-plane command ``stern_cmd_rad`` [rad]."""
@@ -54,18 +55,19 @@ class TruthCsvWriter:
                   *tr.velocity_body_m_s, *tr.rates_body_rad_s,
                   a.rudder_rad, a.stern_rad, a.bow_port_rad, a.bow_stbd_rad, a.prop_rpm,
                   stern_cmd_rad)
-        self._fh.write(",".join(map(repr, map(float, values))) + "\n")  # full precision
+        self._put(",".join(map(repr, map(float, values))) + "\n")  # full precision
 
     def write_row(self, row: TruthRow) -> None:
         """Append a :class:`TruthRow` (a record of the program)."""
         self.write(row.truth, row.stern_cmd_rad)
 
     def close(self, *, keep: bool = True) -> None:
-        """Close the file: moved into place (``keep``) or discarded."""
-        if self._fh.closed:
+        """Close the file: moved into place (``keep``; also after a full disk stopped the
+        rows: what was written is kept) or discarded. Idempotent."""
+        if self._fh is None and (self.error is None or not self._tmp.exists()):
             return
-        self._fh.close()
+        super().close()
         if keep:
-            os.replace(self._tmp, self._path)
+            os.replace(self._tmp, self.path)
         else:
             self._tmp.unlink(missing_ok=True)

@@ -236,7 +236,8 @@ class CsvLogWriter(StreamingFile):
 
     The header is written on open. :meth:`flush` pushes buffered rows to the OS
     (the owner calls it at least once per wall-clock second); :meth:`close`
-    flushes and closes. Usable as a context manager.
+    flushes and closes. Usable as a context manager. A full disk stops the
+    logging, not the writer's owner (:class:`ipi_mav.fileio.StreamingFile`).
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -248,10 +249,8 @@ class CsvLogWriter(StreamingFile):
 
     def write(self, record: LogRecord) -> None:
         """Append one row (buffered)."""
-        if self._fh is None:
-            raise ValueError(f"CsvLogWriter({self.path}) is closed")
-        self._fh.write(_format_row(record.as_tuple()))
-        self.rows_written += 1
+        if self._put(_format_row(record.as_tuple())):
+            self.rows_written += 1
 
 
 

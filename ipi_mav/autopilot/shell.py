@@ -28,11 +28,14 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.program import (
@@ -48,6 +51,8 @@ from ipi_mav.mavlink.endpoint import Endpoint
 from ipi_mav.mavlink.tlog import TlogWriter
 from ipi_mav.mavlink.transport import Transport, UdpTransport
 from ipi_mav.program import Output
+
+_WARNING = mavlink2.MAV_SEVERITY_WARNING
 
 __all__ = ["AutopilotProcConfig", "AutopilotProcess", "AutopilotRunStats", "SidePort"]
 
@@ -144,6 +149,13 @@ class AutopilotProcess:
         """Ask the loop to end after the current datagram (safe from a signal handler)."""
         self._stop = reason
 
+    def logging_stopped(self, text: str) -> None:
+        """A log file stopped (full disk, I/O error): a warning on stderr and a STATUSTEXT
+        (WARNING) to the ground stations; the flight goes on."""
+        print(f"ipi-mav autopilot: warning: {text}", file=sys.stderr, flush=True)
+        self.program.core.state.commander.post_status(
+            _WARNING, f"Logging stopped: {text.split(': ', 1)[-1]}"[:200])
+
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.request_stop(signal.Signals(signum).name)
 
@@ -162,6 +174,9 @@ class AutopilotProcess:
             signal.signal(signal.SIGINT, self._on_signal)
         csv = CsvLogWriter(cfg.csv_path) if cfg.csv_path is not None else None
         tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path is not None else None
+        for writer in (csv, tlog):
+            if writer is not None:  # a full disk stops the log, never the flight
+                writer.on_error = self.logging_stopped
         try:
             self._loop(csv, tlog)
         finally:

@@ -151,9 +151,43 @@ def setup(args: argparse.Namespace) -> Any:
     return setup_of(args, _add_arguments, setup_from_args, AutopilotSetup)
 
 
+def check_files(chosen: Any) -> None:
+    """Refuse up front (one line) what the autopilot could not fly or write: a mode it never
+    enters (MOTOR_DETECT: DENIED, as over MAVLink), a ``--params`` file that is not UTF-8
+    text or whose directory cannot be written (it is saved there), an output it cannot
+    write. Removes the temporary files dead processes left beside the parameter file."""
+    from ipi_mav.autopilot.modes import MODE_SPECS
+    from ipi_mav.errors import ConfigError
+    from ipi_mav.fileio import remove_stale_temps
+    from ipi_mav.pathcheck import check_output_file, check_text_file
+
+    why = MODE_SPECS[chosen.mode].unavailable
+    if why:
+        raise ConfigError(f"--mode {chosen.mode.name}: refused (DENIED over MAVLink): {why}; "
+                          "use ALT_HOLD, GUIDED, MANUAL, ...")
+    if chosen.params_path is not None:
+        check_text_file(chosen.params_path, "--params", expected="a text file of NAME VALUE lines")
+        check_output_file(chosen.params_path, "--params")
+        remove_stale_temps(Path(chosen.params_path).parent)
+    proc = chosen.process
+    for option, path in (("--csv", proc.csv_path), ("--tlog", proc.tlog_path),
+                         ("--stats-json", proc.stats_path), ("--ready-file", proc.ready_path)):
+        if path is not None:
+            check_output_file(path, option)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the autopilot until the duration, a signal, or a link timeout."""
     from ipi_mav.autopilot.setup import run_autopilot
+    from ipi_mav.commands.common import port_option_hint
+    from ipi_mav.mavlink.endpoint import parse_endpoint
 
-    run_autopilot(setup(args))
+    if args.params is not None:  # read by the setup (the depth limit): checked before
+        from ipi_mav.pathcheck import check_text_file
+
+        check_text_file(args.params, "--params", expected="a text file of NAME VALUE lines")
+    chosen = setup(args)
+    check_files(chosen)
+    with port_option_hint({parse_endpoint(e).port: "--gcs" for e in chosen.gcs}):
+        run_autopilot(chosen)
     return 0

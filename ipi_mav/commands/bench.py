@@ -18,8 +18,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ipi_mav.errors import ConfigError
-
 __all__ = ["add_parser", "run"]
 
 
@@ -53,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         to_json,
     )
     from ipi_mav.fileio import atomic_write_text
+    from ipi_mav.pathcheck import check_output_file
 
     cfg = BenchConfig.quick_config() if args.quick else BenchConfig()
     if args.trials is not None:
@@ -60,9 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
     for opt, path in (("--out", args.out), ("--markdown", args.markdown)):
         # refuse an unwritable destination before minutes of benchmarking, not after
-        if path is not None and not Path(path).resolve().parent.is_dir():
-            raise ConfigError(f"{opt} {path}: directory {Path(path).parent} does not exist; "
-                              "create it or choose another path")
+        if path is not None:
+            check_output_file(path, opt)
 
     def note(text: str) -> None:
         print(f"ipi-mav bench: {text} ...", file=sys.stderr, flush=True)

@@ -1,14 +1,38 @@
-"""What the program commands (``sim``, ``autopilot``, ``link``) share: ``--cpu`` and
-``--config FILE.json`` (a setup dataclass, :mod:`ipi_mav.configfile`)."""
+"""What the program commands (``sim``, ``autopilot``, ``link``) share: ``--cpu``,
+``--config FILE.json`` (a setup dataclass, :mod:`ipi_mav.configfile`) and the hint of a
+port in use that names the option holding it (:func:`port_option_hint`)."""
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Sequence
+import contextlib
+import errno
+import re
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_config_argument", "add_cpu_argument", "setup_of"]
+__all__ = ["add_config_argument", "add_cpu_argument", "port_option_hint", "setup_of"]
+
+_BIND_ADDRESS = re.compile(r"cannot bind UDP \S+?:(\d+): port in use")
+
+
+@contextlib.contextmanager
+def port_option_hint(options: Mapping[int, str]) -> Iterator[None]:
+    """A "port in use" error names the option that asked for that port (``--gcs``,
+    ``--listen``; :mod:`ipi_mav.mavlink.udp` says ``--port``, the simulator's)."""
+    from ipi_mav.errors import LinkError
+
+    try:
+        yield
+    except LinkError as exc:
+        cause = exc.__cause__
+        m = _BIND_ADDRESS.search(str(exc))
+        if (isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE and m is not None
+                and int(m[1]) in options and "with --port" in str(exc)):
+            raise LinkError(str(exc).replace("with --port", f"with {options[int(m[1])]}")
+                            ) from cause
+        raise
 
 
 def add_cpu_argument(p: Any) -> None:

@@ -200,13 +200,14 @@ def write_schedule(results: list[Any], path: Path, *, argv: str = "") -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the step test(s), print the table or JSON, optionally draw the figure."""
-    from ipi_mav.errors import ConfigError
 
     speeds = _parse_speeds(args)
     step = _step_rad(args)
     for opt, path in (("--plot", args.plot), ("--schedule-out", args.schedule_out)):
-        if path is not None and not path.parent.resolve().is_dir():
-            raise ConfigError(f"{opt} {path}: directory {path.parent} does not exist")
+        if path is not None:  # before the step tests, not after them
+            from ipi_mav.pathcheck import check_output_file
+
+            check_output_file(path, opt)
 
     from sim.identify import IdentifyConfig, identify_ipdt
 

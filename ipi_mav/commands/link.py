@@ -130,11 +130,10 @@ def build_link_config(args: argparse.Namespace) -> Any:
 
 
 def _check_out(path: Path | None, option: str) -> None:
-    from ipi_mav.errors import ConfigError
+    from ipi_mav.pathcheck import check_output_file
 
-    if path is not None and not path.resolve().parent.is_dir():
-        raise ConfigError(f"{option} {path}: directory {path.resolve().parent} does not exist; "
-                          "create it or choose another path")
+    if path is not None:
+        check_output_file(path, option)
 
 
 def setup_from_args(args: argparse.Namespace) -> Any:
@@ -180,12 +179,14 @@ def setup(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run the link emulator until SIGTERM/SIGINT or ``--duration-s``; one line per direction."""
+    from ipi_mav.commands.common import port_option_hint
     from ipi_mav.link.shell import run_link
 
     chosen = setup(args)
     _check_out(chosen.process.stats_json, "--stats-json")
     _check_out(chosen.process.ready_file, "--ready-file")
-    result = run_link(chosen.process)
+    with port_option_hint({chosen.process.listen.port: "--listen"}):
+        result = run_link(chosen.process)
     if not chosen.quiet:
         for line in result.stats.summary_lines():
             print(f"ipi-mav link: {line}", file=sys.stdout)

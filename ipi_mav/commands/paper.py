@@ -45,6 +45,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 def run(args: argparse.Namespace) -> int:
     """Run ``ipi-mav paper``; return the exit code (0)."""
     from ipi_mav.experiments.paper import format_summary, run_paper
+    from ipi_mav.pathcheck import check_output_dir
+
+    check_output_dir(args.out, "--out")
 
     report = run_paper(
         args.out,

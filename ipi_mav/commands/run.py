@@ -6,8 +6,10 @@ option, ``ipi-mav link`` between them) on free loopback ports, flies
 ``--out DIR``: ``run.tlog`` (pymavlink's ``mavlogdump.py`` reads it; sim-time
 stamps), ``run.csv``, ``truth.csv``, ``run.png`` and ``summary.json``. Prints
 the summary (with ``--link-*``: the link's datagrams in / dropped / reordered
-per direction, also in summary.json under ``link``). Nothing is left in DIR if
-the run fails.
+per direction, also in summary.json under ``link``). A run that fails (a child
+dies, SIGINT/SIGTERM) keeps what it wrote in DIR, with ``summary.json`` saying
+``"status": "failed"`` and why; a bad option leaves nothing (checked before DIR
+is created).
 
 Example: 20 % loss and reordering each way, real time x10::
 
@@ -226,9 +228,12 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
 
 
 def execute(spec: Any, args: argparse.Namespace, *, title: str | None = None) -> int:
-    """Run ``spec`` into ``args.out`` and print the summary."""
+    """Run ``spec`` into ``args.out`` and print the summary (``--out`` checked first: a
+    directory that exists as a file or cannot be written is refused before any process)."""
     from ipi_mav.experiments.runner import run_sitl
+    from ipi_mav.pathcheck import check_output_dir
 
+    check_output_dir(args.out, "--out")
     result = run_sitl(spec, args.out, plot=not args.no_plot, title=title)
     if args.json:
         print(json.dumps(result.summary, indent=2))

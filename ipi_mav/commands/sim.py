@@ -209,20 +209,45 @@ def setup(args: argparse.Namespace) -> Any:
     return setup_of(args, _add_arguments, setup_from_args, SimSetup)
 
 
+def _check_host(host: str) -> None:
+    """``--host``: an IPv4 address or a name that resolves to one (ConfigError, one line)."""
+    import ipaddress
+    import socket
+
+    from ipi_mav.errors import ConfigError
+
+    try:
+        ipaddress.IPv4Address(host)
+        return
+    except ValueError:
+        pass
+    if host.replace(".", "").isdigit():  # 999.1.1.1: a malformed address, not a name
+        raise ConfigError(f"--host {host}: not an IPv4 address (each of the four numbers "
+                          "0..255); use 127.0.0.1 or one of this machine's addresses")
+    try:
+        socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as exc:
+        raise ConfigError(f"--host {host}: not an IPv4 address or a known host name "
+                          f"({getattr(exc, 'strerror', None) or exc}); use 127.0.0.1") from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the sim process; 0 on a clean end, raises LinkTimeout (exit 3) on a failed run."""
     from ipi_mav.affinity import pin_self
-    from ipi_mav.errors import ConfigError, LinkTimeout
+    from ipi_mav.errors import LinkTimeout
+    from ipi_mav.fileio import remove_stale_temps
+    from ipi_mav.pathcheck import check_output_file
     from sim.setup import process_config
     from sim.sitl import SimProcess
 
     chosen = setup(args)
+    _check_host(chosen.process.host)
     for name, path in (("ready-file", chosen.process.ready_file),
                        ("truth-csv", chosen.process.truth_csv),
                        ("summary-json", chosen.summary_json)):
-        if path is not None and not Path(path).parent.is_dir():
-            raise ConfigError(f"--{name} {path}: directory "
-                              f"{Path(path).parent} does not exist")
+        if path is not None:
+            check_output_file(path, f"--{name}")
+            remove_stale_temps(Path(path).parent)
     pin_self(chosen.cpu)
     cfg = process_config(chosen)
     logger = logging.getLogger("ipi_mav")

@@ -133,6 +133,9 @@ def _run_grid(args: argparse.Namespace) -> int:
         raise ConfigError("empty grid: give --set AXIS=V1,V2,... or --grid FILE "
                           "(ipi-mav sweep --list-axes lists the axes)")
     points = grid.points()  # validates every point before anything runs
+    from ipi_mav.pathcheck import check_output_dir
+
+    check_output_dir(args.out, "--out")
     print(f"ipi-mav sweep: {len(points)} points -> {args.out}", file=sys.stderr)
     executor = None
     if args.executor == "processes":

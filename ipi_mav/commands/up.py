@@ -4,7 +4,11 @@ What you start before opening MAVProxy, QGroundControl or a pymavlink script:
 both processes on loopback (the simulator on a free port), the vehicle in
 ALT_HOLD, armed, holding its initial depth (or flying ``--depth-steps``),
 paced by the wall clock × ``--speedup``. The ground-station endpoint is
-printed. Ctrl-C (SIGINT) or SIGTERM stops both processes cleanly, by PID.
+printed. Ctrl-C (SIGINT) or SIGTERM stops both processes cleanly, by PID; a
+``kill -9`` of ``up`` stops them too (they end with their parent,
+:mod:`ipi_mav.lifeline`). A child that dies ends ``up`` (exit 3, naming it);
+with ``--out`` what it wrote stays there (a killed simulator's truth as
+``truth.csv``).
 
 ``--gcs-link-*`` puts the link emulator (wall time) between the vehicle and its ground
 stations, on the same endpoints; ``--out DIR`` keeps ``gcs.tlog`` (both directions of
@@ -76,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from ipi_mav.experiments.specs import RunSpec
     from ipi_mav.mavlink.endpoint import parse_endpoint
 
+    _check_paths(args)
     has_gcs = gcs_available()
     endpoints = [str(parse_endpoint(e)) for e in (args.gcs or [DEFAULT_GCS])]
     if args.gcs and not has_gcs:
@@ -126,9 +131,9 @@ def run(args: argparse.Namespace) -> int:
         _print_ground_stations(endpoints, has_gcs, relays)
         print(f"ipi-mav up: logs in {work}; Ctrl-C stops both", flush=True)
         while not stop:
-            for child in (procs.sim, procs.link, procs.autopilot):
-                if child is not None and child.poll() is not None:
-                    raise SimulationError(f"stopped: {child.failure()}")
+            dead = procs.first_dead()
+            if dead is not None:
+                raise SimulationError(f"stopped: {dead.failure()}")
             time.sleep(0.1)
         print("ipi-mav up: stopping both processes", file=sys.stderr, flush=True)
     finally:
@@ -137,8 +142,7 @@ def run(args: argparse.Namespace) -> int:
             relay.stop(Path(work) / "gcs-link.json" if args.out is not None else None)
         for s, h in old.items():
             signal.signal(s, h)
-        if args.out is None:
-            shutil.rmtree(work, ignore_errors=True)
+        _finish(procs, Path(work), keep=args.out is not None)
     return 0
 
 
@@ -200,6 +204,36 @@ def _print_link(spec: Any, pids: dict[str, int]) -> None:
         print(f"ipi-mav up: link emulator pid {pids.get('link')} on the simulator link "
               f"({1e3 * spec.link.delay_s:g} ms each way, jitter "
               f"{1e3 * spec.link.jitter_s:g} ms, loss {spec.link.loss:g})", flush=True)
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Up front, before any process: ``--out`` must be a directory we can write (or create),
+    ``--params`` UTF-8 text in a directory we can write (it is saved there); the temporary
+    files dead processes left there are removed (:func:`ipi_mav.fileio.remove_stale_temps`)."""
+    from ipi_mav.fileio import remove_stale_temps
+    from ipi_mav.pathcheck import check_output_dir, check_output_file, check_text_file
+
+    if args.params is not None:
+        check_text_file(args.params, "--params", expected="a text file of NAME VALUE lines")
+        check_output_file(args.params, "--params")
+        remove_stale_temps(Path(args.params).parent)
+    if args.out is not None:
+        check_output_dir(args.out, "--out")
+        remove_stale_temps(args.out)
+
+
+def _finish(procs: Any, work: Path, *, keep: bool) -> None:
+    """Remove the temporary ``work`` directory, or (``--out``) keep it; a simulator killed
+    before it could move its truth file into place leaves its rows as ``truth.csv``
+    (:func:`ipi_mav.fileio.salvage_temp`), not as a hidden temporary file."""
+    import shutil
+
+    from ipi_mav.fileio import salvage_temp
+
+    if not keep:
+        shutil.rmtree(work, ignore_errors=True)
+    elif procs.sim is not None and not (work / "truth.csv").exists():
+        salvage_temp(work / "truth.csv", procs.sim.pid)
 
 
 def _warn_params_file(path: Path, depth_loop: Any) -> None:

@@ -71,7 +71,7 @@ def run_summary(
     Returns
     -------
     dict
-        ``steps`` (per step: ``step_time_s``, ``from_m``, ``to_m``, the
+        ``status`` (``"ok"``), ``steps`` (per step: ``step_time_s``, ``from_m``, ``to_m``, the
         :class:`ipi_mav.control.metrics.StepMetrics` fields, ``peak_stern_rad``), the
         first real step's metrics at the top level (``rise_s``, ``settling_s``,
         ``overshoot_pct``, ``steady_state_error_m``, ``iae_m_s``),
@@ -87,8 +87,8 @@ def run_summary(
     steps = _step_entries(log, schedule, depth, has_truth if truth_ok else None, end_s,
                           settling_band)
     peak_stern = float(np.max(np.abs(log.stern_rad))) if len(log) else math.nan
-    out: dict[str, Any] = {
-        "duration_s": end_s,
+    out: dict[str, Any] = {  # a failed run says "failed" and why (runner.keep_failed_run)
+        "status": "ok", "duration_s": end_s,
         "samples": len(log),
         "depth_source": "true_depth_m" if truth_ok else "depth_m",
         "settling_band": settling_band,

@@ -7,6 +7,12 @@ work/sim.config.json``, ...: :func:`ipi_mav.experiments.specs.flight_configs`'s 
 waits for them with timeouts and stops them **by PID** (SIGTERM, then SIGKILL after a
 grace period). The autopilot and the link are *pre-started* together with the
 simulator (see :class:`_Child`); see :mod:`ipi_mav.experiments.runner` for the timing.
+
+Every child ends with its parent: it gets :data:`ipi_mav.lifeline.PARENT_ENV` and asks
+the kernel for SIGTERM when this process dies (:func:`ipi_mav.lifeline.die_with_parent`),
+so a ``kill -9`` of ``ipi-mav run`` or ``up`` leaves no simulator flying. A child that
+fails is named in :attr:`SitlProcesses.failed` (:meth:`_Child.failure_info`: its name,
+PID, exit code or signal, last line of stderr).
 """
 
 from __future__ import annotations
@@ -28,10 +34,12 @@ from ipi_mav.errors import LinkTimeout, SimulationError
 from ipi_mav.experiments.specs import (
     RunSpec,
     autopilot_setup,
+    flight_configs,
     link_setup,
     program_command,
     sim_setup,
 )
+from ipi_mav.lifeline import child_env
 
 __all__ = ["SitlProcesses", "autopilot_command", "link_command", "load_json", "sim_command",
            "tail"]
@@ -114,6 +122,8 @@ _PRESTART_TIMEOUT_S = 300.0
 #: none within the bound: exit 3.
 _PRESTART = f"""\
 import importlib, json, select, sys
+from ipi_mav.lifeline import die_with_parent
+die_with_parent()
 for name in sys.argv[1:]:
     try:
         importlib.import_module(name)
@@ -157,10 +167,10 @@ class _Child:
             if argv is None:
                 cmd = [sys.executable, "-c", _PRESTART, *_PRESTART_MODULES.get(name, ())]
                 self.proc = subprocess.Popen(cmd, stdout=out, stderr=err,
-                                             stdin=subprocess.PIPE)
+                                             stdin=subprocess.PIPE, env=child_env())
             else:
                 self.proc = subprocess.Popen(self.argv, stdout=out, stderr=err,
-                                             stdin=subprocess.DEVNULL)
+                                             stdin=subprocess.DEVNULL, env=child_env())
         pin(self.proc.pid, cpu)  # during its imports, long before its first exchange
 
     def launch(self, argv: Sequence[str]) -> None:
@@ -183,8 +193,27 @@ class _Child:
         return self.proc.poll()
 
     def failure(self) -> str:
-        return (f"{self.name} (pid {self.pid}) exited with code {self.proc.returncode}: "
+        return (f"{self.name} (pid {self.pid}) {self._how_it_ended()}: "
                 f"{tail(self.stderr_path) or 'no error output'}")
+
+    def _how_it_ended(self) -> str:
+        code = self.proc.returncode
+        if code is not None and code < 0:
+            with contextlib.suppress(ValueError):
+                return f"was killed by {signal.Signals(-code).name}"
+        return f"exited with code {code}"
+
+    def failure_info(self) -> dict[str, Any]:
+        """What ``summary.json`` says about a child that failed: ``child``, ``pid``,
+        ``exit_code`` (negative: the signal that killed it), ``signal``, ``ended`` (in
+        words) and ``stderr_last_line``."""
+        code = self.proc.returncode
+        sig = None
+        if code is not None and code < 0:
+            with contextlib.suppress(ValueError):
+                sig = signal.Signals(-code).name
+        return {"child": self.name, "pid": self.pid, "exit_code": code, "signal": sig,
+                "ended": self._how_it_ended(), "stderr_last_line": tail(self.stderr_path, 1)}
 
     def stop(self, *, grace_s: float = 5.0, sig: int = signal.SIGTERM) -> int | None:
         """Signal our child by its PID, wait up to ``grace_s``, then SIGKILL it."""
@@ -228,6 +257,8 @@ class SitlProcesses:
         self.sim_ready: dict[str, Any] = {}
         self.autopilot_ready: dict[str, Any] = {}
         self.link_ready: dict[str, Any] = {}
+        #: The child whose failure ended the run (None while none has failed).
+        self.failed: _Child | None = None
 
     @property
     def link_stats_path(self) -> Path:
@@ -246,6 +277,7 @@ class SitlProcesses:
             A process exited during start-up (its error output is in the message).
         """
         work = self.work_dir
+        flight_configs(self.spec, work=work)  # valid setups before anything is created
         work.mkdir(parents=True, exist_ok=True)
         self.cpu = self.spec.pin_cpu()
         try:
@@ -279,6 +311,7 @@ class SitlProcesses:
             if info is not None:
                 return info
             if child.poll() is not None:
+                self.failed = child
                 raise SimulationError(f"start-up failed: {child.failure()}")
             time.sleep(_POLL_S)
         raise LinkTimeout(f"{child.name} (pid {child.pid}) was not ready within "
@@ -300,10 +333,15 @@ class SitlProcesses:
             code = self.autopilot.poll()
             if code is not None:
                 if code != 0:
+                    self.failed = self.autopilot
                     raise SimulationError(f"the run failed: {self.autopilot.failure()}")
                 return code
             if self.sim.poll() is not None and self.sim.proc.returncode != 0:
+                self.failed = self.sim
                 raise SimulationError(f"the run failed: {self.sim.failure()}")
+            if self.link is not None and self.link.poll() not in (None, 0):
+                self.failed = self.link
+                raise SimulationError(f"the run failed: {self.link.failure()}")
             time.sleep(_POLL_S)
         raise LinkTimeout(f"the run did not finish within {timeout_s:g} s of wall time "
                           f"(sim time asked: {self.duration_s} s); raise the timeout or "
@@ -319,6 +357,15 @@ class SitlProcesses:
             return self.sim.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             return None
+
+    def first_dead(self) -> _Child | None:
+        """The first child (sim, link, autopilot) that has ended (for an open-ended session:
+        any end is a failure); it is also recorded in :attr:`failed`."""
+        for child in (self.sim, self.link, self.autopilot):
+            if child is not None and child.poll() is not None:
+                self.failed = child
+                return child
+        return None
 
     def pids(self) -> dict[str, int]:
         """PIDs of the children that were started."""

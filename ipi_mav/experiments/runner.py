@@ -22,8 +22,15 @@ then SIGKILL after a grace period), and collects their outputs:
     step metrics, peak stern plane, measured link latency and real-time factor.
 
 Outputs are written to a private directory inside ``out_dir`` and renamed
-into place only when the run succeeded, so a failed run leaves no half-written
-files (``summary.json`` is renamed last, :func:`ipi_mav.experiments.publish.publish_run`).
+into place when the run ends (``summary.json`` last,
+:func:`ipi_mav.experiments.publish.publish_run`). **A failed run keeps what it
+wrote** (issue 14): when a child dies, the run overruns, or SIGINT/SIGTERM stops
+it, everything the children wrote (``run.csv``, ``run.tlog``, ``truth.csv`` --
+salvaged from a killed simulator's temporary file --, their ``*.err`` / ``*.out``
+logs, statistics and setup files) is moved into ``out_dir`` and ``summary.json``
+says ``"status": "failed"`` and why (``reason``; ``failed_child``: which child,
+its PID, exit code or signal, the last line of its stderr). A successful run's
+summary says ``"status": "ok"``.
 :class:`~ipi_mav.experiments.processes.SitlProcesses` is the lower-level handle (also
 behind :mod:`ipi_mav.api` and ``ipi-mav up``): the child processes with their ports,
 logs and a clean ``stop()``.
@@ -82,6 +89,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from ipi_mav.affinity import idlest_cpu
 from ipi_mav.errors import ConfigError, SimulationError
@@ -93,7 +101,8 @@ from ipi_mav.experiments.publish import (
     publish_run,
     spec_summary,
 )
-from ipi_mav.experiments.specs import LinkSpec, RunSpec, link_argv
+from ipi_mav.experiments.specs import LinkSpec, RunSpec, flight_configs, link_argv
+from ipi_mav.fileio import atomic_write_json, remove_stale_temps, salvage_temp
 
 __all__ = ["LinkSpec", "RunResult", "RunSpec", "SitlProcesses", "idlest_cpu", "link_argv",
            "run_sitl"]
@@ -111,18 +120,21 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
     Raises
     ------
     LinkTimeout, SimulationError
-        A process did not start, failed, or the run overran its wall budget.
-        Nothing is left in ``out_dir`` in that case.
+        A process did not start, failed, or the run overran its wall budget. What
+        the children wrote is kept in ``out_dir`` with a failed ``summary.json``
+        (:func:`keep_failed_run`).
     """
     if spec.schedule is None or spec.duration_s is None:
         raise ConfigError("run_sitl needs a depth schedule and a duration "
                           "(use SitlProcesses for an open-ended session)")
     out = Path(out_dir)
+    flight_configs(spec, work=out)  # every child's setup is valid before anything is created
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(out)
     work = Path(tempfile.mkdtemp(prefix=".ipi-mav-run-", dir=out))
+    procs = SitlProcesses(spec, work, duration_s=spec.duration_s)
+    t0 = time.monotonic()
     try:
-        procs = SitlProcesses(spec, work, duration_s=spec.duration_s)
-        t0 = time.monotonic()
         with procs:
             procs.wait_autopilot(spec.wall_budget_s())
             # The simulator ends one exchange after the autopilot's last answer; let it
@@ -144,5 +156,42 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
         if "autotune" in ap_stats:
             extra["autotune"] = ap_stats["autotune"]
         return publish_run(spec, work, out, extra=extra, plot=plot, title=title)
+    except BaseException as exc:
+        procs.stop()
+        keep_failed_run(spec, procs, out, reason=_reason(exc),
+                        wall_s=time.monotonic() - t0)
+        raise
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return f"interrupted ({exc or 'SIGINT'})"
+    return f"{type(exc).__name__}: {exc}" if not str(exc) else str(exc)
+
+
+def keep_failed_run(spec: RunSpec, procs: SitlProcesses, out: Path, *, reason: str,
+                    wall_s: float) -> dict[str, Any]:
+    """Move what a failed run's children wrote into ``out`` and write its ``summary.json``.
+
+    Kept: every file of the work directory (a killed simulator's truth rows are salvaged
+    from its temporary file first, :func:`ipi_mav.fileio.salvage_temp`), ready files
+    aside. The summary: ``status`` ``"failed"``, ``reason``, ``failed_child``
+    (:meth:`~ipi_mav.experiments.processes._Child.failure_info` of the child whose end
+    stopped the run; None if none did), ``files`` (kept), the run's settings and wall time.
+    """
+    work = procs.work_dir
+    if procs.sim is not None and not (work / "truth.csv").exists():
+        salvage_temp(work / "truth.csv", procs.sim.pid)
+    remove_stale_temps(work)
+    kept: list[str] = []
+    for path in sorted(work.iterdir()) if work.is_dir() else []:
+        if path.is_file() and not path.name.startswith(".") and path.suffix != ".ready":
+            os.replace(path, out / path.name)
+            kept.append(path.name)
+    failed = procs.failed.failure_info() if procs.failed is not None else None
+    summary = {"status": "failed", "reason": reason, "failed_child": failed,
+               "files": kept, **spec_summary(spec), "run_wall_time_s": wall_s}
+    atomic_write_json(out / "summary.json", summary, indent=2)
+    return summary

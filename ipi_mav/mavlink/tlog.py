@@ -55,10 +55,8 @@ class TlogWriter(StreamingFile):
 
     def write(self, time_us: int, frame: bytes) -> None:
         """Append one record: ``time_us`` (sim time, µs, >= 0) then one raw MAVLink frame."""
-        if self._fh is None:
-            raise ValueError(f"TlogWriter({self.path}) is closed")
-        self._fh.write(_TLOG_STAMP.pack(time_us) + frame)
-        self.records += 1
+        if self._put(_TLOG_STAMP.pack(time_us) + frame):
+            self.records += 1
 
     def write_frames(self, time_us: int, frames: Sequence[bytes]) -> None:
         """Append one record per frame, all stamped ``time_us`` (sim time, µs, >= 0).
@@ -66,13 +64,11 @@ class TlogWriter(StreamingFile):
         The same bytes as :meth:`write` of each, in one call to the file (a sensor
         message and its answer: one buffered write per lockstep cycle).
         """
-        if self._fh is None:
-            raise ValueError(f"TlogWriter({self.path}) is closed")
         if not frames:
             return
         stamp = _TLOG_STAMP.pack(time_us)
-        self._fh.write(stamp + stamp.join(frames))
-        self.records += len(frames)
+        if self._put(stamp + stamp.join(frames)):
+            self.records += len(frames)
 
 
 def read_tlog(path: str | os.PathLike[str]) -> Iterator[tuple[int, Any]]:
