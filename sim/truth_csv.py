@@ -15,7 +15,11 @@ from typing import IO, NamedTuple
 from ipi_mav.fileio import StreamingFile, temp_path
 from sim.core import TruthState
 
-__all__ = ["TRUTH_CSV_COLUMNS", "TruthCsvWriter", "TruthRow"]
+__all__ = ["FLUSH_EVERY_ROWS", "TRUTH_CSV_COLUMNS", "TruthCsvWriter", "TruthRow"]
+
+#: Rows between flushes of the truth file to the OS (25: one second of sim time at the
+#: default 25 Hz truth rate), so a parent can salvage a killed simulator's rows.
+FLUSH_EVERY_ROWS = 25
 
 #: Columns of the optional ground-truth CSV (one row per HIL_STATE_QUATERNION sent).
 TRUTH_CSV_COLUMNS = (
@@ -47,6 +51,8 @@ class TruthCsvWriter(StreamingFile):
         self._tmp = temp_path(self.path)
         self._fh: IO[str] | None = open(self._tmp, "x", encoding="utf-8", newline="")  # noqa: SIM115
         self._put(",".join(TRUTH_CSV_COLUMNS) + "\n")
+        self.flush()
+        self._unflushed = 0
 
     def write(self, tr: TruthState, stern_cmd_rad: float) -> None:
         """Append the row of ``tr`` with the stern-plane command ``stern_cmd_rad`` [rad]."""
@@ -56,6 +62,10 @@ class TruthCsvWriter(StreamingFile):
                   a.rudder_rad, a.stern_rad, a.bow_port_rad, a.bow_stbd_rad, a.prop_rpm,
                   stern_cmd_rad)
         self._put(",".join(map(repr, map(float, values))) + "\n")  # full precision
+        self._unflushed += 1
+        if self._unflushed >= FLUSH_EVERY_ROWS:  # a kill -9 loses at most these rows
+            self._unflushed = 0
+            self.flush()
 
     def write_row(self, row: TruthRow) -> None:
         """Append a :class:`TruthRow` (a record of the program)."""

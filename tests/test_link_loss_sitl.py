@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from timekeeping import LATE_SLEEP_S, fmt, realtime_run_problem, sleep_lateness_s
 
 from ipi_mav.autopilot.runlog import RunLog
 from ipi_mav.autopilot.schedule import parse_depth_steps
@@ -44,8 +45,9 @@ _TARGET_M, _STEP_M, _STEP_T_S, _END_S = 25.0, 5.0, 5.0, 170.0
 
 def _run(out: Path, *opts: str) -> dict[str, Any]:
     """One ``ipi-mav run`` as a user types it; its summary plus tail statistics of the depth."""
-    assert main(["run", *_STEP, "--out", str(out), *opts]) == 0
+    code = main(["run", *_STEP, "--out", str(out), *opts])
     s: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    assert code == 0, s.get("reason")
     (step,) = [st for st in s["steps"] if st["step_time_s"] == _STEP_T_S]
     log = RunLog.from_csv(out / "run.csv")
     depth = np.where(np.isfinite(log.true_depth_m), log.true_depth_m, log.depth_m)
@@ -79,8 +81,9 @@ def _binomial_ok(k: int, n: int, p: float) -> bool:
 
 def _figures(name: str, r: dict[str, Any]) -> str:
     st, link = r["step"], r["summary"]["link"]
-    return (f"{name}: overshoot {st['overshoot_pct']:.2f} %, IAE {st['iae']:.2f} m s, "
-            f"settling {st['settling_time_s']:.1f} s, rise {st['rise_time_s']:.1f} s; up "
+    return (f"{name}: overshoot {fmt(st['overshoot_pct'], '.2f')} %, IAE "
+            f"{fmt(st['iae'], '.2f')} m s, settling {fmt(st['settling_time_s'], '.1f')} s, "
+            f"rise {fmt(st['rise_time_s'], '.1f')} s; up "
             f"{link['up']['packets_in']} in / {link['up']['dropped']} lost / "
             f"{link['up']['reordered']} reordered, down {link['down']['packets_in']} / "
             f"{link['down']['dropped']} / {link['down']['reordered']}; stale actuators "
@@ -89,11 +92,41 @@ def _figures(name: str, r: dict[str, Any]) -> str:
 
 @pytest.mark.integration
 def test_realtime_20pct_loss_and_reordering_through_the_link_process(tmp_path: Path) -> None:
+    """In real time the physics depends on the machine keeping time: when an assertion fails
+    and the runs' own pacing statistics (or a sleep probe) show it did not, the pair is
+    flown again once, then the test skips with the measured reason (issue 14 item 9)."""
+    reasons = []
+    for attempt in (1, 2):
+        late_before_s = sleep_lateness_s()
+        problem = ""
+        try:
+            clean, lossy = _realtime_pair(tmp_path / f"attempt{attempt}")
+            problem = "; ".join(p for p in (
+                realtime_run_problem(clean["summary"], speedup=20.0, rate_hz=20.0),
+                realtime_run_problem(lossy["summary"], speedup=20.0, rate_hz=20.0)) if p)
+            _check_realtime_pair(clean, lossy)
+            return
+        except AssertionError as exc:
+            late_s = max(late_before_s, sleep_lateness_s())
+            if late_s > LATE_SLEEP_S:
+                problem = "; ".join(p for p in (problem, f"sleeps {1e3 * late_s:.1f} ms late")
+                                    if p)
+            if not problem:
+                raise  # the machine kept time: a real failure
+            reasons.append(f"attempt {attempt}: {problem} ({str(exc).splitlines()[0][:120]})")
+    pytest.skip("the machine did not keep time (load): " + " | ".join(reasons))
+
+
+def _realtime_pair(root: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     rt = ("--realtime", "--speedup", "20")
-    clean = _run(tmp_path / "clean", *rt, "--link-delay-ms", "0")
-    lossy = _run(tmp_path / "lossy", *rt, "--link-loss", "0.2", "--link-reorder", "0.2")
+    clean = _run(root / "clean", *rt, "--link-delay-ms", "0")
+    lossy = _run(root / "lossy", *rt, "--link-loss", "0.2", "--link-reorder", "0.2")
     print("\n" + _figures("real time x20, no loss", clean))
     print(_figures("real time x20, 20 % loss + 20 % reorder", lossy))
+    return clean, lossy
+
+
+def _check_realtime_pair(clean: dict[str, Any], lossy: dict[str, Any]) -> None:
     # the impairment was real, in both directions, at the rates asked
     for name in ("up", "down"):
         d = lossy["summary"]["link"][name]

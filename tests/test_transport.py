@@ -154,8 +154,19 @@ def test_read_first_returns_a_queued_datagram_and_still_waits_when_none_is() -> 
         assert a.stats.datagrams_in == 1
 
 
-def test_kernel_timestamp_is_the_arrival_not_the_read() -> None:
+def _stamp_once(monkeypatch: pytest.MonkeyPatch) -> tuple[float, float, float, float, float]:
+    """One stamped datagram: ``(t_before, t_sent, t_arr, t_read, uncertainty_s)``, where the
+    uncertainty is half the time the transport took to read its two realtime samples around
+    the perf_counter one (the conversion's error bound; preemption there widens it)."""
     import time
+
+    real = time.time_ns
+    samples: list[tuple[int, int]] = []
+
+    def spy() -> int:  # records each realtime sample with the perf_counter time it was read
+        value = real()
+        samples.append((value, time.perf_counter_ns()))
+        return value
 
     with UdpTransport(kernel_timestamps=True) as rx, UdpTransport() as tx:
         if not rx.kernel_timestamps:
@@ -164,17 +175,39 @@ def test_kernel_timestamp_is_the_arrival_not_the_read() -> None:
         tx.send(b"stamp me", rx.local_address)  # loopback: queued at rx inside this call
         t_sent = time.perf_counter()
         time.sleep(0.05)  # the datagram waits in the buffer at least this long
+        monkeypatch.setattr(time, "time_ns", spy)
         got = rx.recv_stamped(2.0)
+        monkeypatch.setattr(time, "time_ns", real)
         t_read = time.perf_counter()
         assert got is not None
         data, addr, t_arr = got
         assert data == b"stamp me" and addr == tx.local_address
-        assert t_arr <= t_read  # never later than the read
-        assert t_read - t_arr < 1.0  # on the same clock (perf_counter), not CLOCK_REALTIME
-        # it is when the kernel queued it, not when we read it 50 ms later: a read-time
-        # stamp would be after t_sent + 0.05; allow 10 ms for the realtime conversion
-        assert t_before - 0.01 <= t_arr <= t_sent + 0.01
-        assert t_arr < t_read - 0.04
+    assert len(samples) >= 2
+    (r0, _p0), (r1, _p1) = samples[-2:]
+    return t_before, t_sent, t_arr, t_read, (r1 - r0) / 2e9
+
+
+def test_kernel_timestamp_is_the_arrival_not_the_read(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The stamp is the kernel's queueing time, converted with an error bound the test
+    measures (half the realtime-sample gap): a loaded machine that preempts the transport
+    between its clock reads widens the bound; past 20 ms the test retries once, then skips
+    with the measured figure (issue 14 item 9). The window is the measured bound + 10 ms."""
+    measured = []
+    for _attempt in (1, 2):
+        t_before, t_sent, t_arr, t_read, unc = _stamp_once(monkeypatch)
+        if unc <= 0.02:
+            break
+        measured.append(f"{1e3 * unc:.1f} ms")
+    else:
+        pytest.skip("the machine did not keep time: the realtime -> perf_counter conversion "
+                    f"was preempted ({' and '.join(measured)} of error bound, > 20 ms)")
+    assert t_arr <= t_read  # never later than the read
+    assert t_read - t_arr < 1.0  # on the same clock (perf_counter), not CLOCK_REALTIME
+    # it is when the kernel queued it, not when we read it 50 ms later: a read-time stamp
+    # would be after t_sent + 0.05; allow the measured conversion error + 10 ms
+    slack = 0.01 + unc
+    assert t_before - slack <= t_arr <= t_sent + slack
+    assert t_arr < t_read - 0.05 + slack
 
 
 def test_recv_all_stamped_keeps_order_and_monotonic_stamps() -> None:
