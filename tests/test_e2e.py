@@ -259,12 +259,20 @@ def test_autopilot_speaks_first_again_to_a_restarted_simulator(tmp_path: Path) -
 
     first = sim("a")
     stats = tmp_path / "ap.json"
+    csv = tmp_path / "ap.csv"
     with subprocess.Popen([sys.executable, "-m", "ipi_mav", "autopilot", "--sim",
                            f"udpout:127.0.0.1:{port}", "--depth-steps", "0:20",
-                           "--stats-json", str(stats)], stdout=subprocess.DEVNULL,
-                          stderr=subprocess.DEVNULL, cwd=_ROOT) as ap:
+                           "--stats-json", str(stats), "--csv", str(csv)],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=_ROOT) as ap:
         try:
-            time.sleep(2.0)
+            # flying the first sim (control updates logged), however slow the machine is to
+            # start the autopilot: not a fixed sleep (issue 14 item 9)
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline and ap.poll() is None:
+                if csv.exists() and len(RunLog.from_csv(csv)) > 5:
+                    break
+                time.sleep(0.05)
+            assert len(RunLog.from_csv(csv)) > 5
             first.kill()
             first.wait(timeout=10)
             second = sim("b", "--duration-s", "3", "--summary-json", str(tmp_path / "b.json"))

@@ -325,7 +325,8 @@ def test_bad_arguments_one_line_exit_2_no_output(extra: list[str], word: str, tm
     from ipi_mav.cli import main
 
     monkeypatch.chdir(tmp_path)
-    assert main(["link", *extra]) == 2
+    # a path that cannot be written is a file-system error: exit 3 (issue 14 item 7)
+    assert main(["link", *extra]) == (3 if "--stats-json" in extra else 2)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and word in err[0], err
     assert list(tmp_path.iterdir()) == []  # nothing written
