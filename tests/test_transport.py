@@ -154,26 +154,60 @@ def test_read_first_returns_a_queued_datagram_and_still_waits_when_none_is() -> 
         assert a.stats.datagrams_in == 1
 
 
+def _wait_for_kernel_stamps(rx: UdpTransport, tx: UdpTransport) -> None:
+    """Linux turns receive timestamping on for the whole stack with deferred work when the
+    first socket asks (``net_enable_timestamp``); until a kernel worker runs it, datagrams
+    are stamped when read. On a loaded machine that worker can wait: send probes until one
+    comes back stamped well before its read (bounded: 5 s, else skip with the figure)."""
+    import time
+
+    t0 = time.perf_counter()
+    probes = 0
+    while time.perf_counter() - t0 < 5.0:
+        tx.send(b"probe", rx.local_address)
+        probes += 1
+        time.sleep(0.02)
+        got = rx.recv_stamped(1.0)
+        t_read = time.perf_counter()
+        if got is not None and got[2] < t_read - 0.01:
+            rx.recv_all_stamped()
+            return
+    pytest.skip(f"the kernel stamped no datagram at its arrival within 5 s ({probes} probes): "
+                "its deferred work that turns timestamping on did not run (machine loaded)")
+
+
 def _stamp_once(monkeypatch: pytest.MonkeyPatch) -> tuple[float, float, float, float, float]:
-    """One stamped datagram: ``(t_before, t_sent, t_arr, t_read, uncertainty_s)``, where the
-    uncertainty is half the time the transport took to read its two realtime samples around
-    the perf_counter one (the conversion's error bound; preemption there widens it)."""
+    """One stamped datagram: ``(t_before, t_queued, t_arr, t_read, uncertainty_s)``.
+
+    ``t_queued``: when this process first saw the datagram readable (polled right after the
+    send: on an idle machine the loopback delivery happens inside the send; under load the
+    kernel may defer it to ksoftirqd, and the kernel's stamp is then that later delivery).
+    ``uncertainty_s``: half the time the transport took between its two realtime samples
+    around the perf_counter one (the conversion's error bound)."""
+    import select
     import time
 
     real = time.time_ns
-    samples: list[tuple[int, int]] = []
+    samples: list[int] = []
 
-    def spy() -> int:  # records each realtime sample with the perf_counter time it was read
+    def spy() -> int:  # records each realtime sample the transport reads
         value = real()
-        samples.append((value, time.perf_counter_ns()))
+        samples.append(value)
         return value
 
     with UdpTransport(kernel_timestamps=True) as rx, UdpTransport() as tx:
         if not rx.kernel_timestamps:
             pytest.skip("the kernel does not stamp UDP arrivals here (SO_TIMESTAMPNS)")
+        _wait_for_kernel_stamps(rx, tx)
+        poller = select.poll()
+        poller.register(rx.fileno(), select.POLLIN)
         t_before = time.perf_counter()
-        tx.send(b"stamp me", rx.local_address)  # loopback: queued at rx inside this call
-        t_sent = time.perf_counter()
+        tx.send(b"stamp me", rx.local_address)
+        while True:  # bounded: 2 s
+            readable = poller.poll(0)
+            t_queued = time.perf_counter()  # after the poll that saw it: an upper bound
+            if readable or t_queued - t_before > 2.0:
+                break
         time.sleep(0.05)  # the datagram waits in the buffer at least this long
         monkeypatch.setattr(time, "time_ns", spy)
         got = rx.recv_stamped(2.0)
@@ -183,30 +217,32 @@ def _stamp_once(monkeypatch: pytest.MonkeyPatch) -> tuple[float, float, float, f
         data, addr, t_arr = got
         assert data == b"stamp me" and addr == tx.local_address
     assert len(samples) >= 2
-    (r0, _p0), (r1, _p1) = samples[-2:]
-    return t_before, t_sent, t_arr, t_read, (r1 - r0) / 2e9
+    r0, r1 = samples[-2:]
+    return t_before, t_queued, t_arr, t_read, (r1 - r0) / 2e9
 
 
 def test_kernel_timestamp_is_the_arrival_not_the_read(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The stamp is the kernel's queueing time, converted with an error bound the test
-    measures (half the realtime-sample gap): a loaded machine that preempts the transport
-    between its clock reads widens the bound; past 20 ms the test retries once, then skips
-    with the measured figure (issue 14 item 9). The window is the measured bound + 10 ms."""
+    """The stamp is the kernel's queueing time, not the read 50 ms later. The test measures
+    what a loaded machine changes (issue 14 item 9): when the datagram became readable
+    (the kernel may deliver it late, stamping it then) and the conversion's error bound
+    (a preemption between the transport's clock reads widens it); past 20 ms of either the
+    test retries once, then skips with the measured figures. The window: + 10 ms."""
     measured = []
     for _attempt in (1, 2):
-        t_before, t_sent, t_arr, t_read, unc = _stamp_once(monkeypatch)
-        if unc <= 0.02:
+        t_before, t_queued, t_arr, t_read, unc = _stamp_once(monkeypatch)
+        late = t_queued - t_before
+        if unc <= 0.02 and late <= 0.02:
             break
-        measured.append(f"{1e3 * unc:.1f} ms")
+        measured.append(f"delivered {1e3 * late:.1f} ms after the send, conversion bound "
+                        f"{1e3 * unc:.1f} ms")
     else:
-        pytest.skip("the machine did not keep time: the realtime -> perf_counter conversion "
-                    f"was preempted ({' and '.join(measured)} of error bound, > 20 ms)")
+        pytest.skip("the machine did not keep time: " + "; ".join(measured) + " (> 20 ms)")
     assert t_arr <= t_read  # never later than the read
     assert t_read - t_arr < 1.0  # on the same clock (perf_counter), not CLOCK_REALTIME
     # it is when the kernel queued it, not when we read it 50 ms later: a read-time stamp
-    # would be after t_sent + 0.05; allow the measured conversion error + 10 ms
+    # would be after t_queued + 0.05; allow the measured conversion error + 10 ms
     slack = 0.01 + unc
-    assert t_before - slack <= t_arr <= t_sent + slack
+    assert t_before - slack <= t_arr <= t_queued + slack
     assert t_arr < t_read - 0.05 + slack
 
 
