@@ -81,7 +81,12 @@ def _start_run(tmp_path: Path, procs: list[int]) -> tuple[subprocess.Popen[str],
     pids = _child_pids(out)
     procs.extend(pids.values())
     _wait_for(lambda: any(out.glob(".ipi-mav-run-*/run.csv")), 20.0, "no run.csv")
-    time.sleep(2.5)  # some flight: > 25 truth rows at 20 Hz (flushed every 25)
+
+    def truth_rows() -> int:  # the sim's streamed temp file (flushed every 25 rows)
+        return max((len(p.read_text().splitlines())
+                    for p in out.glob(".ipi-mav-run-*/.truth.*.tmp.csv")), default=0)
+
+    _wait_for(lambda: truth_rows() > 2, 60.0, "no truth rows flushed")  # some flight
     return run, out, pids
 
 
@@ -178,10 +183,16 @@ def test_kill_9_of_up_ends_both_and_stale_temps_go_on_the_next_start(
 def test_a_sim_killed_under_up_leaves_truth_csv_not_a_temp_file(tmp_path: Path,
                                                                procs: list[int]) -> None:
     up, pids = _start_up(tmp_path, procs)
+    out = tmp_path / "up"
+
+    def truth_rows() -> int:  # the streamed (flushed every 25 rows) temp file of the sim
+        return max((len(p.read_text().splitlines()) for p in out.glob(".truth.*.tmp.csv")),
+                   default=0)
+
+    _wait_for(lambda: truth_rows() > 2, 60.0, "no truth rows flushed")
     os.kill(pids["sim"], signal.SIGKILL)
     _stdout, stderr = up.communicate(timeout=30)
     assert up.returncode == 3 and "sim" in stderr and "SIGKILL" in stderr, stderr
-    out = tmp_path / "up"
     truth = (out / "truth.csv").read_text().splitlines()
     assert truth[0].startswith("time_s,") and len(truth) > 2
     assert not list(out.glob(".*.tmp*"))
