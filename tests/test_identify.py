@@ -168,7 +168,8 @@ def test_cli_bad_input_is_one_line_and_writes_nothing(capsys: pytest.CaptureFixt
     assert main(["identify", "--speed", "9", "--plot", str(fig)]) == 2
     assert "speed_m_s" in capsys.readouterr().err
     assert not fig.exists()
-    assert main(["identify", "--plot", str(tmp_path / "nodir" / "x.png")]) == 2
+    # a path that cannot be written: a file-system error, exit 3 (issue 14 item 7)
+    assert main(["identify", "--plot", str(tmp_path / "nodir" / "x.png")]) == 3
     assert "does not exist" in capsys.readouterr().err
     assert math.isfinite(hand_kp(1.0))
 

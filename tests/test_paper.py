@@ -128,7 +128,8 @@ def test_out_is_a_file_is_a_one_line_config_error(
     target.write_text("x")
     with pytest.raises(ConfigError, match="not a directory"):
         run_paper(target, quick=True)
-    assert main(["paper", "--out", str(target), "--quick"]) == 2
+    # on the command line it is refused up front as a file-system error: exit 3 (issue 14)
+    assert main(["paper", "--out", str(target), "--quick"]) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a directory" in err[0]
     assert target.read_text() == "x"
