@@ -202,7 +202,7 @@ def test_mavproxy_params_modes_arm_and_a_depth_target_flown(rig: Rig, tmp_path: 
         m = mp.cmd("guided 36.8 -121.9 -6")
         mp.wait(r"DO_REPOSITION: ACCEPTED", since=m)
         m = mp.cmd("mode 99")
-        mp.wait(r"DO_SET_MODE: DENIED", since=m)
+        mp.wait(r"DO_SET_MODE: FAILED", since=m)  # as ArduPilot's _set_mode_common
         # A depth profile as a QGC WPL 110 file: upload, download, TIMESYNC ping.
         wpl = work / "profile.txt"
         wpl.write_text("QGC WPL 110\n"

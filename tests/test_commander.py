@@ -53,7 +53,7 @@ def test_mode_change_decisions_and_events() -> None:
     events.clear()
     assert cmd.set_mode(int(Mode.GUIDED), facts(cmd)).allowed and events == []  # no change
     unknown = cmd.set_mode(5, facts(cmd))
-    assert not unknown.allowed and unknown.result == MAV_RESULT_DENIED
+    assert not unknown.allowed and unknown.result == MAV_RESULT_FAILED  # GCS_Common.cpp
     no_sensor = cmd.set_mode(int(Mode.ALT_HOLD), facts(cmd, depth_sensor_ok=False))
     assert no_sensor.result == MAV_RESULT_FAILED and "depth sensor" in no_sensor.reason
     no_mission = cmd.set_mode(int(Mode.AUTO), facts(cmd))

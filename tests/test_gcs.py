@@ -335,6 +335,14 @@ def test_condition_yaw_and_change_speed() -> None:
     assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 1.1, -1)) == [(178, ACC)]
     assert link.state.speed_target_m_s == pytest.approx(1.1)
     assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, math.nan)) == [(178, DEN)]
+    # ArduSub's handle_MAV_CMD_DO_CHANGE_SPEED (ArduSub/GCS_MAVLink_Sub.cpp): a speed that
+    # is not > 0 is DENIED, and so are the climb/descent speed types (2, 3).
+    assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 0.0)) == [(178, DEN)]
+    assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, -0.5)) == [(178, DEN)]
+    assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 2, 0.5)) == [(178, DEN)]
+    assert link.state.speed_target_m_s == pytest.approx(1.1)  # unchanged by the refusals
+    assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.9)) == [(178, ACC)]
+    assert link.state.speed_target_m_s == pytest.approx(0.9)
 
 
 def test_pilot_heave_moves_the_alt_hold_target_at_pilot_speed() -> None:
@@ -570,9 +578,17 @@ def test_mission_start_and_set_current_commands() -> None:
     assert acks(link.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 9)) == [(224, DEN)]
     r = link.send(M.MAVLink_mission_set_current_message(1, 1, 1))
     assert of_type(r, "MISSION_CURRENT")[0].seq == 1
-    # Clearing the mission in AUTO falls back to depth hold.
-    link.send(M.MAVLink_mission_clear_all_message(1, 1, 0))
-    assert link.state.mode == Mode.ALT_HOLD
+    # Clearing the mission AUTO is running is refused with MAV_MISSION_ERROR, as
+    # AP_Mission::clear (libraries/AP_Mission/AP_Mission.cpp) refuses a running mission in
+    # MissionItemProtocol::handle_mission_clear_all; the mission and the mode stay.
+    r = link.send(M.MAVLink_mission_clear_all_message(1, 1, 0))
+    assert [a.type for a in of_type(r, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
+    assert link.state.mode == Mode.AUTO and len(link.core.mission.items()) == 4
+    # Out of AUTO (the mission stops, Sub::exit_mode) it is cleared.
+    assert acks(link.command(M.MAV_CMD_DO_SET_MODE, 1, 2)) == [(176, ACC)]
+    r = link.send(M.MAVLink_mission_clear_all_message(1, 1, 0))
+    assert [a.type for a in of_type(r, "MISSION_ACK")] == [M.MAV_MISSION_ACCEPTED]
+    assert link.core.mission.items() == ()
 
 
 def test_attitude_quaternion_on_request() -> None:

@@ -148,13 +148,23 @@ def test_fence_and_rally_are_stored_separately_and_cleared_by_type_all() -> None
     assert rep.messages[0].type == M.MAV_MISSION_UNSUPPORTED
 
 
+def _ack_and_request(msgs: list[Any]) -> list[tuple[str, int]]:
+    return [(r.get_type(), r.type if r.get_type() == "MISSION_ACK" else r.seq) for r in msgs]
+
+
 def test_duplicates_other_partners_and_out_of_order_items() -> None:
+    # MissionItemProtocol::handle_mission_item (libraries/GCS_MAVLink/MissionItemProtocol.cpp):
+    # an item whose seq is not the one requested gets MISSION_ACK INVALID_SEQUENCE and the
+    # upload stays open; here the expected item is requested again at once.
     proto = MissionProtocol()
     proto.handle(wire(M.MAVLink_mission_count_message(1, 1, 3, 0)), 0)
     proto.handle(wire(PROFILE[0]), 0)
     again = proto.handle(wire(PROFILE[0]), 0).messages  # duplicate: ask for 1 again
-    assert [(r.get_type(), r.seq) for r in again] == [("MISSION_REQUEST", 1)]
-    assert proto.handle(wire(PROFILE[2]), 0).messages == []  # skipped ahead: ignored
+    bad_seq = ("MISSION_ACK", M.MAV_MISSION_INVALID_SEQUENCE)
+    assert _ack_and_request(again) == [bad_seq, ("MISSION_REQUEST", 1)]
+    ahead = proto.handle(wire(PROFILE[2]), 0).messages  # skipped ahead: 1 is asked for
+    assert _ack_and_request(ahead) == [bad_seq, ("MISSION_REQUEST", 1)]
+    assert proto.uploading
     assert proto.handle(wire(PROFILE[1], OTHER), 0).messages == []  # not our partner
     proto.handle(wire(PROFILE[1]), 0)
     done = proto.handle(wire(PROFILE[2]), 0).messages
@@ -167,7 +177,12 @@ def test_a_new_count_restarts_and_an_idle_upload_times_out() -> None:
     proto.handle(wire(PROFILE[0]), 1.0)
     restart = proto.handle(wire(M.MAVLink_mission_count_message(1, 1, 2, 0)), 2.0).messages
     assert restart[0].seq == 0
-    assert proto.tick(6.9).messages == []
+    assert proto.tick(2.9).messages == []
+    # MissionItemProtocol::update(): no item 1 s after the request, it is sent again
+    (resent,) = proto.tick(3.1).messages
+    assert (resent.get_type(), resent.seq) == ("MISSION_REQUEST", 0)
+    assert proto.tick(3.5).messages == []
+    assert [m.seq for m in proto.tick(4.2).messages] == [0]
     rep = proto.tick(7.1)
     assert rep.messages[0].type == M.MAV_MISSION_OPERATION_CANCELLED and rep.statustexts
     assert not proto.uploading

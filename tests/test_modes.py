@@ -57,16 +57,18 @@ def test_mode_from_name_accepts_names_and_numbers_and_refuses_the_rest() -> None
         mode_from_name("5")
 
 
-def test_unknown_mode_number_is_denied_with_the_valid_list() -> None:
+def test_unknown_mode_number_is_failed_with_the_valid_list() -> None:
+    # ArduPilot's _set_mode_common (libraries/GCS_MAVLink/GCS_Common.cpp) answers FAILED
+    # whenever set_mode refuses, an unknown mode number included.
     for bad in (5, 6, 99, -1, 2.5):
         d = check_mode_change(bad, ready())  # type: ignore[arg-type]
-        assert (d.allowed, d.result) == (False, DENIED)
+        assert (d.allowed, d.result) == (False, FAILED)
         assert "Unknown mode" in d.reason and "2 ALT_HOLD" in d.reason
 
 
-def test_motor_detect_is_denied_with_the_reason() -> None:
+def test_motor_detect_is_failed_with_the_reason() -> None:
     d = check_mode_change(20, ready())
-    assert (d.allowed, d.result) == (False, DENIED)
+    assert (d.allowed, d.result) == (False, FAILED)
     assert "thruster" in d.reason
 
 

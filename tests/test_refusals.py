@@ -51,13 +51,13 @@ def assert_flying_on(emu: Emulator, client: MavClient, setpoint_m: float) -> Non
     assert depth_setpoint(client) == pytest.approx(setpoint_m, abs=1e-3)
 
 
-def test_bad_mode_number_is_denied(vehicle: tuple[Emulator, MavClient]) -> None:
+def test_bad_mode_number_is_failed(vehicle: tuple[Emulator, MavClient]) -> None:
     emu, client = vehicle
     sp = depth_setpoint(client)
     client.drain()
     mark = client.mark()
     ack = client.command(M.MAV_CMD_DO_SET_MODE, 1, 5)
-    assert ack.result == M.MAV_RESULT_DENIED
+    assert ack.result == M.MAV_RESULT_FAILED  # GCS_Common.cpp _set_mode_common
     client.wait_type("HEARTBEAT", 5.0, lambda m: m.get_srcSystem() == 1)
     texts = client.texts_since(mark)
     assert any(t.startswith("Unknown mode 5") for t in texts), texts

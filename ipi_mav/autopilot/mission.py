@@ -48,8 +48,13 @@ the stored mission unchanged (the new one is only committed when complete).
 
 Timeouts run on the ``now_s`` the caller passes (the autopilot's sim time):
 an upload that makes no progress for ``upload_timeout_s`` is cancelled
-(MISSION_ACK OPERATION_CANCELLED). A new MISSION_COUNT always restarts the
-upload (ArduPilot's behaviour for the same partner).
+(MISSION_ACK OPERATION_CANCELLED); a MISSION_REQUEST not answered within
+:data:`REQUEST_RESEND_S` is sent again, and an item out of order (a duplicate, or
+one ahead of the expected) gets MISSION_ACK INVALID_SEQUENCE and the request for
+the expected one (``MissionItemProtocol::handle_mission_item`` and ``update``).
+MISSION_CLEAR_ALL of a mission AUTO is flying is refused by the GCS core
+(:mod:`ipi_mav.gcs.missions`), as ``AP_Mission::clear`` refuses a running mission.
+A new MISSION_COUNT always restarts the upload (ArduPilot's behaviour for the same partner).
 """
 from __future__ import annotations
 
@@ -77,6 +82,7 @@ __all__ = [
     "FENCE",
     "MISSION",
     "RALLY",
+    "REQUEST_RESEND_S",
     "MissionItem",
     "MissionProtocol",
     "MissionReply",
@@ -87,6 +93,11 @@ __all__ = [
 ]
 
 _M = mavlink2
+
+#: An upload with no item for this long since the last MISSION_REQUEST gets it again [s of
+#: ``now_s``]; ArduPilot's ``wp_recv_timeout_ms`` (1000 ms + the link's stream slowdown) in
+#: ``MissionItemProtocol::update`` (libraries/GCS_MAVLink/MissionItemProtocol.cpp).
+REQUEST_RESEND_S = 1.0
 
 
 @dataclass
@@ -111,6 +122,7 @@ class _Upload:
     count: int
     items: list[MissionItem]
     last_progress_s: float
+    last_request_s: float = 0.0
 
 
 class MissionProtocol:
@@ -233,6 +245,9 @@ class MissionProtocol:
             reply.statustexts.append((_M.MAV_SEVERITY_WARNING,
                                       f"{MISSION_TYPE_NAMES[up.mission_type].capitalize()} upload "
                                       "timed out"))
+        elif up is not None and now_s - up.last_request_s > REQUEST_RESEND_S:
+            # MissionItemProtocol::update(): no item for 1 s since the last request: ask again
+            reply.messages.append(self._request(up, now_s))
         return reply
 
     # --- upload ---------------------------------------------------------------------------
@@ -258,7 +273,7 @@ class MissionProtocol:
             return
         self._upload = _Upload(partner=src, mission_type=mtype, count=count, items=[],
                                last_progress_s=now_s)
-        reply.messages.append(_M.MAVLink_mission_request_message(src[0], src[1], 0, mtype))
+        reply.messages.append(self._request(self._upload, now_s))
 
     def _on_item(self, msg: mavlink2.MAVLink_message, src: tuple[int, int], now_s: float,
                  reply: MissionReply) -> None:
@@ -270,9 +285,12 @@ class MissionProtocol:
         expected = len(up.items)
         seq = int(msg.seq)
         if seq != expected:
-            if seq < expected:  # a duplicate (our request crossed its resend): ask again
-                reply.messages.append(_M.MAVLink_mission_request_message(
-                    src[0], src[1], expected, up.mission_type))
+            # MissionItemProtocol::handle_mission_item: MISSION_ACK INVALID_SEQUENCE, the
+            # upload stays open; ArduPilot asks for the expected item again on its 1 s
+            # resend timer (update()), here also at once, so a reordered or lost item
+            # costs one round trip and the upload never stalls.
+            reply.messages.append(self._ack(src, _M.MAV_MISSION_INVALID_SEQUENCE, up.mission_type))
+            reply.messages.append(self._request(up, now_s))
             return
         item = MissionItem.from_msg(msg)
         result, reason = self._validate(item)
@@ -284,8 +302,7 @@ class MissionProtocol:
         up.items.append(item)
         up.last_progress_s = now_s
         if len(up.items) < up.count:
-            reply.messages.append(_M.MAVLink_mission_request_message(
-                src[0], src[1], len(up.items), up.mission_type))
+            reply.messages.append(self._request(up, now_s))
             return
         self._upload = None
         self._store[up.mission_type] = tuple(up.items)
@@ -296,6 +313,13 @@ class MissionProtocol:
         reply.statustexts.append((_M.MAV_SEVERITY_INFO,
                                   f"{MISSION_TYPE_NAMES[up.mission_type].capitalize()} received: "
                                   f"{up.count} items"))
+
+    @staticmethod
+    def _request(up: _Upload, now_s: float) -> mavlink2.MAVLink_message:
+        """MISSION_REQUEST for the next expected item (queued_request_send)."""
+        up.last_request_s = now_s
+        return _M.MAVLink_mission_request_message(up.partner[0], up.partner[1], len(up.items),
+                                                  up.mission_type)
 
     @staticmethod
     def _ack(dst: tuple[int, int], result: int, mtype: int) -> mavlink2.MAVLink_message:

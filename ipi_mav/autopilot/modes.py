@@ -32,10 +32,11 @@ MANUAL     19   planes and propeller straight from the pilot (ArduSub's
 MOTOR_DETECT 20 refused: it probes thruster directions; this vehicle has none
 ========== ==== ============================================================
 
-Result codes follow the brief and ArduPilot: an unknown mode number is
-DENIED; a known mode whose requirements are not met is FAILED (ArduPilot's
-``_set_mode_common``); an arm refused by a pre-arm check is FAILED with a
-``PreArm: ...`` reason (ArduPilot's ``AP_Arming``).
+Result codes follow ArduPilot: a mode change that cannot be made is FAILED,
+an unknown mode number included (``libraries/GCS_MAVLink/GCS_Common.cpp``,
+``_set_mode_common``: whatever ``set_mode`` refuses is MAV_RESULT_FAILED; ArduSub's
+``Sub::set_mode`` refuses an unknown number with ``notify_no_such_mode``); an arm
+refused by a pre-arm check is FAILED with a ``PreArm: ...`` reason (ArduPilot's ``AP_Arming``).
 """
 
 from __future__ import annotations
@@ -66,7 +67,6 @@ __all__ = [
 
 # MAV_RESULT values (common.xml); kept local so this module needs no pymavlink import.
 _ACCEPTED = 0
-_DENIED = 2
 _FAILED = 4
 
 
@@ -287,17 +287,18 @@ def check_disarm(facts: VehicleFacts, *, force: bool = False) -> Decision:
 def check_mode_change(target: int, facts: VehicleFacts) -> Decision:
     """May the vehicle switch to mode number ``target``?
 
-    Returns DENIED for an unknown number or a mode this vehicle can never
-    enter, FAILED when a requirement (depth sensor, mission) is not met, and
+    Returns FAILED for an unknown number, a mode this vehicle can never enter
+    and a requirement (depth sensor, mission) not met, as ArduPilot's
+    ``_set_mode_common`` (GCS_Common.cpp) answers every refused mode change; and
     ACCEPTED otherwise (also when already in ``target``).
     """
     mode = _as_mode(target)
     if mode is None:
         valid = ", ".join(f"{m.value} {m.name}" for m in Mode if not MODE_SPECS[m].unavailable)
-        return Decision(False, _DENIED, f"Unknown mode {target}; valid: {valid}")
+        return Decision(False, _FAILED, f"Unknown mode {target}; valid: {valid}")
     spec = MODE_SPECS[mode]
     if spec.unavailable:
-        return Decision(False, _DENIED, f"Mode {spec.name} refused: {spec.unavailable}")
+        return Decision(False, _FAILED, f"Mode {spec.name} refused: {spec.unavailable}")
     if spec.needs_depth_sensor and not (facts.depth_sensor_ok and math.isfinite(facts.depth_m)):
         return Decision(False, _FAILED,
                         f"Mode change to {spec.name} failed: depth sensor not ready")

@@ -68,9 +68,9 @@ class CommandsMixin(GcsBase):
         return self._set_mode_value(custom, now_s, out)
 
     def _set_mode_value(self, number: float, now_s: float, out: Out) -> int:
-        if number != int(number):
+        if number != int(number):  # no such mode: FAILED, as _set_mode_common answers
             self._text(out, WARNING, f"Unknown mode {number!r}")
-            return DENIED
+            return FAILED
         return self._set_mode(int(number), now_s, out).result
 
     def _cmd_arm(self, c: Command, now_s: float, out: Out) -> int:
@@ -192,10 +192,18 @@ class CommandsMixin(GcsBase):
         return ACCEPTED
 
     def _cmd_change_speed(self, c: Command, now_s: float, out: Out) -> int:
-        speed = c.params[1]
-        if not (math.isfinite(speed) and 0.0 <= speed <= self.config.max_speed_m_s):
+        """DO_CHANGE_SPEED as ArduSub's ``handle_MAV_CMD_DO_CHANGE_SPEED``
+        (ArduSub/GCS_MAVLink_Sub.cpp): DENIED unless param2 > 0 and param1 is
+        SPEED_TYPE_AIRSPEED (0, taken as ground speed) or SPEED_TYPE_GROUNDSPEED (1);
+        here also DENIED above the vehicle's top speed (``max_speed_m_s``)."""
+        kind, speed = c.params[0], c.params[1]
+        if kind not in (_M.SPEED_TYPE_AIRSPEED, _M.SPEED_TYPE_GROUNDSPEED):
+            self._text(out, WARNING, f"DO_CHANGE_SPEED: speed type {kind!r} not supported "
+                       "(0 airspeed or 1 ground speed)")
+            return DENIED
+        if not (math.isfinite(speed) and 0.0 < speed <= self.config.max_speed_m_s):
             self._text(out, WARNING, f"DO_CHANGE_SPEED: {speed!r} m/s outside "
-                       f"0..{self.config.max_speed_m_s:g}")
+                       f"(0, {self.config.max_speed_m_s:g}]")
             return DENIED
         self.commander.set_speed_target(speed)
         return ACCEPTED

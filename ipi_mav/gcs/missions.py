@@ -50,6 +50,14 @@ class MissionsMixin(GcsBase):
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(msg.current) in (2, 3):
             self._guided_item(msg, src, now_s, out)
             return
+        if kind == "MISSION_CLEAR_ALL" and self._mission_running() and int(msg.mission_type) in (
+                _M.MAV_MISSION_TYPE_MISSION, _M.MAV_MISSION_TYPE_ALL):
+            # AP_Mission::clear() refuses while the mission runs (libraries/AP_Mission/
+            # AP_Mission.cpp) and MissionItemProtocol::handle_mission_clear_all
+            # (libraries/GCS_MAVLink/MissionItemProtocol.cpp) then ACKs MAV_MISSION_ERROR.
+            out.msgs.append(_M.MAVLink_mission_ack_message(src[0], src[1], _M.MAV_MISSION_ERROR,
+                                                           int(msg.mission_type)))
+            return
         reply = self.mission.handle(msg, now_s)
         out.msgs.extend(reply.messages)
         for sev, text in reply.statustexts:
@@ -64,6 +72,11 @@ class MissionsMixin(GcsBase):
                     self._set_mode(int(Mode.ALT_HOLD), now_s, out, reason="mission cleared")
         if reply.set_current is not None:
             self._set_current(reply.set_current, now_s, out)
+
+    def _mission_running(self) -> bool:
+        """AP_Mission's MISSION_RUNNING: in AUTO with a mission started and not complete."""
+        runner = self._runner
+        return self.state.mode == Mode.AUTO and runner is not None and not runner.complete
 
     def _guided_item(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         """MISSION_ITEM(_INT) current=2 (guided goto) or current=3 (change altitude)."""
