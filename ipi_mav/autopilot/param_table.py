@@ -178,6 +178,39 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
        "ALT_HOLD: depth-target rate for full down pilot heave input (0 = PILOT_SPEED_UP)"),
     _p("GCS_PID_MASK", _INT16, 0, 0, 15, "",
        "PID_TUNING stream bitmask (ArduSub): 8 = the depth loop (axis ACCZ)"),
+    _p("SYSID_THISMAV", _INT16, 1, 1, 255, "",
+       "MAVLink system id of this vehicle on the ground-station links (ArduSub 4.5 name); "
+       "seeded from the autopilot's id; a saved change applies at the next start (ArduPilot: "
+       "reboot required)"),
+    # --- ArduSub parameters ground stations read (ArduSub/Parameters.cpp 4.5, defaults from
+    # ArduSub/config.h; QGroundControl's Sub setup and failsafe pages read them, MAVSDK's
+    # param plugin waits 3 s for each missing one). Stored, persisted and echoed; NOT flown:
+    # this vehicle has no thrusters to configure, no leak detector, no enclosure pressure or
+    # temperature sensor, no EKF, no terrain data and no crash detector. ---------------------
+    _p("FRAME_CONFIG", _INT8, 1, 0, 7, "",
+       "ArduSub frame (0 BlueROV1, 1 Vectored, ..., 7 Custom); stored, not flown: the NPS "
+       "AUV II has one propeller and control planes"),
+    _p("FS_LEAK_ENABLE", _INT8, 1, 0, 2, "",
+       "leak failsafe: 0 off, 1 warn, 2 surface; stored, not flown (no leak detector)"),
+    _p("FS_PRESS_ENABLE", _INT8, 0, 0, 1, "",
+       "internal (enclosure) pressure failsafe: 0 off, 1 warn; stored, not flown"),
+    _p("FS_PRESS_MAX", _INT32, 105000, 0, 10_000_000, "Pa",
+       "internal pressure limit of FS_PRESS_ENABLE (not the water depth: FS_DEPTH_MAX is); "
+       "stored, not flown"),
+    _p("FS_TEMP_ENABLE", _INT8, 0, 0, 1, "",
+       "internal temperature failsafe: 0 off, 1 warn; stored, not flown"),
+    _p("FS_TEMP_MAX", _INT8, 62, 0, 127, "degC",
+       "internal temperature limit of FS_TEMP_ENABLE; stored, not flown"),
+    _p("FS_EKF_ACTION", _INT8, 0, 0, 2, "",
+       "EKF failsafe: 0 off, 1 warn, 2 disarm; stored, not flown (the attitude and position "
+       "come from the simulator, there is no EKF)"),
+    _p("FS_EKF_THRESH", _REAL32, 0.8, 0.6, 1.0, "",
+       "EKF variance threshold of FS_EKF_ACTION; stored, not flown"),
+    _p("FS_TERRAIN_ENAB", _INT8, 0, 0, 2, "",
+       "terrain-data loss failsafe in AUTO: 0 disarm, 1 hold, 2 surface; stored, not flown "
+       "(terrain frames are refused, there is no terrain data)"),
+    _p("FS_CRASH_CHECK", _INT8, 0, 0, 2, "",
+       "crash check: 0 off, 1 warn, 2 disarm; stored, not flown"),
     # --- I + PI depth controller (Kadam; ipi_mav.control.tuning eqs. (10)-(12)) -----------------
     _p("IPI_ZETA", _REAL32, 0.7, 0.05, 5.0, "",
        "damping factor zeta of the design 2nd-order loop (eq. (8))"),

@@ -11,9 +11,10 @@ with its initial mode, arming, heading target and depth schedule),
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ipi_mav.autopilot.core import AutopilotConfig, AutopilotCore
 from ipi_mav.autopilot.modes import Mode
@@ -23,7 +24,11 @@ from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint, parse_endpoint
 from ipi_mav.validate import finite
 
-__all__ = ["AutopilotSetup", "build_core", "build_side_ports", "run_autopilot"]
+if TYPE_CHECKING:
+    from ipi_mav.mavlink.signing import SigningConfig
+
+__all__ = ["AutopilotSetup", "build_core", "build_side_ports", "run_autopilot",
+           "signing_config"]
 
 
 def _default_process() -> AutopilotProcConfig:
@@ -63,6 +68,12 @@ class AutopilotSetup:
     autotune_at_s
         Start an auto-tune at this sim time [s] (issue 18; as if a ground station had sent
         MAV_CMD_DO_AUTOTUNE_ENABLE); None: only on a ground station's command.
+    signing_key_file, signing_passphrase
+        MAVLink 2 signing of the ground-station links from the start: the key from a
+        file (64 hex digits or 32 raw bytes) or SHA-256 of a passphrase (as MAVProxy's
+        ``signing setup``); at most one. None of both: the key stored beside
+        ``params_path`` by an earlier SETUP_SIGNING, if any, else unsigned
+        (:mod:`ipi_mav.mavlink.signing_link`).
     """
 
     config: AutopilotConfig = field(default_factory=AutopilotConfig)
@@ -77,10 +88,14 @@ class AutopilotSetup:
     cpu: int | None = None
     gcs_tlog_path: Path | None = None
     autotune_at_s: float | None = None
+    signing_key_file: Path | None = None
+    signing_passphrase: str | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.autotune_at_s is not None:
             finite("autotune_at_s", self.autotune_at_s, "s")
+        if self.signing_key_file is not None and self.signing_passphrase is not None:
+            raise ConfigError("give either a signing key file or a signing passphrase, not both")
         if self.heading_target_rad is not None:
             finite("heading_target_rad", self.heading_target_rad, "rad")
         for ep in self.gcs:
@@ -123,8 +138,31 @@ def build_side_ports(setup: AutopilotSetup, core: AutopilotCore) -> list[SidePor
         kwargs["params_path"] = setup.params_path
     if setup.gcs_tlog_path is not None:
         kwargs["tlog_path"] = setup.gcs_tlog_path
+    start_key = signing_config(setup)
+    if start_key is not None:
+        from ipi_mav.mavlink.signing_link import LinkSigning
+
+        kwargs["signing"] = LinkSigning.at_start(start_key, params_path=setup.params_path,
+                                                 now_unix_s=time.time())
     ports: list[SidePort] = factory(list(setup.gcs), core=core, **kwargs)
     return ports
+
+
+def signing_config(setup: AutopilotSetup) -> SigningConfig | None:
+    """The signing key ``setup`` starts with (key file or passphrase), or None.
+
+    Raises
+    ------
+    ConfigError
+        The key file cannot be read or holds no key; the passphrase is empty.
+    """
+    from ipi_mav.mavlink.signing import SigningConfig
+
+    if setup.signing_key_file is not None:
+        return SigningConfig.from_key_file(setup.signing_key_file)
+    if setup.signing_passphrase is not None:
+        return SigningConfig.from_passphrase(setup.signing_passphrase)
+    return None
 
 
 def run_autopilot(setup: AutopilotSetup) -> None:

@@ -16,8 +16,8 @@ from typing import Any
 
 from ipi_mav.commands.common import add_config_argument, add_cpu_argument, setup_of
 
-__all__ = ["add_depth_loop_arguments", "add_parser", "depth_loop_from_args", "run", "setup",
-           "setup_from_args"]
+__all__ = ["add_depth_loop_arguments", "add_parser", "add_signing_arguments",
+           "depth_loop_from_args", "run", "setup", "setup_from_args"]
 
 
 def add_depth_loop_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,6 +60,18 @@ def depth_loop_from_args(args: argparse.Namespace) -> Any:
         gain_schedule={"off": 0, "on": 1, "commanded": 2}[getattr(args, "gain_schedule", "on")])
 
 
+def add_signing_arguments(p: argparse.ArgumentParser) -> None:
+    """``--signing-passphrase`` / ``--signing-key-file`` (``autopilot`` and ``up``)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--signing-passphrase", default=None, metavar="PHRASE",
+                   help="sign the ground-station links with SHA-256(PHRASE), as MAVProxy's "
+                        "`signing setup PHRASE`; unsigned frames are then refused "
+                        "(RADIO_STATUS, RADIO excepted, as ArduPilot)")
+    g.add_argument("--signing-key-file", type=Path, default=None, metavar="FILE",
+                   help="the same with the key from FILE: 64 hex digits or 32 raw bytes "
+                        "(chmod 600 it)")
+
+
 def add_parser(subparsers: Any) -> None:
     """Register ``ipi-mav autopilot``."""
     p = subparsers.add_parser(
@@ -94,6 +106,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
                    help="ground-station parameter file: loaded if it exists, rewritten "
                         "atomically on every accepted change (default: not persisted)")
+    add_signing_arguments(p)
     p.add_argument("--duration-s", type=float, default=None,
                    help="stop at this sim time [s] (default: until SIGINT/SIGTERM)")
     p.add_argument("--start-timeout-s", type=float, default=30.0,
@@ -141,7 +154,8 @@ def setup_from_args(args: argparse.Namespace) -> Any:
             spin_s=args.spin_us * 1e-6, csv_path=args.csv, tlog_path=args.tlog,
             stats_path=args.stats_json, ready_path=args.ready_file),
         gcs=tuple(args.gcs), params_path=args.params, cpu=args.cpu,
-        gcs_tlog_path=args.gcs_tlog)
+        gcs_tlog_path=args.gcs_tlog,
+        signing_key_file=args.signing_key_file, signing_passphrase=args.signing_passphrase)
 
 
 def setup(args: argparse.Namespace) -> Any:

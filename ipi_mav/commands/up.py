@@ -18,6 +18,7 @@ every ground-station link, MAVProxy-style) beside ``run.tlog``.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -35,7 +36,7 @@ DEFAULT_GCS = "udpout:127.0.0.1:14550"
 
 def add_parser(subparsers: Any) -> None:
     """Register ``ipi-mav up``."""
-    from ipi_mav.commands.autopilot import add_depth_loop_arguments
+    from ipi_mav.commands.autopilot import add_depth_loop_arguments, add_signing_arguments
     from ipi_mav.commands.run import add_link_arguments
     from ipi_mav.commands.up_link import add_gcs_link_arguments
 
@@ -61,6 +62,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="keep the logs (run.csv, run.tlog, gcs.tlog: the ground-station "
                         "links, process logs) in this directory")
+    add_signing_arguments(p)
     add_depth_loop_arguments(p)
     add_gcs_link_arguments(p)
     add_link_arguments(p)  # the simulator link (issue 18: watch the auto-tune absorb a delay)
@@ -82,11 +84,13 @@ def run(args: argparse.Namespace) -> int:
 
     _check_paths(args)
     has_gcs = gcs_available()
+    passphrase_key: list[tuple[Path, bytes]] = []  # written once the cleanup is in place
     endpoints = [str(parse_endpoint(e)) for e in (args.gcs or [DEFAULT_GCS])]
     if args.gcs and not has_gcs:
         from ipi_mav.errors import ConfigError
 
         raise ConfigError("--gcs is not available in this build (no ground-station side)")
+    signing_args = _signing_args(args, passphrase_key) if has_gcs else []  # checked first
     relays = _gcs_link_relays(args, endpoints, has_gcs)
     ap_args: list[str] = []
     if has_gcs:
@@ -96,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
             ap_args += ["--params", str(Path(args.params).resolve())]
         if args.out is not None:  # beside run.tlog (the simulator link's)
             ap_args += ["--gcs-tlog", str(Path(args.out).resolve() / "gcs.tlog")]
+        ap_args += signing_args
     depth_loop = depth_loop_from_args(args)
     if has_gcs and args.params is not None:
         _warn_params_file(Path(args.params), depth_loop)
@@ -118,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         for relay in relays:
             relay.start()
         try:
+            _write_keys(passphrase_key)
             procs.start()
         except BaseException:
             procs.stop()
@@ -143,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         for s, h in old.items():
             signal.signal(s, h)
         _finish(procs, Path(work), keep=args.out is not None)
+        _write_keys(passphrase_key, remove=True)
     return 0
 
 
@@ -234,6 +241,41 @@ def _finish(procs: Any, work: Path, *, keep: bool) -> None:
         shutil.rmtree(work, ignore_errors=True)
     elif procs.sim is not None and not (work / "truth.csv").exists():
         salvage_temp(work / "truth.csv", procs.sim.pid)
+
+
+def _write_keys(keys: list[tuple[Path, bytes]], *, remove: bool = False) -> None:
+    """Write each (path, key) as 64 hex digits, mode 0600, new files only; or remove them."""
+    for path, key in keys:
+        if remove:
+            path.unlink(missing_ok=True)
+            continue
+        with os.fdopen(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "w",
+                       encoding="ascii") as fh:
+            fh.write(key.hex() + "\n")
+
+
+def _signing_args(args: argparse.Namespace, passphrase_key: list[tuple[Path, bytes]]
+                  ) -> list[str]:
+    """The autopilot's signing option: a key file, checked here (one-line error if bad).
+
+    A passphrase's key (SHA-256, as MAVProxy derives it) goes to a mode-0600 temporary
+    file (appended to ``passphrase_key`` for the caller to write and delete), so the
+    passphrase never appears on the child's command line.
+    """
+    import secrets
+    import tempfile
+
+    from ipi_mav.mavlink.signing import SigningConfig
+
+    if args.signing_key_file is not None:
+        SigningConfig.from_key_file(args.signing_key_file)
+        return ["--signing-key-file", str(Path(args.signing_key_file).resolve())]
+    if args.signing_passphrase is None:
+        return []
+    key = SigningConfig.from_passphrase(args.signing_passphrase).secret_key
+    path = Path(tempfile.gettempdir()) / f".ipi-mav-signing-{secrets.token_hex(8)}.key"
+    passphrase_key.append((path, key))
+    return ["--signing-key-file", str(path)]
 
 
 def _warn_params_file(path: Path, depth_loop: Any) -> None:

@@ -64,6 +64,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from ipi_mav.gcs.commands import CommandsMixin
 from ipi_mav.gcs.missions import MissionsMixin
 from ipi_mav.gcs.setpoints import SetpointsMixin
+from ipi_mav.gcs.signing import SigningMixin
 from ipi_mav.gcs.telemetry import TelemetryMixin
 from ipi_mav.gcs.wire import (
     DEFAULT_RATES_HZ,
@@ -87,7 +88,7 @@ __all__ = ["DEFAULT_RATES_HZ", "STREAM_GROUPS", "GcsConfig", "GcsCore"]
 _M = mavlink2
 
 
-class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin):
+class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, SigningMixin):
     """ArduSub-compatible ground-station core (sans-IO).
 
     Parameters
@@ -258,4 +259,5 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin):
         "TIMESYNC": _on_timesync,
         "REQUEST_DATA_STREAM": _on_data_stream,
         "PING": _on_ping,
+        "SETUP_SIGNING": SigningMixin._on_setup_signing,
     }

@@ -71,6 +71,7 @@ from ipi_mav.gcs.tlog import GcsTlog
 from ipi_mav.gcs.wire import WARNING
 from ipi_mav.mavlink.codec import MavCodec, SigningHook
 from ipi_mav.mavlink.endpoint import Endpoint, parse_endpoint
+from ipi_mav.mavlink.signing_link import LinkSigning
 from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
 
 __all__ = ["DEFAULT_GCS_ENDPOINT", "GcsPort", "HeadlessGcs", "build_gcs_ports", "headless_gcs",
@@ -355,7 +356,9 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
         Identity; default system 1 component 1 with SYSTEM_TIME's Unix epoch
         taken from the wall clock now.
     signing : SigningHook, optional
-        MAVLink 2 signing for the ground-station links (see :class:`GcsPort`).
+        MAVLink 2 signing for the ground-station links (see :class:`GcsPort`). A
+        :class:`~ipi_mav.mavlink.signing_link.LinkSigning` (or None: one with the key
+        stored beside ``params_path``, if any) is also what SETUP_SIGNING switches.
     tlog_path : path, optional
         Log both directions of every link here (``gcs.tlog``, :class:`GcsTlog`).
 
@@ -371,14 +374,20 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
     parsed = [parse_endpoint(e) for e in endpoints]
     state: VehicleState = core.state
     overrides = params_from_depth_loop(core.depth_config) if hasattr(core, "depth_config") else {}
+    ap_cfg = getattr(core, "config", None)
+    sysid = config.system_id if config is not None else int(getattr(ap_cfg, "system_id", 1))
+    overrides["SYSID_THISMAV"] = float(sysid)
     params = ParamStore(overrides=overrides, path=params_path)
-    if config is None:
-        ap_cfg = getattr(core, "config", None)
-        config = GcsConfig(system_id=int(getattr(ap_cfg, "system_id", 1)),
+    if config is None:  # a saved SYSID_THISMAV applies at this start (ArduPilot: at reboot)
+        config = GcsConfig(system_id=int(params.get("SYSID_THISMAV")),
                            component_id=int(getattr(ap_cfg, "component_id", 1)),
                            unix_epoch_s=time.time())
     gcs = GcsCore(state, params, config=config)
     warn_refused_params(params)
     state.params_revision += 1  # the control side re-reads the tuning (a saved file may differ)
+    if signing is None or isinstance(signing, LinkSigning):  # SETUP_SIGNING can switch it
+        signing = signing or LinkSigning.at_start(None, params_path=params_path,
+                                                  now_unix_s=time.time())
+        gcs.signing_link = signing
     tlog = GcsTlog(tlog_path) if tlog_path is not None else None
     return [GcsPort(gcs, parsed, signing=signing, tlog=tlog)]
