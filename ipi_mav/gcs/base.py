@@ -46,9 +46,14 @@ from ipi_mav.gcs.wire import (
     i32,
 )
 
-__all__ = ["GcsBase"]
+__all__ = ["GcsBase", "default_streams"]
 
 _M = mavlink2
+
+
+def default_streams() -> dict[str, Stream]:
+    """A link's stream table at its default rates (:data:`DEFAULT_RATES_HZ`)."""
+    return {name: Stream(1.0 / hz if hz > 0.0 else None) for name, hz in DEFAULT_RATES_HZ.items()}
 
 
 class GcsBase:
@@ -70,9 +75,10 @@ class GcsBase:
                            z=cfg.home_alt_msl_m)
         self.mission = MissionProtocol(validate=self._validate_item, home=home)
         self._runner: MissionRunner | None = None
-        self._streams: dict[str, Stream] = {
-            name: Stream(1.0 / hz if hz > 0.0 else None) for name, hz in DEFAULT_RATES_HZ.items()
-        }
+        self._streams: dict[str, Stream] = default_streams()
+        #: each link's own stream table (GCS_Common.cpp keeps rates per channel); ``_streams``
+        #: is the selected link's (``TelemetryMixin.use_link``), link 0 by default
+        self._by_link: dict[int, dict[str, Stream]] = {0: self._streams}
         self._last_now_s = -math.inf
         self._last_tick_s: float | None = None
         self.commander = state.commander
@@ -137,7 +143,7 @@ class GcsBase:
 
     def _clock(self, now_s: float) -> None:
         if now_s < self._last_now_s:  # time went backwards: restart the schedule
-            for stream in self._streams.values():
+            for stream in (s for t in self._by_link.values() for s in t.values()):
                 stream.next_s = now_s
             self._last_tick_s = None
             self._text_last.clear()

@@ -55,6 +55,7 @@ Wire behaviour (ArduSub's where ArduSub defines it; sources in
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from typing import ClassVar
@@ -133,9 +134,13 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
         self._mark = 0
         return out.msgs
 
-    def tick(self, now_s: float) -> list[Msg]:
-        """Periodic work at sim time ``now_s`` [s]: telemetry due, mission progress, outbox."""
+    def tick(self, now_s: float, *, streams: bool = True) -> list[Msg]:
+        """Periodic work at sim time ``now_s`` [s]: telemetry due, mission progress, outbox.
+
+        ``streams=False``: without the selected link's telemetry streams (a port with
+        several links asks each link's with :meth:`use_link` + :meth:`stream_messages`)."""
         self._clock(now_s)
+        self._built = (-math.inf, {})  # streams are built afresh after each tick
         out = Out()
         dt = 0.0 if self._last_tick_s is None else max(0.0, now_s - self._last_tick_s)
         self._last_tick_s = now_s
@@ -151,13 +156,8 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
             self._text(out, sev, text)
         if self.param_transfers.active:
             out.msgs.extend(self._param_values(self.param_transfers.next_batch()))
-        for name, stream in self._streams.items():
-            if stream.interval_s is None or now_s < stream.next_s:
-                continue
-            out.msgs.extend(self._build(name, now_s))
-            stream.next_s += stream.interval_s
-            if stream.next_s <= now_s:  # fell behind (a time jump): re-phase, don't burst
-                stream.next_s = now_s + stream.interval_s
+        if streams:
+            out.msgs.extend(self.stream_messages(now_s))
         return out.msgs
 
     def _on_heartbeat(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:

@@ -202,14 +202,19 @@ class GcsPort:
         stats = self.stats
         # whose heartbeats count even over budget: the failsafe's GCS, every GCS seen
         wanted = {int(core.params.get("SYSID_MYGCS"))} | {s for s, _ in core.gcs_seen}
-        for link in self._links:
+        for idx, link in enumerate(self._links):
+            core.use_link(idx)  # a link's rate requests set its own streams
             try:
                 self._take(link, sim_time_s, wanted, wall_s, out)
             except Exception:  # whatever arrives, the autopilot flies on
                 stats["errors"] += 1
                 _log.exception("ground-station intake failed on %s", link.endpoint)
+        own: list[list[Any]] = []  # each link's own telemetry streams
         try:
-            out.extend(core.tick(sim_time_s))
+            out.extend(core.tick(sim_time_s, streams=False))
+            for idx in range(len(self._links)):
+                core.use_link(idx)
+                own.append(core.stream_messages(sim_time_s))
             if self._stall.due(sim_time_s, wall_s):  # sim time stands still (stall.py)
                 out.extend(core.status_messages(sim_time_s))
                 stats["wall_heartbeats"] += 1
@@ -218,8 +223,8 @@ class GcsPort:
             _log.exception("ground-station tick failed")
         self._persist(wall_s, out)
         out = self.texts.filter(out, wall_s)
-        if out:
-            self._broadcast(out, wall_s)
+        if out or any(own):
+            self._broadcast(out, wall_s, own)
         if self._tlog is not None:
             self._tlog.tick(wall_s)
 
@@ -293,8 +298,9 @@ class GcsPort:
             oldest = min(peers, key=peers.__getitem__)
             del peers[oldest]
 
-    def _broadcast(self, msgs: list[Any], wall_s: float) -> None:
-        for link in self._links:
+    def _broadcast(self, common: list[Any], wall_s: float, own: list[list[Any]]) -> None:
+        for idx, link in enumerate(self._links):
+            msgs = common + own[idx] if idx < len(own) else common
             if link.endpoint.kind == "udpin":
                 stale = [a for a, t in link.peers.items() if wall_s - t > self._peer_timeout_s]
                 for a in stale:

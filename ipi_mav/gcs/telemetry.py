@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.modes import MODE_SPECS, prearm_failures
 from ipi_mav.autopilot.vehicle_state import Telemetry
-from ipi_mav.gcs.base import GcsBase
+from ipi_mav.gcs.base import GcsBase, default_streams
 from ipi_mav.gcs.wire import (
     CAPABILITIES,
     EARTH_RADIUS_M,
@@ -55,6 +55,46 @@ class TelemetryMixin(GcsBase):
     """
 
     telemetry_clipped: int = 0
+    _built: tuple[float, dict[str, list[Msg]]] = (-math.inf, {})
+
+    def use_link(self, link: int) -> None:
+        """Select ground-station link ``link`` (0, 1, ...): the stream rates that the next
+        SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM set and read, and that
+        :meth:`stream_messages` sends, are that link's own.
+
+        ArduPilot keeps stream rates per link (each ``GCS_MAVLINK`` channel has its own
+        ``streamRates`` and message intervals: ``handle_request_data_stream`` and
+        ``set_ap_message_interval`` in libraries/GCS_MAVLink/GCS_Common.cpp), so one ground
+        station's rates do not change another link's. A new link starts at the defaults.
+        Clients that share one ``udpin`` endpoint share its link, as clients of one
+        ArduPilot serial port share its channel.
+        """
+        table = self._by_link.get(link)
+        if table is None:
+            table = self._by_link[link] = default_streams()
+        self._streams = table
+
+    def stream_messages(self, now_s: float) -> list[Msg]:
+        """The selected link's telemetry due at sim time ``now_s`` [s] (advances its schedule).
+
+        A message due on several links at the same ``now_s`` is built once and shared.
+        """
+        when, built = self._built
+        if when != now_s:
+            built = {}
+            self._built = (now_s, built)
+        out: list[Msg] = []
+        for name, stream in self._streams.items():
+            if stream.interval_s is None or now_s < stream.next_s:
+                continue
+            msgs = built.get(name)
+            if msgs is None:
+                msgs = built[name] = self._build(name, now_s)
+            out.extend(msgs)
+            stream.next_s += stream.interval_s
+            if stream.next_s <= now_s:  # fell behind (a time jump): re-phase, don't burst
+                stream.next_s = now_s + stream.interval_s
+        return out
 
     def f32_field(self, v: float) -> float:
         """``v`` for a float32 field: NaN/inf as 0 (as :func:`fin`), beyond float32 clipped."""
