@@ -1,8 +1,10 @@
 """COMMAND_LONG / COMMAND_INT: one handler per MAV_CMD in a table, each answered by an ACK.
 
 Every command gets a COMMAND_ACK addressed to its sender: ACCEPTED, DENIED (invalid
-parameters: unknown mode, out-of-range or non-finite target), FAILED (valid but not
-possible now, e.g. a pre-arm check), UNSUPPORTED (not in :attr:`CommandsMixin._COMMANDS`).
+parameters: out-of-range or non-finite target, DO_CHANGE_SPEED not above 0), FAILED
+(cannot be done: an unknown or refused mode, as ArduPilot's ``_set_mode_common`` in
+libraries/GCS_MAVLink/GCS_Common.cpp; a pre-arm check), UNSUPPORTED (not in
+:attr:`CommandsMixin._COMMANDS`).
 NaN in parameters a command does not use is ignored. Mode changes, arming and targets
 go through the commander (:mod:`ipi_mav.autopilot.commander`).
 """

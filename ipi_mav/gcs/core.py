@@ -36,9 +36,11 @@ Wire behaviour (ArduSub's where ArduSub defines it; sources in
 * targeting: a message whose target system is neither 0 nor ours is
   ignored (no answer); target component 0 is accepted;
 * commands: every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to
-  its sender: ACCEPTED, DENIED (invalid parameters, e.g. unknown mode,
-  out-of-range or non-finite target), FAILED (valid but not possible now,
-  e.g. a pre-arm check), UNSUPPORTED (unknown command). NaN in parameters a
+  its sender: ACCEPTED, DENIED (invalid parameters, e.g. an out-of-range or
+  non-finite target), FAILED (cannot be done: an unknown or refused mode, a
+  pre-arm check), UNSUPPORTED (unknown command); SETUP_SIGNING is handled
+  as ArduPilot does (:mod:`ipi_mav.gcs.signing`); telemetry rates are per link
+  (:meth:`GcsCore.use_link`). NaN in parameters a
   command does not use is ignored;
 * depth setpoints: SET_POSITION_TARGET_GLOBAL_INT (``alt`` metres up, depth =
   -alt; ALT_HOLD and GUIDED; ``type_mask`` Z_IGNORE honoured),
