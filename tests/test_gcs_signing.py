@@ -157,3 +157,19 @@ def test_a_key_that_cannot_be_stored_is_refused_with_a_statustext(tmp_path: Path
     assert any(t.startswith("SETUP_SIGNING refused") for t in texts), texts
     assert not link.enabled  # nothing changed: unsigned still accepted
     assert acks(plain, rov.exchange(arm_cmd(plain))) == [M.MAV_CMD_REQUEST_MESSAGE]
+
+
+def test_the_signing_timestamp_follows_the_wall_clock_on_every_link() -> None:
+    # GCS_Signing.cpp update_signing_timestamp: the timestamp of every signing link moves
+    # up to the clock (ArduPilot's from GPS), never back.
+    link = LinkSigning(SigningConfig(secret_key=KEY), now_unix_s=NOW_S)
+    rov = Vehicle(link, n_links=2)
+    link.update_time(NOW_S + 3600.0)
+    expected = signing_timestamp(NOW_S + 3600.0)
+    assert [c.mav.signing.timestamp for c in rov.links] == [expected, expected]
+    link.update_time(NOW_S)  # backwards: ignored
+    assert all(c.mav.signing.timestamp >= expected for c in rov.links)
+    # A client whose clock is an hour on from the vehicle's start is answered.
+    signed = client(KEY)
+    signed.mav.signing.timestamp = signing_timestamp(NOW_S + 3600.0)
+    assert acks(signed, rov.exchange(arm_cmd(signed))) == [M.MAV_CMD_REQUEST_MESSAGE]

@@ -171,6 +171,9 @@ class GcsPort:
         except BaseException:
             self.close()
             raise
+        # the signing clock (LinkSigning.update_time), moved on once a wall second
+        self._signing_clock = getattr(signing, "update_time", None)
+        self._signing_clock_next_s = -math.inf
         self.stats: dict[str, int] = {"datagrams_in": 0, "messages_in": 0, "messages_out": 0,
                                       "send_errors": 0, "errors": 0, "wall_heartbeats": 0,
                                       "skipped": 0}
@@ -209,6 +212,9 @@ class GcsPort:
             except Exception:  # whatever arrives, the autopilot flies on
                 stats["errors"] += 1
                 _log.exception("ground-station intake failed on %s", link.endpoint)
+        if self._signing_clock is not None and wall_s >= self._signing_clock_next_s:
+            self._signing_clock_next_s = wall_s + 1.0
+            self._signing_clock(time.time())
         own: list[list[Any]] = []  # each link's own telemetry streams
         try:
             out.extend(core.tick(sim_time_s, streams=False))

@@ -111,6 +111,18 @@ class LinkSigning:
         """Where a key set by SETUP_SIGNING is stored, or None."""
         return self._key_path
 
+    def update_time(self, unix_s: float) -> None:
+        """Move the signing timestamp of every link up to the wall clock ``unix_s`` [Unix s].
+
+        ArduPilot does the same from GPS time (``update_signing_timestamp``,
+        GCS_Signing.cpp); without it an idle vehicle's timestamp, advanced only by the
+        frames it sends, would fall behind and a newly connecting client would refuse
+        its first frames as a stale stream. Never goes backwards.
+        """
+        self._now_unix_s = unix_s
+        if self._signing is not None:
+            self._signing.update_time(unix_s)
+
     def configure(self, mav: Any) -> None:
         """``SigningHook``: register a link's pymavlink object; sign it if a key is set."""
         if not any(m is mav for m in self._mavs):
