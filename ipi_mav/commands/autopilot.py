@@ -66,7 +66,8 @@ def add_signing_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--signing-passphrase", default=None, metavar="PHRASE",
                    help="sign the ground-station links with SHA-256(PHRASE), as MAVProxy's "
                         "`signing setup PHRASE`; unsigned frames are then refused "
-                        "(RADIO_STATUS, RADIO excepted, as ArduPilot)")
+                        "(RADIO_STATUS, RADIO excepted, as ArduPilot). On `autopilot` the "
+                        "phrase is visible in ps: prefer --signing-key-file there")
     g.add_argument("--signing-key-file", type=Path, default=None, metavar="FILE",
                    help="the same with the key from FILE: 64 hex digits or 32 raw bytes "
                         "(chmod 600 it)")
