@@ -19,6 +19,7 @@ import signal
 import stat
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -106,17 +107,18 @@ def test_up_signing_passphrase_signs_from_the_start(tmp_path: Path) -> None:
         [*CLI, "up", "--gcs", f"udpin:127.0.0.1:{port}", "--speedup", repr(SPEEDUP),
          "--initial-depth", "5", "--signing-passphrase", PHRASE, "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    lines: list[str] = []
+    stdout = proc.stdout
+    assert stdout is not None
+    reader = threading.Thread(target=lambda: lines.extend(iter(stdout.readline, "")),
+                              daemon=True)
+    reader.start()
     try:
-        assert proc.stdout is not None
         deadline = time.monotonic() + 60.0
-        lines: list[str] = []
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if any("Ctrl-C stops both" in x for x in list(lines)):
                 break
-            lines.append(line)
-            if "Ctrl-C stops both" in line:
-                break
+            time.sleep(0.1)
         assert any("Ctrl-C stops both" in x for x in lines), "".join(lines)
         assert PHRASE not in " ".join(lines)  # the passphrase is not echoed
         _check_signed_only(f"udpout:127.0.0.1:{port}")
@@ -128,6 +130,7 @@ def test_up_signing_passphrase_signs_from_the_start(tmp_path: Path) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=10)
+        reader.join(timeout=10)
         if proc.stdout is not None:
             proc.stdout.close()
     assert proc.returncode == 0
