@@ -332,6 +332,8 @@ def test_condition_yaw_and_change_speed() -> None:
     assert acks(link.command(M.MAV_CMD_CONDITION_YAW, 90, 10, 1, 0)) == [(115, ACC)]
     assert link.state.heading_target_rad == pytest.approx(math.pi / 2)
     assert acks(link.command(M.MAV_CMD_CONDITION_YAW, 400)) == [(115, DEN)]
+    assert acks(link.command(M.MAV_CMD_CONDITION_YAW, 45, 10, 1, 2)) == [(115, DEN)]  # p4
+    assert link.state.heading_target_rad == pytest.approx(math.pi / 2)  # unchanged
     assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, 1.1, -1)) == [(178, ACC)]
     assert link.state.speed_target_m_s == pytest.approx(1.1)
     assert acks(link.command(M.MAV_CMD_DO_CHANGE_SPEED, 0, math.nan)) == [(178, DEN)]
@@ -570,6 +572,10 @@ def test_auto_flies_the_uploaded_depth_profile() -> None:
 def test_mission_start_and_set_current_commands() -> None:
     link = ready_link()
     upload(link, [2.0, 4.0, 6.0])
+    # ArduSub's handle_MAV_CMD_MISSION_START (ArduSub/GCS_MAVLink_Sub.cpp): FAILED unless armed
+    r = link.command(M.MAV_CMD_MISSION_START, 2, 0)
+    assert acks(r) == [(300, FAIL)] and link.state.mode != Mode.AUTO
+    link.arm()
     r = link.command(M.MAV_CMD_MISSION_START, 2, 0)
     assert acks(r) == [(300, ACC)] and link.state.mode == Mode.AUTO
     assert link.state.mission_seq == 2

@@ -181,9 +181,15 @@ class CommandsMixin(GcsBase):
         return ACCEPTED
 
     def _cmd_condition_yaw(self, c: Command, now_s: float, out: Out) -> int:
+        # ArduSub's handle_MAV_CMD_CONDITION_YAW (ArduSub/GCS_MAVLink_Sub.cpp): DENIED unless
+        # 0 <= param1 <= 360 and param4 is 0 (absolute) or 1 (relative); NaN counts as 0
         angle, direction, relative = c.params[0], c.params[2], c.params[3]
         if not (math.isfinite(angle) and 0.0 <= angle <= 360.0):
             self._text(out, WARNING, f"CONDITION_YAW: angle {angle!r} outside 0..360 deg")
+            return DENIED
+        if not (math.isnan(relative) or relative in (0.0, 1.0)):
+            self._text(out, WARNING, f"CONDITION_YAW: param4 {relative!r} is neither 0 "
+                       "(absolute) nor 1 (relative)")
             return DENIED
         if math.isfinite(relative) and relative == 1.0:
             sign = -1.0 if math.isfinite(direction) and direction < 0 else 1.0
@@ -211,6 +217,11 @@ class CommandsMixin(GcsBase):
         return ACCEPTED
 
     def _cmd_mission_start(self, c: Command, now_s: float, out: Out) -> int:
+        """AUTO from item ``param1`` (>= 1, else 1); FAILED unless armed and the mode change
+        works, as ArduSub's ``handle_MAV_CMD_MISSION_START`` (ArduSub/GCS_MAVLink_Sub.cpp)."""
+        if not self.state.armed:
+            self._text(out, WARNING, "MISSION_START refused: disarmed (arm first)")
+            return FAILED
         first = c.params[0]
         seq = int(first) if math.isfinite(first) and first >= 1 else 1
         if seq >= len(self.mission.items()):
