@@ -238,6 +238,10 @@ def _upload(c: MavClient, items: list[Any], *, silence_s: float = 1.5,
                 sent, retries = time.monotonic(), retries + 1
             continue
         if msg.get_type() == "MISSION_ACK":
+            if int(msg.type) == M.MAV_MISSION_INVALID_SEQUENCE:
+                # a duplicate or reordered item: ArduPilot ACKs INVALID_SEQUENCE and keeps the
+                # upload open (MissionItemProtocol.cpp handle_mission_item); not the end
+                continue
             return int(msg.type), retries
         seq = int(msg.seq)
         if 0 <= seq < len(items):
