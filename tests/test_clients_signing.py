@@ -31,23 +31,42 @@ pytestmark = pytest.mark.clients
 
 PHRASE = "sub-marine-42"
 KEY = hashlib.sha256(PHRASE.encode("ascii")).digest()  # as MAVProxy's passphrase_to_key
-SPEEDUP = 4.0
+SPEEDUP = 2.0  # a light telemetry load (rates are in sim time)
 
 
 def _client(url: str, *, key: bytes | None, sysid: int) -> MavClient:
-    c = MavClient(url, source_system=sysid)
+    # MAVLink 2 explicitly: pymavlink otherwise starts on MAVLink 1 (which cannot be signed)
+    # until it hears a MAVLink 2 frame, and a signed udpin vehicle answers no one it has not
+    # heard a signed frame from.
+    old = os.environ.get("MAVLINK20")
+    os.environ["MAVLINK20"] = "1"
+    try:
+        c = MavClient(url, source_system=sysid)
+    finally:
+        if old is None:
+            del os.environ["MAVLINK20"]
+        else:
+            os.environ["MAVLINK20"] = old
     if key is not None:
         c.m.setup_signing(key, sign_outgoing=True)
     return c
 
 
-def _answered(c: MavClient, timeout_s: float) -> bool:
-    """True if the vehicle ACKs a REQUEST_MESSAGE(AUTOPILOT_VERSION) from ``c`` in time."""
-    try:
-        c.command(512, 148, timeout_s=timeout_s)
-    except TimeoutError:
-        return False
-    return True
+def _answered(c: MavClient, timeout_s: float, attempts: int = 3) -> bool:
+    """True if the vehicle ACKs a REQUEST_MESSAGE(AUTOPILOT_VERSION) from ``c`` in time.
+
+    The client's socket is drained first (telemetry piled up while it was not read would
+    make the kernel drop the ACK on a loaded machine) and the command is sent up to
+    ``attempts`` times, as a ground station retries over UDP.
+    """
+    for _ in range(attempts):
+        c.drain()
+        try:
+            c.command(512, 148, timeout_s=timeout_s / attempts)
+        except TimeoutError:
+            continue
+        return True
+    return False
 
 
 def _check_signed_only(url: str) -> None:
