@@ -48,7 +48,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -171,9 +171,8 @@ class GcsPort:
         except BaseException:
             self.close()
             raise
-        # the signing clock (LinkSigning.update_time), moved on once a wall second
-        self._signing_clock = getattr(signing, "update_time", None)
-        self._signing_clock_next_s = -math.inf
+        self._signing_clock: Callable[[float], None] = getattr(signing, "update_time",
+                                                               lambda _unix_s: None)
         self.stats: dict[str, int] = {"datagrams_in": 0, "messages_in": 0, "messages_out": 0,
                                       "send_errors": 0, "errors": 0, "wall_heartbeats": 0,
                                       "skipped": 0}
@@ -212,15 +211,11 @@ class GcsPort:
             except Exception:  # whatever arrives, the autopilot flies on
                 stats["errors"] += 1
                 _log.exception("ground-station intake failed on %s", link.endpoint)
-        if self._signing_clock is not None and wall_s >= self._signing_clock_next_s:
-            self._signing_clock_next_s = wall_s + 1.0
-            self._signing_clock(time.time())
+        self._signing_clock(time.time())  # LinkSigning's timestamps follow the wall clock
         own: list[list[Any]] = []  # each link's own telemetry streams
         try:
             out.extend(core.tick(sim_time_s, streams=False))
-            for idx in range(len(self._links)):
-                core.use_link(idx)
-                own.append(core.stream_messages(sim_time_s))
+            own = core.link_streams(len(self._links), sim_time_s)
             if self._stall.due(sim_time_s, wall_s):  # sim time stands still (stall.py)
                 out.extend(core.status_messages(sim_time_s))
                 stats["wall_heartbeats"] += 1
@@ -368,9 +363,8 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
         Identity; default system 1 component 1 with SYSTEM_TIME's Unix epoch
         taken from the wall clock now.
     signing : SigningHook, optional
-        MAVLink 2 signing for the ground-station links (see :class:`GcsPort`). A
-        :class:`~ipi_mav.mavlink.signing_link.LinkSigning` (or None: one with the key
-        stored beside ``params_path``, if any) is also what SETUP_SIGNING switches.
+        MAVLink 2 signing for the ground-station links (see :class:`GcsPort`); SETUP_SIGNING
+        switches a ``LinkSigning`` (None: one with the key stored beside ``params_path``).
     tlog_path : path, optional
         Log both directions of every link here (``gcs.tlog``, :class:`GcsTlog`).
 
@@ -387,8 +381,7 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
     state: VehicleState = core.state
     overrides = params_from_depth_loop(core.depth_config) if hasattr(core, "depth_config") else {}
     ap_cfg = getattr(core, "config", None)
-    sysid = config.system_id if config is not None else int(getattr(ap_cfg, "system_id", 1))
-    overrides["SYSID_THISMAV"] = float(sysid)
+    overrides["SYSID_THISMAV"] = float(getattr(config or ap_cfg, "system_id", 1))
     params = ParamStore(overrides=overrides, path=params_path)
     if config is None:  # a saved SYSID_THISMAV applies at this start (ArduPilot: at reboot)
         config = GcsConfig(system_id=int(params.get("SYSID_THISMAV")),
@@ -398,8 +391,7 @@ def build_gcs_ports(endpoints: Sequence[str], *, core: Any,
     warn_refused_params(params)
     state.params_revision += 1  # the control side re-reads the tuning (a saved file may differ)
     if signing is None or isinstance(signing, LinkSigning):  # SETUP_SIGNING can switch it
-        signing = signing or LinkSigning.at_start(None, params_path=params_path,
-                                                  now_unix_s=time.time())
-        gcs.signing_link = signing
+        signing = gcs.signing_link = signing or LinkSigning.at_start(
+            None, params_path=params_path, now_unix_s=time.time())
     tlog = GcsTlog(tlog_path) if tlog_path is not None else None
     return [GcsPort(gcs, parsed, signing=signing, tlog=tlog)]

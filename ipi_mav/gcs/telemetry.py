@@ -74,6 +74,14 @@ class TelemetryMixin(GcsBase):
             table = self._by_link[link] = default_streams()
         self._streams = table
 
+    def link_streams(self, n_links: int, now_s: float) -> list[list[Msg]]:
+        """The telemetry due at ``now_s`` on each of links 0..n_links-1 (:meth:`use_link`)."""
+        out = []
+        for link in range(n_links):
+            self.use_link(link)
+            out.append(self.stream_messages(now_s))
+        return out
+
     def stream_messages(self, now_s: float) -> list[Msg]:
         """The selected link's telemetry due at sim time ``now_s`` [s] (advances its schedule).
 
