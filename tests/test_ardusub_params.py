@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 from gcs_harness import GcsLink, M, of_type
@@ -35,10 +36,17 @@ ARDUSUB = {
 }
 
 
+def _list(link: GcsLink) -> list[Any]:
+    """Every PARAM_VALUE of one PARAM_REQUEST_LIST (paced over ticks: ipi_mav.gcs.param_list)."""
+    replies = link.send(M.MAVLink_param_request_list_message(1, 1))
+    for k in range(1, 40):  # bounded: the whole table goes out in a few ticks
+        replies += link.tick(0.01 * k)
+    return of_type(replies, "PARAM_VALUE")
+
+
 def test_the_ardusub_parameters_clients_read_are_served_with_ardusub_types() -> None:
     link = GcsLink()
-    values = {v.param_id: v for v in of_type(
-        link.send(M.MAVLink_param_request_list_message(1, 1)), "PARAM_VALUE")}
+    values = {v.param_id: v for v in _list(link)}
     for name, (ptype, default) in ARDUSUB.items():
         v = values[name]
         assert v.param_type == ptype, name
@@ -77,8 +85,7 @@ def test_a_saved_sysid_thismav_applies_at_the_next_start(tmp_path: Path) -> None
 
 
 def test_the_documented_parameter_count_is_what_a_list_request_sends() -> None:
-    link = GcsLink()
-    sent = of_type(link.send(M.MAVLink_param_request_list_message(1, 1)), "PARAM_VALUE")
+    sent = _list(GcsLink())
     n = len(sent)
     assert n == len(PARAM_SPECS) and {v.param_count for v in sent} == {n}
     text = DOC.read_text(encoding="utf-8")
