@@ -13,7 +13,15 @@ import time
 
 from ipi_mav.errors import ConfigError
 
-__all__ = ["idlest_cpu", "pin", "pin_self"]
+__all__ = ["allowed_cpus", "idlest_cpu", "pin", "pin_self"]
+
+
+def allowed_cpus(pid: int = 0) -> list[int] | None:
+    """The CPUs process ``pid`` (0: this one) may run on, ascending (None: unknown)."""
+    try:
+        return sorted(os.sched_getaffinity(pid))
+    except (OSError, AttributeError):
+        return None
 
 
 def pin(pid: int, cpu: int | None) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink import hil
 from ipi_mav.mavlink.endpoint import LOOPBACK
+from ipi_mav.mavlink.spin import DEFAULT_SPIN_MAX_S
 from sim.core import SimConfig
 from sim.pacing import SPIN_MAX_S
 from sim.sitl_config import SitlConfig
@@ -34,6 +35,11 @@ class SimProcessConfig:
     spin_s
         Busy-poll this long before sleeping when waiting for a datagram, s (0..0.01);
         shortens the lockstep cycle at the cost of a busy core. Default 0.
+    lockstep_spin_max_s
+        Lockstep with ``spin_s`` 0: bound of the **adaptive** busy-poll before sleeping
+        for the autopilot's answer (:class:`ipi_mav.mavlink.spin.AdaptiveSpin`: a window
+        learned from the measured answer waits, dropped while spinning does not pay,
+        e.g. both programs on one CPU), s in [0, 0.01]; 0 = never spin. Default 0.4 ms.
     connect_timeout_s
         Wall-clock bound on waiting for the autopilot's first message, s (> 0), or
         None to wait until stopped. Default 60.
@@ -69,6 +75,7 @@ class SimProcessConfig:
     truth_csv: Path | None = None
     realtime_spin_s: float | None = None
     adaptive_speculation: bool = True
+    lockstep_spin_max_s: float = DEFAULT_SPIN_MAX_S
 
     def __post_init__(self) -> None:
         rs = self.realtime_spin_s
@@ -79,6 +86,10 @@ class SimProcessConfig:
             raise ConfigError(f"port={self.port} is out of range: use 0..65535 (0 = a free port)")
         if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s <= 0.01):
             raise ConfigError(f"spin_s={self.spin_s!r} is out of range: use 0..0.01 s")
+        sm = self.lockstep_spin_max_s
+        if not (math.isfinite(sm) and 0.0 <= sm <= 0.01):
+            raise ConfigError(f"lockstep_spin_max_s={sm!r} is out of range: use 0..0.01 s "
+                              "(0: never spin)")
         if self.connect_timeout_s is not None and not (
                 math.isfinite(self.connect_timeout_s) and self.connect_timeout_s > 0.0):
             raise ConfigError(f"connect_timeout_s={self.connect_timeout_s!r} is invalid: "

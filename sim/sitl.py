@@ -18,6 +18,7 @@ wall-clock speed of either process (and across SIGSTOP/SIGCONT of either one).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -25,11 +26,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from ipi_mav.affinity import allowed_cpus
 from ipi_mav.errors import LinkTimeout
 from ipi_mav.fileio import atomic_write_text
 from ipi_mav.mavlink.endpoint import LOOPBACK
+from ipi_mav.mavlink.spin import AdaptiveSpin
 from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
-from sim.pacing import RealtimePacer, SpinWindow
+from sim.pacing import RealtimePacer, SpinWindow, set_timer_slack
 from sim.process_config import SimProcessConfig
 from sim.program import SimProgram
 from sim.sitl_speculation import SpeculationChooser
@@ -85,8 +88,12 @@ class SimProcess:
         if transport is None:
             # lockstep: the autopilot's answer is usually queued by the time the sim is
             # done with its side work (speculation), so read before sleeping
+            lockstep = config.sitl.mode == "lockstep"
+            adaptive = (AdaptiveSpin(config.lockstep_spin_max_s)
+                        if lockstep and config.spin_s == 0.0 and config.lockstep_spin_max_s > 0.0
+                        else None)
             udp = UdpTransport(host=config.host, port=config.port, spin_s=config.spin_s,
-                               read_first=config.sitl.mode == "lockstep")
+                               read_first=lockstep, adaptive_spin=adaptive)
             self.local_address: Address = udp.local_address
             self._transport: Transport = udp
         else:
@@ -96,6 +103,8 @@ class SimProcess:
         self.program = SimProgram(config)
         #: the real-time busy-poll window (adapts during :meth:`run`)
         self.spin_window = SpinWindow(config.realtime_spin_s)
+        #: real time: the timer slack set for the sleeps [ns] (None: not set)
+        self.timer_slack_ns: int | None = None
         if config.ready_file is not None:
             write_ready_file(config.ready_file, host=self.endpoint.split(":")[1],
                              port=self.local_address[1])
@@ -122,8 +131,10 @@ class SimProcess:
         truth_csv = TruthCsvWriter(cfg.truth_csv) if cfg.truth_csv is not None else None
         recv, send, deadline_s = self._transport.recv, self._transport.send, prog.deadline_s
         on_datagram, on_idle, after_send = prog.on_datagram, prog.on_idle, prog.after_send
-        pacer = (RealtimePacer(self.spin_window, recv, clock)
-                 if cfg.sitl.mode == "realtime" else None)
+        pacer = None
+        if cfg.sitl.mode == "realtime":
+            pacer = RealtimePacer(self.spin_window, recv, clock)
+            self.timer_slack_ns = set_timer_slack(1000)  # sleeps end when asked
         t_first: float | None = None
         cpu0 = math.nan
         ok = False
@@ -166,8 +177,11 @@ class SimProcess:
         finally:
             if truth_csv is not None:
                 truth_csv.close(keep=ok)
-        return prog.summary(
+        summary = prog.summary(
             wall_time_s=0.0 if t_first is None else clock() - t_first,
             cpu_s=math.nan if t_first is None else time.process_time() - cpu0,
             spin_window_us=self.spin_window.window_s * 1e6 if pacer is not None else math.nan,
             spin_preemptions=self.spin_window.preemptions)
+        spin = getattr(self._transport, "adaptive_spin", None)
+        return dataclasses.replace(summary, receive_spin=None if spin is None else spin.report(),
+                                   cpus=allowed_cpus())

@@ -56,6 +56,12 @@ class SimSummary:
     predicted_answers : int
         Autopilot answers recognised by their bytes as predicted, not decoded
         (:meth:`ipi_mav.mavlink.codec.MavCodec.expect`).
+    receive_spin : dict or None
+        Lockstep: the adaptive busy-poll before sleeping for the answer
+        (:meth:`ipi_mav.mavlink.spin.AdaptiveSpin.report`: window and bound [µs],
+        decisions, time spent spinning [s]); None when it is off.
+    cpus : list of int or None
+        The CPUs this process may run on at the end (its placement; None: unknown).
     spin_preemptions : int
         Real time: steps that came late although the sim woke in time (it lost the CPU
         while busy-polling: other jobs wanted it).
@@ -88,6 +94,8 @@ class SimSummary:
     model_backend: str = ""
     peers_adopted: int = 0
     stalls: int = 0
+    receive_spin: dict[str, float | int] | None = None
+    cpus: list[int] | None = None
 
     @property
     def real_time_factor(self) -> float:

@@ -37,6 +37,7 @@ from types import FrameType
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from ipi_mav.affinity import allowed_cpus
 from ipi_mav.autopilot.core import AutopilotCore
 from ipi_mav.autopilot.program import (
     AutopilotProgram,
@@ -48,6 +49,7 @@ from ipi_mav.autopilot.runlog import CsvLogWriter
 from ipi_mav.errors import ConfigError
 from ipi_mav.fileio import atomic_write_json
 from ipi_mav.mavlink.endpoint import Endpoint
+from ipi_mav.mavlink.spin import DEFAULT_SPIN_MAX_S, AdaptiveSpin
 from ipi_mav.mavlink.tlog import TlogWriter
 from ipi_mav.mavlink.transport import Transport, UdpTransport
 from ipi_mav.program import Output
@@ -75,6 +77,11 @@ class AutopilotProcConfig:
         0). Shortens each lockstep wake-up by ~10 µs when a CPU is free for it, and
         keeps that CPU busy all the time the simulator computes: never on a shared or
         a 2-worker machine.
+    spin_max_s
+        With ``spin_s`` 0: bound of the **adaptive** busy-poll before sleeping for the
+        next sensor message (:class:`ipi_mav.mavlink.spin.AdaptiveSpin`: learned from the
+        measured waits, dropped while it does not pay: real time, an idle link, both
+        programs on one CPU), s in [0, 0.01]; 0 = never spin. Default 0.4 ms.
     csv_path, tlog_path, stats_path, ready_path
         Output files (None: not written). ``ready_path`` gets a JSON line with the
         PID and local port once the opening heartbeat has been sent.
@@ -88,6 +95,7 @@ class AutopilotProcConfig:
     idle_poll_s: float = 0.05
     flush_interval_s: float = 1.0
     spin_s: float = 0.0
+    spin_max_s: float = DEFAULT_SPIN_MAX_S
     csv_path: Path | None = None
     tlog_path: Path | None = None
     stats_path: Path | None = None
@@ -105,6 +113,9 @@ class AutopilotProcConfig:
                 f"flush_interval_s={self.flush_interval_s!r} is invalid: valid range (0, 1] s")
         if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s <= 0.01):
             raise ConfigError(f"spin_s={self.spin_s!r} is out of range: use 0..0.01 s")
+        if not (math.isfinite(self.spin_max_s) and 0.0 <= self.spin_max_s <= 0.01):
+            raise ConfigError(
+                f"spin_max_s={self.spin_max_s!r} is out of range: use 0..0.01 s (0: never spin)")
 
     def program_config(self) -> AutopilotProgramConfig:
         """The program's settings."""
@@ -135,9 +146,12 @@ class AutopilotProcess:
                  side_ports: Sequence[SidePort] = ()) -> None:
         self.core = core
         self.config = config
-        self.transport: Transport = (transport if transport is not None
-                                     else UdpTransport.open(config.sim, spin_s=config.spin_s,
-                                                            wait_in_recv=True))
+        if transport is None:
+            adaptive = (AdaptiveSpin(config.spin_max_s)
+                        if config.spin_s == 0.0 and config.spin_max_s > 0.0 else None)
+            transport = UdpTransport.open(config.sim, spin_s=config.spin_s, wait_in_recv=True,
+                                          adaptive_spin=adaptive)
+        self.transport: Transport = transport
         # only the simulator (the udpout destination) is heard on this socket
         self.program = AutopilotProgram(core, config.program_config(), side_ports=side_ports,
                                         sim_address=self.transport.peer)
@@ -189,7 +203,11 @@ class AutopilotProcess:
             self.program.close()
             self.transport.close()
             if cfg.stats_path is not None:
-                atomic_write_json(cfg.stats_path, self.program.stats_report())
+                report = self.program.stats_report()
+                spin = getattr(self.transport, "adaptive_spin", None)
+                report["receive_spin"] = None if spin is None else spin.report()
+                report["cpus"] = allowed_cpus()
+                atomic_write_json(cfg.stats_path, report)
         return self.stats
 
     def _loop(self, csv: CsvLogWriter | None, tlog: TlogWriter | None) -> None:

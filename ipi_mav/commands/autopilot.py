@@ -97,6 +97,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="busy-poll the simulator socket this long before sleeping [µs, "
                         "0..10000] (default 0; shortens lockstep wake-ups only when a CPU "
                         "is free for it, and keeps it busy)")
+    p.add_argument("--spin-max-us", type=float, default=400.0,
+                   help="with --spin-us 0: bound of the adaptive busy-poll before sleeping "
+                        "for the next sensor message [µs, 0..10000] (default 400; learned "
+                        "from the measured waits, dropped while it does not pay; 0: never)")
     p.add_argument("--realtime", action="store_true",
                    help="the simulator runs in real time: clear the LOCKSTEP flag")
     p.add_argument("--mode", default="ALT_HOLD",
@@ -152,7 +156,8 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         process=AutopilotProcConfig(
             sim=parse_endpoint(args.sim), duration_s=args.duration_s,
             start_timeout_s=args.start_timeout_s, sim_timeout_s=args.sim_timeout_s,
-            spin_s=args.spin_us * 1e-6, csv_path=args.csv, tlog_path=args.tlog,
+            spin_s=args.spin_us * 1e-6, spin_max_s=args.spin_max_us * 1e-6,
+            csv_path=args.csv, tlog_path=args.tlog,
             stats_path=args.stats_json, ready_path=args.ready_file),
         gcs=tuple(args.gcs), params_path=args.params, cpu=args.cpu,
         gcs_tlog_path=args.gcs_tlog,

@@ -92,6 +92,11 @@ def _add_link_arguments(p: argparse.ArgumentParser) -> None:
     link.add_argument("--spin-us", type=float, default=0.0,
                       help="busy-poll this long before sleeping when waiting [µs] (default 0; "
                            "~200 shortens the lockstep cycle, burns a core)")
+    link.add_argument("--lockstep-spin-max-us", type=float, default=400.0,
+                      help="lockstep (with --spin-us 0): bound of the adaptive busy-poll "
+                           "before sleeping for the answer [µs, 0..10000] (default 400; the "
+                           "window is learned from the measured waits and dropped while "
+                           "spinning does not pay; 0: never spin)")
     link.add_argument("--realtime-spin-us", type=_spin_us, default=None, metavar="US|auto",
                       help="real time: sleep until this long before each step, then busy-poll "
                            "[µs, 0..5000] (default auto: just longer than the recent wake-up "
@@ -195,6 +200,7 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         host=args.host, port=args.port, sim=sim_cfg, sitl=sitl_cfg, spin_s=args.spin_us * 1e-6,
         connect_timeout_s=None if args.connect_timeout_s == 0 else args.connect_timeout_s,
         ready_file=args.ready_file, truth_csv=args.truth_csv,
+        lockstep_spin_max_s=args.lockstep_spin_max_us * 1e-6,
         realtime_spin_s=(None if args.realtime_spin_us is None
                          else args.realtime_spin_us * 1e-6),
     )

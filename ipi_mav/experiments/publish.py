@@ -63,6 +63,11 @@ def link_summary(sim_stats: dict[str, Any], ap_stats: dict[str, Any]) -> dict[st
                 "peers_adopted"):
         if key in sim_stats:
             out[f"sim_{key}"] = sim_stats[key]
+    # placement and the adaptive busy-poll of each program (ipi_mav.mavlink.spin)
+    for role, stats in (("sim", sim_stats), ("autopilot", ap_stats)):
+        for key in ("receive_spin", "cpus"):
+            if key in stats:
+                out[f"{role}_{key}"] = stats[key]
     return out
 
 

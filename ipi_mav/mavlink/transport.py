@@ -13,10 +13,9 @@ The UDP socket is non-blocking; ``recv(0)`` is one ``recvfrom``; a waiting
 ``recv`` optionally **busy-polls** for ``spin_s`` seconds, then sleeps in
 ``select(2)`` (microsecond timeout resolution, so real-time pacing can be
 precise) for the rest of the timeout, then reads.
-A strictly serial lockstep exchange gains a few µs per cycle from a short spin
-(the peer's reply usually arrives within tens of µs) at the price of a busy
-core while spinning; the default ``spin_s=0`` never burns a core (see
-``docs/sim-link.md`` for the measured figures). The wall clock used for
+``adaptive_spin`` (:class:`ipi_mav.mavlink.spin.AdaptiveSpin`) learns that window
+from the measured waits and drops it where spinning does not pay; the default
+``spin_s=0`` never burns a core. The wall clock used for
 ``timeout_s`` is private to the transport and never reaches a simulation.
 
 ``UdpTransport(wait_in_recv=True)`` (Linux) sleeps inside ``recvfrom`` itself
@@ -34,22 +33,16 @@ the kernel stamps each datagram when it is queued on the socket, and
 :meth:`UdpTransport.recv_stamped` / :meth:`UdpTransport.recv_all_stamped`
 return that arrival time, so a process that sleeps in ``select`` and wakes
 50–150 µs late (more if preempted) still knows when the datagram really came.
-The stamp is ``CLOCK_REALTIME``; it is converted to :func:`time.perf_counter`
-(``CLOCK_MONOTONIC`` on Linux) with an offset sampled right after each read,
-``offset = (r0 + r1) / 2 - m`` from ``r0 = time_ns(), m = perf_counter_ns(),
-r1 = time_ns()``. Its error is at most ``(r1 - r0) / 2`` (well under 1 µs)
-plus whatever NTP changes ``CLOCK_REALTIME`` by between the arrival and the
-sample: a slew of at most 500 ppm (0.5 µs per ms the datagram waited) or, rarely,
-a step; the result is clamped so that it is never later than the user-space
-read. Where the option does not exist (not Linux, or an architecture whose
-value is not known here) or the kernel refuses it, :attr:`kernel_timestamps`
-is False and the stamped calls return the user-space time of the read.
+The stamp (``CLOCK_REALTIME``) is converted to :func:`time.perf_counter` with an
+offset sampled around each read, ``(r0 + r1) / 2 - m`` (error under 1 µs plus any NTP
+slew while the datagram waited), never later than the user-space read. Where the
+option does not exist or the kernel refuses it, :attr:`kernel_timestamps` is False
+and the stamped calls return the user-space time of the read.
 """
 
 from __future__ import annotations
 
 import math
-import platform
 import socket
 import struct
 import sys
@@ -64,7 +57,14 @@ from ipi_mav.mavlink.datagram import (
     TransportStats,
 )
 from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint
-from ipi_mav.mavlink.udp import MAX_DATAGRAM, UdpSocket, check_port, free_udp_port
+from ipi_mav.mavlink.spin import AdaptiveSpin
+from ipi_mav.mavlink.udp import (
+    MAX_DATAGRAM,
+    UdpSocket,
+    check_port,
+    free_udp_port,
+    so_timestampns,
+)
 
 __all__ = [
     "Address",
@@ -77,26 +77,7 @@ __all__ = [
     "open_endpoint",
 ]
 
-#: Linux's ``SO_TIMESTAMPNS`` (= ``SCM_TIMESTAMPNS``; ``SO_TIMESTAMPNS_OLD`` in
-#: asm-generic/socket.h). Python's :mod:`socket` does not export it (3.11), so it
-#: is given here only for architectures known to use the asm-generic value 35.
-_ASM_GENERIC_MACHINES = frozenset({
-    "x86_64", "amd64", "i386", "i486", "i586", "i686", "aarch64", "arm64", "armv6l",
-    "armv7l", "armv8l", "riscv64", "s390x", "ppc64le", "ppc64", "loongarch64",
-})
-
-
-def _so_timestampns() -> int | None:
-    value = getattr(socket, "SO_TIMESTAMPNS", None)
-    if isinstance(value, int):
-        return value
-    if sys.platform.startswith("linux"):
-        if platform.machine().lower() in _ASM_GENERIC_MACHINES:
-            return 35
-    return None
-
-
-_SO_TIMESTAMPNS = _so_timestampns()
+_SO_TIMESTAMPNS = so_timestampns()
 #: ``struct timeval`` of SO_RCVTIMEO on Linux (time_t and suseconds_t, both C ``long``).
 _TIMEVAL = struct.Struct("@ll")
 _MSG_DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
@@ -125,22 +106,23 @@ class UdpTransport(UdpSocket):
         Busy-poll this long inside :meth:`recv` before sleeping in ``poll(2)``
         (0..0.01 s; 0 = never spin).
     read_first : bool
-        A waiting :meth:`recv` first tries one non-blocking ``recvfrom`` and sleeps
-        in ``select`` only if nothing is queued: one system call instead of two when
-        the datagram is usually there already (the lockstep sim, whose peer answers
-        while it is still busy), one wasted call when it usually is not. Default False.
+        A waiting :meth:`recv` tries one non-blocking ``recvfrom`` before sleeping in
+        ``select`` (one system call when the datagram is usually queued already, the
+        lockstep sim's case). Default False.
     kernel_timestamps : bool
-        Ask the kernel to stamp each datagram's arrival (Linux ``SO_TIMESTAMPNS``)
-        for :meth:`recv_stamped` and :meth:`recv_all_stamped`; silently falls
-        back to user-space read times where unsupported (see
-        :attr:`kernel_timestamps`). :meth:`recv` and :meth:`recv_all` are unchanged
-        (they discard the stamp). Default False.
+        Ask the kernel to stamp each arrival (Linux ``SO_TIMESTAMPNS``) for
+        :meth:`recv_stamped` and :meth:`recv_all_stamped` (user-space read times where
+        unsupported, see :attr:`kernel_timestamps`). Default False.
     wait_in_recv : bool
         A waiting :meth:`recv` sleeps in ``recvfrom`` itself (kernel receive timeout,
         see the module docstring): one system call per datagram instead of two, the
         timeout rounded up to the kernel's tick. Linux only; elsewhere (or if the
         kernel refuses the option) it silently keeps ``select`` (see
         :attr:`wait_in_recv`). Default False.
+    adaptive_spin : AdaptiveSpin or None
+        Busy-poll before sleeping for a window learned from the measured waits and
+        dropped where spinning does not pay (:mod:`ipi_mav.mavlink.spin`); replaces
+        ``spin_s`` and ``read_first`` (the first poll is that read). Default None.
 
     Raises
     ------
@@ -151,7 +133,7 @@ class UdpTransport(UdpSocket):
     def __init__(self, *, host: str = LOOPBACK, port: int = 0, peer: Address | None = None,
                  learn_peer: bool | None = None, spin_s: float = 0.0,
                  read_first: bool = False, kernel_timestamps: bool = False,
-                 wait_in_recv: bool = False) -> None:
+                 wait_in_recv: bool = False, adaptive_spin: AdaptiveSpin | None = None) -> None:
         check_port(port)
         if not 0.0 <= spin_s <= 0.01:
             raise ConfigError(f"spin_s={spin_s} is out of range; use 0..0.01 s")
@@ -161,6 +143,8 @@ class UdpTransport(UdpSocket):
         self.read_first = read_first
         self._kernel_ts = kernel_timestamps and self._enable_kernel_timestamps()
         self._wait_in_recv = wait_in_recv and self._enable_wait_in_recv()
+        #: the adaptive busy-poll (None: ``spin_s`` / ``read_first`` as given)
+        self.adaptive_spin = adaptive_spin
 
     def _enable_wait_in_recv(self) -> bool:
         if not sys.platform.startswith("linux") or not _MSG_DONTWAIT:
@@ -199,7 +183,8 @@ class UdpTransport(UdpSocket):
 
     @classmethod
     def open(cls, endpoint: Endpoint, *, spin_s: float = 0.0,
-             kernel_timestamps: bool = False, wait_in_recv: bool = False) -> UdpTransport:
+             kernel_timestamps: bool = False, wait_in_recv: bool = False,
+             adaptive_spin: AdaptiveSpin | None = None) -> UdpTransport:
         """Open the transport an :class:`~ipi_mav.mavlink.endpoint.Endpoint` describes.
 
         ``udpin``: bind ``host:port``, learn the peer. ``udpout``: bind a free
@@ -208,14 +193,16 @@ class UdpTransport(UdpSocket):
         """
         if endpoint.kind == "udpin":
             return cls(host=endpoint.host, port=endpoint.port, spin_s=spin_s,
-                       kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv)
+                       kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv,
+                       adaptive_spin=adaptive_spin)
         local = LOOPBACK if endpoint.is_loopback else "0.0.0.0"
         try:
             dest = socket.gethostbyname(endpoint.host)
         except OSError as exc:
             raise LinkError(f"cannot resolve host {endpoint.host!r} of {endpoint}: {exc}") from exc
         return cls(host=local, port=0, peer=(dest, endpoint.port), spin_s=spin_s,
-                   kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv)
+                   kernel_timestamps=kernel_timestamps, wait_in_recv=wait_in_recv,
+                   adaptive_spin=adaptive_spin)
 
     # -- I/O --------------------------------------------------------------
     def recv(self, timeout_s: float) -> tuple[bytes, Address] | None:
@@ -229,13 +216,9 @@ class UdpTransport(UdpSocket):
         recvfrom = self._recvfrom
         nb = self._nb
         if timeout_s <= 0.0:
-            try:
-                data, addr = recvfrom(MAX_DATAGRAM, nb)
-            except (BlockingIOError, ConnectionRefusedError):
-                return None
-            except OSError as exc:
-                raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
-            return self._got(data, addr)
+            return self._try_read()
+        if self.adaptive_spin is not None:
+            return self._recv_adaptive(self.adaptive_spin, timeout_s)
         if self.read_first and not nb:
             try:
                 data, addr = recvfrom(MAX_DATAGRAM)
@@ -260,6 +243,30 @@ class UdpTransport(UdpSocket):
         if nb:
             return self._recv_waiting(timeout_s)
         return self._recv_select(timeout_s)
+
+    def _try_read(self) -> tuple[bytes, Address] | None:
+        """One non-blocking read: a datagram and its source, or None."""
+        try:
+            data, addr = self._recvfrom(MAX_DATAGRAM, self._nb)
+        except (BlockingIOError, ConnectionRefusedError):
+            return None
+        except OSError as exc:
+            raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
+        return self._got(data, addr)
+
+    def _recv_adaptive(self, spin: AdaptiveSpin,
+                       timeout_s: float) -> tuple[bytes, Address] | None:
+        """Read once; then busy-poll for the adaptive window; then sleep for the rest."""
+        got = self._try_read()
+        if got is not None:
+            return got  # already queued: no wait to learn from
+        got, t0, spun = spin.poll(self._try_read, timeout_s)
+        if got is None:
+            rest = timeout_s - spun
+            if rest > 0.0:
+                got = self._recv_waiting(rest) if self._nb else self._recv_select(rest)
+            spin.missed(spun, math.inf if got is None else time.perf_counter() - t0)
+        return got
 
     def _recv_select(self, timeout_s: float) -> tuple[bytes, Address] | None:
         """Sleep in ``select`` (at most ``timeout_s``), then read without blocking."""

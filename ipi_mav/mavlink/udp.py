@@ -16,8 +16,10 @@ from __future__ import annotations
 import errno
 import logging
 import math
+import platform
 import select
 import socket
+import sys
 from types import TracebackType
 from typing import Self
 
@@ -25,7 +27,7 @@ from ipi_mav.errors import ConfigError, LinkError
 from ipi_mav.mavlink.datagram import Address, TransportStats
 from ipi_mav.mavlink.endpoint import LOOPBACK, is_loopback_host
 
-__all__ = ["MAX_DATAGRAM", "UdpSocket", "check_port", "free_udp_port"]
+__all__ = ["MAX_DATAGRAM", "UdpSocket", "check_port", "free_udp_port", "so_timestampns"]
 
 _log = logging.getLogger(__name__)
 
@@ -33,6 +35,26 @@ _log = logging.getLogger(__name__)
 MAX_DATAGRAM = 65535
 _FD_SETSIZE = 1024  # select(2)'s limit on Linux
 _NO_FDS: list[int] = []
+
+
+#: Linux's ``SO_TIMESTAMPNS`` (= ``SCM_TIMESTAMPNS``; ``SO_TIMESTAMPNS_OLD`` in
+#: asm-generic/socket.h). Python's :mod:`socket` does not export it (3.11), so it
+#: is given here only for architectures known to use the asm-generic value 35.
+_ASM_GENERIC_MACHINES = frozenset({
+    "x86_64", "amd64", "i386", "i486", "i586", "i686", "aarch64", "arm64", "armv6l",
+    "armv7l", "armv8l", "riscv64", "s390x", "ppc64le", "ppc64", "loongarch64",
+})
+
+
+def so_timestampns() -> int | None:
+    """Linux's ``SO_TIMESTAMPNS`` option number (None where unknown)."""
+    value = getattr(socket, "SO_TIMESTAMPNS", None)
+    if isinstance(value, int):
+        return value
+    if sys.platform.startswith("linux"):
+        if platform.machine().lower() in _ASM_GENERIC_MACHINES:
+            return 35
+    return None
 
 
 def check_port(port: int) -> None:
