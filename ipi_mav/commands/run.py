@@ -64,10 +64,11 @@ def add_run_arguments(p: argparse.ArgumentParser, *, steps_required: bool) -> No
                         "controller runs at --rate-hz; a lower exchange rate runs faster)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plot", action="store_true", help="skip run.png")
-    p.add_argument("--cpu", default="none", metavar="none|auto|N",
-                   help="CPU affinity of the children (Linux): none (default) leaves them to "
-                        "the scheduler; N pins them to CPU N; auto pins a lockstep run to the "
-                        "idlest usable CPU (pays when other runs go on in parallel)")
+    p.add_argument("--cpu", default="auto", metavar="none|auto|N",
+                   help="CPU affinity of the children (Linux): auto (default) places a "
+                        "lockstep run as measured once on this host (both on the idlest CPU, "
+                        "or one each; cached in ~/.cache/ipi-mav/placement.json); none leaves "
+                        "them to the scheduler; N pins them to CPU N")
     p.add_argument("--model-backend", choices=("python", "numba", "auto"), default=None,
                    help="the simulator's NPS AUV II step: python (the default unless "
                         "IPI_MAV_MODEL is set), numba (pip install 'ipi-mav[fast]'; lockstep "

@@ -254,6 +254,8 @@ class SitlProcesses:
         self.sim_port = 0
         self.link_port = 0
         self.cpu: int | None = None
+        #: where the children run (:meth:`RunSpec.placement`)
+        self.placement: dict[str, Any] = {}
         self.sim_ready: dict[str, Any] = {}
         self.autopilot_ready: dict[str, Any] = {}
         self.link_ready: dict[str, Any] = {}
@@ -279,13 +281,15 @@ class SitlProcesses:
         work = self.work_dir
         flight_configs(self.spec, work=work)  # valid setups before anything is created
         work.mkdir(parents=True, exist_ok=True)
-        self.cpu = self.spec.pin_cpu()
+        self.placement = self.spec.placement()
+        self.cpu = self.placement["sim_cpu"]
         try:
             self.sim = _Child("sim", sim_command(self.spec, work=work,
                                                  duration_s=self.duration_s), work, cpu=self.cpu)
             # the others start importing now; they get their command lines (the port of
             # their peer) as soon as that peer is ready
-            self.autopilot = _Child("autopilot", None, work, cpu=self.cpu)
+            self.autopilot = _Child("autopilot", None, work,
+                                    cpu=self.placement["autopilot_cpu"])
             if self.spec.link is not None:
                 self.link = _Child("link", None, work, cpu=self.cpu)
             self.sim_ready = self._wait_ready(self.sim, work / "sim.ready")

@@ -62,8 +62,9 @@ lines (their setup files, with the port of their peer) as soon as that peer is r
 of 6 interleaved; most of a short sweep point is start-up).
 
 **CPU pinning** (``RunSpec.cpu``, Linux only): ``"none"`` (default) leaves the
-children to the scheduler; an integer pins them to that CPU; ``"auto"`` pins a
-lockstep run's children to the idlest CPU this process may use (a real-time run
+children to the scheduler; an integer pins them to that CPU; ``"auto"`` places a
+lockstep run's children as measured once per host (:mod:`ipi_mav.placement`: both on
+the idlest CPU, or one CPU each; ``summary.json`` ``placement``) (a real-time run
 is not pinned by ``"auto"``: its simulator and link busy-wait to hold the wall
 clock and want a core each). Pinning changes no output (lockstep is
 bit-reproducible whatever the timing). When it pays: for **parallel** runs (a
@@ -150,6 +151,7 @@ def run_sitl(spec: RunSpec, out_dir: str | os.PathLike[str], *, plot: bool = Tru
         sim_stats = load_json(work / "sim.json")
         ap_stats = load_json(work / "autopilot.json")
         extra = {**spec_summary(spec), "run_wall_time_s": wall_s, "cpu": procs.cpu,
+                 "placement": procs.placement,
                  **link_summary(sim_stats, ap_stats)}
         if spec.link is not None and link_stats is not None:
             extra["link"] = emulator_summary(spec, link_stats)

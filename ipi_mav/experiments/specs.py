@@ -18,7 +18,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ipi_mav.autopilot.core import DepthLoopConfig
 from ipi_mav.autopilot.depth_limit import check_schedule_depth
@@ -139,9 +139,10 @@ class RunSpec:
     link
         The link emulator between autopilot and simulator (None: direct).
     cpu
-        ``"none"`` (default: the scheduler's choice), ``"auto"`` (a lockstep run on the
-        idlest CPU, a real-time run unpinned), or the CPU number to pin the children to
-        (Linux; elsewhere ignored). See the module docstring for when it pays.
+        ``"none"`` (default: the scheduler's choice), ``"auto"`` (a lockstep run placed
+        as measured on this host, :mod:`ipi_mav.placement`: both children on the idlest
+        CPU, or the sim there and the autopilot on another; a real-time run unpinned),
+        or the CPU number to pin the children to (Linux; elsewhere ignored).
     model_backend
         The simulator's NPS AUV II step (``ipi-mav sim --model-backend``): ``"python"``,
         ``"numba"`` (``pip install 'ipi-mav[fast]'``) or ``"auto"``; None (default): the
@@ -225,14 +226,29 @@ class RunSpec:
         return 60.0 + 1.5 * self.duration_s / self.speedup
 
     def pin_cpu(self) -> int | None:
-        """The CPU the children are pinned to (None: not pinned); see the module docstring."""
-        if self.cpu == "none" or not hasattr(os, "sched_setaffinity"):
-            return None
-        if isinstance(self.cpu, int):
-            return self.cpu
-        from ipi_mav.affinity import idlest_cpu
+        """The CPU the sim (and the link) are pinned to (None: not pinned)."""
+        cpu: int | None = self.placement()["sim_cpu"]
+        return cpu
 
-        return idlest_cpu() if self.lockstep else None
+    def placement(self) -> dict[str, Any]:
+        """Where the children run: ``{"placement", "sim_cpu", "autopilot_cpu", ...}``
+        (CPUs None: not pinned). ``"auto"`` in lockstep: the host's measured placement
+        (:func:`ipi_mav.placement.host_placement`: both on the idlest CPU, or one each)."""
+        if self.cpu == "none" or not hasattr(os, "sched_setaffinity"):
+            return {"placement": "none", "sim_cpu": None, "autopilot_cpu": None}
+        if isinstance(self.cpu, int):
+            return {"placement": "shared", "sim_cpu": self.cpu, "autopilot_cpu": self.cpu}
+        if not self.lockstep:
+            return {"placement": "none", "sim_cpu": None, "autopilot_cpu": None}
+        from ipi_mav.affinity import idlest_cpu
+        from ipi_mav.placement import host_placement
+
+        chosen = host_placement()
+        cpu = idlest_cpu()
+        other = cpu
+        if chosen["placement"] == "split" and cpu is not None:
+            other = next((c for c in sorted(os.sched_getaffinity(0)) if c != cpu), cpu)
+        return {**chosen, "sim_cpu": cpu, "autopilot_cpu": other}
 
 
 # ----------------------------------------------------------------- the programs' setups
