@@ -14,7 +14,7 @@ from collections.abc import Callable
 from ipi_mav.errors import ConfigError
 from ipi_mav.program import Address
 
-__all__ = ["PREEMPTED_S", "SPIN_MAX_S", "RealtimePacer", "SpinWindow"]
+__all__ = ["PREEMPTED_S", "SPIN_MAX_S", "RealtimePacer", "SpinWindow", "set_timer_slack"]
 
 _SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
 #: Ceiling of a fixed spin window [s] (half of a 100 Hz period).
@@ -22,6 +22,33 @@ SPIN_MAX_S = 0.005
 _SPIN_AUTO_MAX_S = 0.003  # ceiling of the adaptive window; later wake-ups are ignored
 #: A step this late [s] after a timely wake-up: the sim was preempted while spinning.
 PREEMPTED_S = 0.0003
+
+
+_PR_SET_TIMERSLACK = 29  # linux/prctl.h
+_PR_GET_TIMERSLACK = 30
+
+
+def set_timer_slack(slack_ns: int = 1000) -> int | None:
+    """Set this thread's timer slack (Linux ``prctl(PR_SET_TIMERSLACK)``) to ``slack_ns``
+    and return the slack now in force [ns] (None: not Linux, or refused).
+
+    The kernel may end a sleep up to the timer slack late to merge wake-ups (default
+    50 µs for a normal thread); a real-time pacer that sleeps to a deadline wants it
+    near zero. Changes no output: only when the sleeps end.
+    """
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) != 0:
+            return None
+        return int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    except (OSError, AttributeError):
+        return None
 
 
 class SpinWindow:
