@@ -42,16 +42,18 @@ __all__ = ["lockstep_trial", "measure_lockstep"]
 
 def lockstep_trial(work: Path, sim_s: float, seed: int, rss: RssTracker, *,
                    pin_cpu: int | None = None,
-                   model_backend: ModelBackend | None = None) -> dict[str, Any]:
+                   model_backend: ModelBackend | None = None,
+                   cpu: int | str = "auto") -> dict[str, Any]:
     """One ``ipi-mav run``-style lockstep flight; ``pin_cpu``: both processes on that CPU;
     ``model_backend``: the sim's model step (None: the sim's default; its RSS is then
-    tracked as ``sim``, otherwise as ``sim_<backend>``)."""
+    tracked as ``sim``, otherwise as ``sim_<backend>``); ``cpu``: ``RunSpec.cpu`` (default
+    ``"auto"``, the host's measured placement, as ``ipi-mav run``)."""
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.experiments.runner import RunSpec, SitlProcesses
 
     spec = RunSpec(schedule=parse_depth_steps("0:20,5:30"), duration_s=sim_s,
                    vehicle="npsauv", lockstep=True, seed=seed, sim_rate_hz=RATE_HZ,
-                   model_backend=model_backend)
+                   model_backend=model_backend, cpu="none" if pin_cpu is not None else cpu)
     sim_role = "sim" if model_backend is None else f"sim_{model_backend}"
     procs = SitlProcesses(spec, work, duration_s=sim_s)
     cpu_before = children_cpu_s()
@@ -60,7 +62,9 @@ def lockstep_trial(work: Path, sim_s: float, seed: int, rss: RssTracker, *,
         cpu_startup = _fly(procs, sim_s, rss, sim_role, pin_cpu)
     finally:
         procs.stop()
-    return _trial_figures(work, children_cpu_s() - cpu_before - cpu_startup)
+    figures = _trial_figures(work, children_cpu_s() - cpu_before - cpu_startup)
+    figures["placement"] = procs.placement
+    return figures
 
 
 def _fly(procs: SitlProcesses, sim_s: float, rss: RssTracker, sim_role: str,
@@ -116,6 +120,12 @@ def _trial_figures(work: Path, cpu_flight: float) -> dict[str, Any]:
         "ap_cpu_per_cycle_us": (float(ap.get("cpu_s") or math.nan) / steps * 1e6
                                 if steps > 0 else math.nan),
         "model_backend": sim.get("model_backend", ""),
+        # the adaptive busy-poll of both programs (ipi_mav.mavlink.spin): time spun per
+        # exchange (part of the CPU above) and the windows at the end
+        "spin_per_cycle_us": (sum(float((x.get("receive_spin") or {}).get("spin_time_s", 0.0))
+                                  for x in (sim, ap)) / steps * 1e6 if steps > 0 else math.nan),
+        "spin_window_sim_us": float((sim.get("receive_spin") or {}).get("window_us", math.nan)),
+        "spin_window_ap_us": float((ap.get("receive_spin") or {}).get("window_us", math.nan)),
     }
 
 
@@ -151,6 +161,11 @@ def measure_lockstep(cfg: BenchConfig, work: Path, rss: RssTracker) -> dict[str,
     if t.jit:
         res.update(_numba_figures(t))
     res.update(_cpu_figures(ls))
+    res["lockstep_placement"] = ls[0]["placement"] if ls else {}
+    res["lockstep_spin_per_cycle_us"] = spread([x["spin_per_cycle_us"] for x in ls])
+    res["lockstep_spin_window_us"] = {
+        "sim": pct([x["spin_window_sim_us"] for x in ls], 50.0),
+        "autopilot": pct([x["spin_window_ap_us"] for x in ls], 50.0)}
     return res
 
 

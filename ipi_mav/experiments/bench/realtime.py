@@ -43,6 +43,9 @@ def measure_realtime(cfg: BenchConfig, work: Path, rss: RssTracker) -> dict[str,
 def _realtime(work: Path, duration_s: float, rss: RssTracker,
               sim_args: Sequence[str] = ()) -> dict[str, Any]:
     """``ipi-mav sim --realtime`` at 100 Hz, answered by an in-process AutopilotCore."""
+    from sim.pacing import set_timer_slack
+
+    set_timer_slack(1000)  # this process's own sleeps end when asked, as the sim's
     tag = "-".join(a.strip("-") for a in sim_args) or "default"
     ready = work / f"rt-sim-{tag}.ready"
     ready.unlink(missing_ok=True)

@@ -6,6 +6,7 @@ import json
 import math
 from typing import Any
 
+from ipi_mav.experiments.bench.ratios import issue19_rows, issue19_targets
 from ipi_mav.fileio import json_clean
 
 __all__ = ["format_markdown", "format_table", "targets", "to_json"]
@@ -43,6 +44,8 @@ def targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
         **({"RSS < 150 MB, sim on the numba model": (res["rss_mb"]["sim_numba"], 150.0, False)}
            if "sim_numba" in res["rss_mb"] else {}),
     }
+    if "ratios" in res:
+        rows.update(issue19_targets(res))
     out: dict[str, dict[str, Any]] = {}
     for name, (value, bound, at_least) in rows.items():
         met = bool(value >= bound) if at_least else bool(value < bound or value <= bound)
@@ -70,6 +73,8 @@ def format_table(res: dict[str, Any]) -> str:
         "",
         f"{'distribution':<52} {'p50':>10} {'p99':>10} {'max':>10}",
         *_table_distributions(res),
+        "",
+        *[f"{a:<72} {b}" for a, b in issue19_rows(res)],
         *_table_sweep_rss_targets(res),
     ]
     return "\n".join(lines)
@@ -187,7 +192,8 @@ def format_markdown(res: dict[str, Any]) -> str:
     """The figures as a Markdown table (for the README), with the machine and the load."""
     m = res["machine"]
     la0, la1 = res["load_avg_start"], res["load_avg_end"]
-    rows = [*_md_lockstep(res), *_md_inprocess_and_micro(res), *_md_latency_link_sweep(res)]
+    rows = [*_md_lockstep(res), *_md_inprocess_and_micro(res), *_md_latency_link_sweep(res),
+            *issue19_rows(res)]
     out = [
         f"Measured {m['date_utc']} on {m['nproc']} vCPU ({m['cpu_model']}), Python "
         f"{m['python']}, pymavlink {m['pymavlink']}; load average {la0[0]:.2f} at the start, "

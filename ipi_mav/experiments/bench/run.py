@@ -15,6 +15,7 @@ from ipi_mav.experiments.bench.config import BenchConfig
 from ipi_mav.experiments.bench.inprocess import measure_inprocess
 from ipi_mav.experiments.bench.lockstep import measure_lockstep
 from ipi_mav.experiments.bench.micro import measure_micro
+from ipi_mav.experiments.bench.ratios import measure_inprocess_logs, ratio_figures
 from ipi_mav.experiments.bench.realtime import measure_realtime
 from ipi_mav.experiments.bench.relay import measure_link, measure_sweep
 from ipi_mav.experiments.bench.report import targets
@@ -69,6 +70,8 @@ def run_bench(config: BenchConfig | None = None, *,
         res.update(measure_lockstep(cfg, work, rss))
         parts.note("in-process loop")
         res.update(measure_inprocess(cfg))
+        parts.note("in-process loop with the programs' logs")
+        res.update(measure_inprocess_logs(cfg, work, res.get("lockstep_model_backend")))
         parts.note("model step and codec")
         res.update(measure_micro(cfg))
         parts.note("real-time pacing at 100 Hz")
@@ -86,5 +89,6 @@ def run_bench(config: BenchConfig | None = None, *,
     res["rss_mb"] = rss.peak
     res["load_avg_end"] = list(os.getloadavg())
     res["wall_time_s"] = time.perf_counter() - t_start
+    res["ratios"] = ratio_figures(res)
     res["targets"] = targets(res)
     return res
