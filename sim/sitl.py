@@ -177,10 +177,15 @@ class SimProcess:
         finally:
             if truth_csv is not None:
                 truth_csv.close(keep=ok)
-        summary = prog.summary(
-            wall_time_s=0.0 if t_first is None else clock() - t_first,
-            cpu_s=math.nan if t_first is None else time.process_time() - cpu0,
-            spin_window_us=self.spin_window.window_s * 1e6 if pacer is not None else math.nan,
+        return self._summary(math.nan if t_first is None else clock() - t_first,
+                             math.nan if t_first is None else time.process_time() - cpu0,
+                             realtime=pacer is not None)
+
+    def _summary(self, wall_s: float, cpu_s: float, *, realtime: bool) -> SimSummary:
+        """The program's summary plus the shell's spin windows and placement."""
+        summary = self.program.summary(
+            wall_time_s=0.0 if wall_s != wall_s else wall_s, cpu_s=cpu_s,
+            spin_window_us=self.spin_window.window_s * 1e6 if realtime else math.nan,
             spin_preemptions=self.spin_window.preemptions)
         spin = getattr(self._transport, "adaptive_spin", None)
         return dataclasses.replace(summary, receive_spin=None if spin is None else spin.report(),

@@ -234,11 +234,9 @@ class RunSpec:
         """Where the children run: ``{"placement", "sim_cpu", "autopilot_cpu", ...}``
         (CPUs None: not pinned). ``"auto"`` in lockstep: the host's measured placement
         (:func:`ipi_mav.placement.host_placement`: both on the idlest CPU, or one each)."""
-        if self.cpu == "none" or not hasattr(os, "sched_setaffinity"):
-            return {"placement": "none", "sim_cpu": None, "autopilot_cpu": None}
-        if isinstance(self.cpu, int):
+        if isinstance(self.cpu, int) and hasattr(os, "sched_setaffinity"):
             return {"placement": "shared", "sim_cpu": self.cpu, "autopilot_cpu": self.cpu}
-        if not self.lockstep:
+        if self.cpu != "auto" or not self.lockstep or not hasattr(os, "sched_setaffinity"):
             return {"placement": "none", "sim_cpu": None, "autopilot_cpu": None}
         from ipi_mav.affinity import idlest_cpu
         from ipi_mav.placement import host_placement
