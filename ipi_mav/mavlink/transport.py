@@ -262,9 +262,13 @@ class UdpTransport(UdpSocket):
             return got  # already queued: no wait to learn from
         got, t0, spun = spin.poll(self._try_read, timeout_s)
         if got is None:
+            # (wait_in_recv: the whole timeout, so SO_RCVTIMEO is not set anew each time;
+            # the wait may then end up to one window later than asked)
             rest = timeout_s - spun
-            if rest > 0.0:
-                got = self._recv_waiting(rest) if self._nb else self._recv_select(rest)
+            if self._nb:
+                got = self._recv_waiting(timeout_s)
+            elif rest > 0.0:
+                got = self._recv_select(rest)
             spin.missed(spun, math.inf if got is None else time.perf_counter() - t0)
         return got
 

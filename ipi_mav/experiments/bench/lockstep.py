@@ -55,7 +55,8 @@ def lockstep_trial(work: Path, sim_s: float, seed: int, rss: RssTracker, *,
                    vehicle="npsauv", lockstep=True, seed=seed, sim_rate_hz=RATE_HZ,
                    model_backend=model_backend, cpu="none" if pin_cpu is not None else cpu)
     sim_role = "sim" if model_backend is None else f"sim_{model_backend}"
-    procs = SitlProcesses(spec, work, duration_s=sim_s)
+    # start-up is not measured: a loaded host may take long to import (ready in 120 s)
+    procs = SitlProcesses(spec, work, duration_s=sim_s, ready_timeout_s=120.0)
     cpu_before = children_cpu_s()
     procs.start()
     try:

@@ -87,7 +87,7 @@ class Echo:
             stdin=subprocess.DEVNULL)
         self.rss = rss
         try:
-            info = wait_file(ready, self.proc, 30.0)
+            info = wait_file(ready, self.proc, 120.0)
             self.tr = UdpTransport(port=0, peer=("127.0.0.1", int(info["port"])))
         except BaseException:
             stop_child(self.proc)

@@ -56,7 +56,7 @@ def _realtime(work: Path, duration_s: float, rss: RssTracker,
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=err)
     try:
-        info = wait_file(ready, proc, 30.0)
+        info = wait_file(ready, proc, 120.0)
         arrivals = _answer(proc, int(info["port"]), duration_s, rss)
     finally:
         stop_child(proc)
