@@ -115,3 +115,14 @@ def test_bad_settings_are_refused() -> None:
         BenchConfig(trials=1)
     with pytest.raises(ConfigError, match="lockstep_sim_s"):
         BenchConfig(lockstep_sim_s=math.nan)
+
+
+def test_issue19_figures_and_ratios(report: dict[str, Any]) -> None:
+    for key in ("inprocess_logs_rtf", "inprocess_logs_cpu_per_cycle_us"):
+        assert _positive(report[key]["median"]), key
+    assert report["lockstep_placement"]["placement"] in ("shared", "split", "none")
+    r = report["ratios"]
+    for key in ("lockstep_cycle_over_raw", "lockstep_rtf_p90_over_p10",
+                "programs_cpu_over_inprocess_logs", "inprocess_rtf"):
+        assert _positive(r[key]), key
+    assert report["machine"]["cpu_model"]
