@@ -46,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     spec = RunSpec(schedule=parse_depth_steps(DEMO_STEPS), duration_s=DEMO_DURATION_S,
                    vehicle="npsauv", lockstep=True, seed=args.seed,
                    depth_loop=DepthLoopConfig(zeta=0.7, wn_rad_s=0.03),
-                   surge_speed_m_s=0.8, initial_depth_m=DEMO_TRIM_DEPTH_M)
+                   surge_speed_m_s=0.8, initial_depth_m=DEMO_TRIM_DEPTH_M,
+                   cpu="auto")  # the host's measured placement (ipi_mav.placement)
     args.no_plot = False
     return execute(spec, args, title="ipi-mav demo: NPS AUV II, u = 0.8 m/s, I + PI "
                                       "(ζ = 0.7, ωn = 0.03 rad/s), 10 m depth step")
