@@ -17,39 +17,46 @@ from ipi_mav.placement import host_key, host_placement
 
 def test_window_learned_from_the_waits_and_bounded() -> None:
     spin = AdaptiveSpin(0.0004, epoch=10, margin=1.5, pad_s=0.0, quantile=0.9)
+    assert spin.window_s == 0.0  # the first epoch only measures
+    for _ in range(10):
+        spin.missed(0.0, 0.00002)
+    assert spin.window_s == pytest.approx(0.00003)
     for _ in range(10):
         spin.caught(0.00002)
     assert spin.window_s == pytest.approx(0.00003)
-    assert spin.epochs == 1 and spin.epochs_spinning == 1
+    assert spin.epochs == 2 and spin.epochs_spinning == 1
     for _ in range(10):
-        spin.missed(0.00003, 0.001)  # the answer comes much later than the bound
-    assert spin.window_s == 0.0  # does not pay: paused
+        spin.missed(0.0, 0.001)  # the answer comes much later than the bound
+    assert spin.window_s == 0.0  # not worth spinning for: paused
 
 
-def test_back_off_doubles_then_probes_again() -> None:
-    spin = AdaptiveSpin(0.0004, epoch=8, min_hit_ratio=0.6)
-    for _ in range(8):  # spins that never catch (the peer shares the CPU)
-        spin.missed(0.0004, 0.0002)
-    assert spin.window_s == 0.0
-    for _ in range(8):  # one epoch paused, waits within the bound: probe again
+def test_failed_probe_cut_short_and_back_off_doubles() -> None:
+    spin = AdaptiveSpin(0.0004, epoch=10, min_hit_ratio=0.6)
+    for _ in range(10):
+        spin.missed(0.0, 0.0001)  # measuring epoch
+    assert spin.window_s > 0.0
+    for _ in range(5):  # spins that never catch (the peer shares the CPU)
+        spin.missed(spin.window_s, 0.0002)
+    assert spin.window_s == 0.0  # cut short after 4 misses (> 0.4 x 10)
+    assert spin.epochs == 2
+    for _ in range(10):  # one epoch paused, then probe again
         spin.missed(0.0, 0.0001)
     assert spin.window_s > 0.0
-    for _ in range(8):  # the probe does not pay: pause for two epochs now
-        spin.missed(spin.window_s, 0.01)
+    for _ in range(5):
+        spin.missed(spin.window_s, 0.0002)
     assert spin.window_s == 0.0
-    for _ in range(8):
+    for _ in range(10):  # now two epochs of pause
         spin.missed(0.0, 0.0001)
     assert spin.window_s == 0.0
-    for _ in range(8):
+    for _ in range(10):
         spin.missed(0.0, 0.0001)
     assert spin.window_s > 0.0
-    assert spin.report()["epochs"] == 5
 
 
 def test_timeouts_stop_the_spin() -> None:
     spin = AdaptiveSpin(0.0004, epoch=8)
-    for _ in range(8):
-        spin.missed(0.0004, math.inf)
+    for _ in range(16):
+        spin.missed(0.0, math.inf)
     assert spin.window_s == 0.0
 
 
@@ -70,7 +77,7 @@ def test_transport_adaptive_recv_delivers_and_times_out() -> None:
         t0 = time.perf_counter()
         assert a.recv(0.01) is None
         assert time.perf_counter() - t0 >= 0.009
-    assert spin.spin_time_s > 0.0
+    assert spin.window_s == 0.0  # still measuring (first epoch)
 
 
 def test_placement_forced_and_cached(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -15,12 +15,15 @@ own (the transport reports each wait):
   after the receive began (only waits where the first read found nothing);
 * at the end of an epoch the window becomes ``margin ×`` the ``quantile`` of those
   waits plus ``pad_s``, if that is within ``max_s``;
-* spinning must pay: if fewer than ``min_hit_ratio`` of the epoch's spins caught
-  their datagram, or the learned window would exceed ``max_s`` (the peer answers too
-  slowly: real time, an idle link, a shared CPU), the window drops to 0 for a
-  back-off of 1, 2, 4 … ``max_backoff`` epochs, then probes again with the last
-  learned window (waits measured while blocking include the wake-up, so they
-  over-estimate: the probe is generous and the next epoch corrects it).
+* the first epoch only measures (no spin); then spinning must pay: once more than
+  ``(1 - min_hit_ratio) × epoch`` of an epoch's spins have missed (the epoch is cut
+  short there, so a probe that fails costs at most that many windows), or if fewer
+  than ``min_hit_ratio`` of the epoch's spins caught their datagram, or the learned
+  window would exceed ``max_s`` (the peer answers too slowly: real time, an idle
+  link, a shared CPU), the window drops to 0 for a back-off of 1, 2, 4 …
+  ``max_backoff`` epochs, then probes again with the last learned window (waits
+  measured while blocking include the wake-up, so they over-estimate: the probe is
+  generous and the next epoch corrects it).
 
 Bounded: the window never exceeds ``max_s`` and a spin never outlasts the receive's
 timeout, so a spinning process burns at most ``max_s`` per datagram, and then only
@@ -64,7 +67,7 @@ class AdaptiveSpin:
     """
 
     __slots__ = ("_backoff", "_hits", "_idle", "_learned_s", "_margin", "_max_backoff",
-                 "_max_s", "_min_hit", "_pad_s", "_q", "_spins", "_waits", "epoch",
+                 "_max_misses", "_max_s", "_min_hit", "_pad_s", "_q", "_spins", "_waits", "epoch",
                  "epochs", "epochs_spinning", "spin_time_s", "window_s")
 
     def __init__(self, max_s: float = DEFAULT_SPIN_MAX_S, *, margin: float = 1.5,
@@ -83,14 +86,18 @@ class AdaptiveSpin:
         self.epoch = epoch
         self._min_hit = min_hit_ratio
         self._max_backoff = max_backoff
+        #: misses after which an epoch's spin cannot reach ``min_hit_ratio``
+        self._max_misses = int((1.0 - min_hit_ratio) * epoch)
         self._waits: list[float] = []
         self._spins = 0
         self._hits = 0
         self._backoff = 1  # epochs of the next pause
         self._idle = 0  # epochs left in the current pause
         self._learned_s = max_s
-        #: the current window [s]; the first epoch probes with ``max_s``
-        self.window_s = max_s
+        #: the current window [s]; the first epoch only measures (no spin): its waits,
+        #: wake-ups included, give the first window
+        self.window_s = 0.0
+        self._idle = 1
         #: decisions taken, and those that left the spin on
         self.epochs = 0
         self.epochs_spinning = 0
@@ -136,6 +143,10 @@ class AdaptiveSpin:
         if spun_s > 0.0:
             self._spins += 1
             self.spin_time_s += spun_s
+            if self._spins - self._hits > self._max_misses:
+                self._waits.append(waited_s)
+                self._decide()  # this probe cannot pay any more: stop it now
+                return
         self._add(waited_s)
 
     def _add(self, waited_s: float) -> None:
