@@ -10,13 +10,16 @@ Which wins differs between hosts of the same kind (docs/bench.md), so it is meas
 :func:`calibrate` runs a short ping-pong between this process and a child Python
 process (UDP on loopback, each side busy for ``side_work_us`` after sending, both
 with the adaptive busy-poll of :mod:`ipi_mav.mavlink.spin`, as the programs), both
-pinned to one CPU (``"shared"``) and to two (``"split"``), alternating, and returns
-the median cycle of each and the faster placement.
+left to the scheduler (``"free"``), pinned to one CPU (``"shared"``) and to two
+(``"split"``), alternating, and returns the median cycle of each and the choice: the
+faster pinned placement if it beats ``free`` by 15 % (:data:`PIN_GAIN`), else ``free``
+(pinning takes away the scheduler's way out when another job takes a pinned CPU: on
+a loaded host a pinned pair ran at a fraction of the free pair's speed).
 
 :func:`host_placement` measures once per host and caches the result as JSON in
 ``$XDG_CACHE_HOME/ipi-mav/placement.json`` (default ``~/.cache/ipi-mav/``), keyed by
 the CPU model, the CPU count and the kernel release; a cache for another host is
-measured again. ``IPI_MAV_PLACEMENT=shared|split`` forces a placement,
+measured again. ``IPI_MAV_PLACEMENT=free|shared|split`` forces a placement,
 ``IPI_MAV_PLACEMENT=calibrate`` measures again (and rewrites the cache). Delete the
 file to measure again after the host changed in a way the key does not see.
 """
@@ -38,8 +41,11 @@ from ipi_mav.errors import ConfigError
 
 __all__ = ["PLACEMENTS", "cache_path", "calibrate", "host_key", "host_placement"]
 
-#: The placements: both programs on one CPU, or one CPU each.
-PLACEMENTS = ("shared", "split")
+#: The placements: left to the scheduler, both programs on one CPU, or one CPU each.
+PLACEMENTS = ("free", "shared", "split")
+#: A pinned placement must beat ``free`` by this factor to be chosen: pinning takes
+#: away the scheduler's way out when another job takes a pinned CPU.
+PIN_GAIN = 0.85
 
 _ECHO = """
 import sys, time
@@ -77,7 +83,8 @@ def _cpu_model() -> str:
 
 def host_key() -> dict[str, Any]:
     """What identifies a host for the cache: CPU model, CPU count, kernel release."""
-    return {"cpu_model": _cpu_model(), "nproc": os.cpu_count(), "kernel": platform.release()}
+    return {"cpu_model": _cpu_model(), "nproc": os.cpu_count(), "kernel": platform.release(),
+            "calibration": 2}
 
 
 def _two_cpus() -> tuple[int, int] | None:
@@ -139,9 +146,10 @@ def calibrate(*, exchanges: int = 400, rounds: int = 2,
             raise ConfigError("placement calibration: the echo process did not start")
         for _ in range(rounds):
             for place in PLACEMENTS:
-                os.sched_setaffinity(0, {a})
+                os.sched_setaffinity(0, mine if place == "free" else {a})
                 with contextlib.suppress(OSError):
-                    os.sched_setaffinity(child.pid, {a if place == "shared" else b})
+                    os.sched_setaffinity(child.pid, {"free": mine, "shared": {a},
+                                                     "split": {b}}[place])
                 found[place].append(_pingpong(port, exchanges, side_work_us * 1e-6) * 1e6)
     finally:
         os.sched_setaffinity(0, mine)
@@ -156,7 +164,8 @@ def calibrate(*, exchanges: int = 400, rounds: int = 2,
             child.kill()
             child.wait(timeout=3.0)
     cycle = {p: min(v) for p, v in found.items()}
-    best = min(PLACEMENTS, key=lambda p: cycle[p])
+    pinned = min(("shared", "split"), key=lambda p: cycle[p])
+    best = pinned if cycle[pinned] < PIN_GAIN * cycle["free"] else "free"
     return {"placement": best, "cycle_us": cycle, "cpus": [a, b], "exchanges": exchanges,
             "side_work_us": side_work_us, "measured_at": now}
 
@@ -168,7 +177,7 @@ def host_placement(*, path: Path | None = None) -> dict[str, Any]:
     if forced in PLACEMENTS:
         return {"placement": forced, "source": "forced (IPI_MAV_PLACEMENT)"}
     if forced not in ("", "calibrate"):
-        raise ConfigError(f"IPI_MAV_PLACEMENT={forced!r} is invalid: use shared, split or "
+        raise ConfigError(f"IPI_MAV_PLACEMENT={forced!r} is invalid: use free, shared, split "
                           "calibrate (or leave it unset)")
     path = path if path is not None else cache_path()
     key = host_key()

@@ -16,7 +16,8 @@ from ipi_mav.placement import host_key, host_placement
 
 
 def test_window_learned_from_the_waits_and_bounded() -> None:
-    spin = AdaptiveSpin(0.0004, epoch=10, margin=1.5, pad_s=0.0, quantile=0.9)
+    spin = AdaptiveSpin(0.0004, epoch=10, margin=1.5, pad_s=0.0, quantile=0.9,
+                        host_busy=lambda: False)
     assert spin.window_s == 0.0  # the first epoch only measures
     for _ in range(10):
         spin.missed(0.0, 0.00002)
@@ -31,7 +32,7 @@ def test_window_learned_from_the_waits_and_bounded() -> None:
 
 
 def test_failed_probe_cut_short_and_back_off_doubles() -> None:
-    spin = AdaptiveSpin(0.0004, epoch=10, min_hit_ratio=0.6)
+    spin = AdaptiveSpin(0.0004, epoch=10, min_hit_ratio=0.6, host_busy=lambda: False)
     for _ in range(10):
         spin.missed(0.0, 0.0001)  # measuring epoch
     assert spin.window_s > 0.0
@@ -51,6 +52,13 @@ def test_failed_probe_cut_short_and_back_off_doubles() -> None:
     for _ in range(10):
         spin.missed(0.0, 0.0001)
     assert spin.window_s > 0.0
+
+
+def test_no_spin_while_the_host_has_no_idle_cpu() -> None:
+    spin = AdaptiveSpin(0.0004, epoch=8, host_busy=lambda: True)
+    for _ in range(64):
+        spin.missed(0.0, 0.00005)  # answers that a spin would catch
+    assert spin.window_s == 0.0 and spin.epochs_spinning == 0
 
 
 def test_timeouts_stop_the_spin() -> None:

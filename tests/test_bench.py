@@ -120,7 +120,7 @@ def test_bad_settings_are_refused() -> None:
 def test_issue19_figures_and_ratios(report: dict[str, Any]) -> None:
     for key in ("inprocess_logs_rtf", "inprocess_logs_cpu_per_cycle_us"):
         assert _positive(report[key]["median"]), key
-    assert report["lockstep_placement"]["placement"] in ("shared", "split", "none")
+    assert report["lockstep_placement"]["placement"] in ("free", "shared", "split", "none")
     r = report["ratios"]
     for key in ("lockstep_cycle_over_raw", "lockstep_rtf_p90_over_p10",
                 "programs_cpu_over_inprocess_logs", "inprocess_rtf"):

@@ -242,7 +242,7 @@ class RunSpec:
         from ipi_mav.placement import host_placement
 
         chosen = host_placement()
-        cpu = idlest_cpu()
+        cpu = None if chosen["placement"] == "free" else idlest_cpu()
         other = cpu
         if chosen["placement"] == "split" and cpu is not None:
             other = next((c for c in sorted(os.sched_getaffinity(0)) if c != cpu), cpu)

@@ -25,6 +25,11 @@ own (the transport reports each wait):
   measured while blocking include the wake-up, so they over-estimate: the probe is
   generous and the next epoch corrects it).
 
+* no idle CPU, no spin: while the host's load average (1 min) is at or above its CPU
+  count (``host_busy``, checked once per epoch) the window stays 0: a spin then takes
+  a CPU another runnable task wants, and the spinner is descheduled for longer after
+  it (a bench run at load 14 on 2 CPUs fell from 23x to 2x real time while probing).
+
 Bounded: the window never exceeds ``max_s`` and a spin never outlasts the receive's
 timeout, so a spinning process burns at most ``max_s`` per datagram, and then only
 while at least ``min_hit_ratio`` of its spins are caught.
@@ -33,6 +38,7 @@ while at least ``min_hit_ratio`` of its spins are caught.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from typing import TypeVar
@@ -41,10 +47,25 @@ from ipi_mav.errors import ConfigError
 
 _T = TypeVar("_T")
 
-__all__ = ["DEFAULT_SPIN_MAX_S", "AdaptiveSpin"]
+__all__ = ["DEFAULT_SPIN_MAX_S", "AdaptiveSpin", "host_busy"]
 
 #: Default bound of the adaptive window [s] (a lockstep answer comes in tens of µs).
 DEFAULT_SPIN_MAX_S = 0.0004
+
+
+def host_busy() -> bool:
+    """True when the 1-minute load average is at or above the usable CPU count (no CPU
+    is idle to spin on); False where the load average is not available."""
+    try:
+        load = os.getloadavg()[0]
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+            os.cpu_count() or 1)
+    except OSError:
+        return False
+    return load >= cpus
+
+
+_host_busy = host_busy
 
 
 class AdaptiveSpin:
@@ -64,15 +85,19 @@ class AdaptiveSpin:
         Spins that must catch their datagram for the window to stay.
     max_backoff
         Longest pause of the spin, in epochs.
+    host_busy
+        True when no CPU is idle (default :func:`host_busy`: load average >= CPUs).
     """
 
-    __slots__ = ("_backoff", "_hits", "_idle", "_learned_s", "_margin", "_max_backoff",
-                 "_max_misses", "_max_s", "_min_hit", "_pad_s", "_q", "_spins", "_waits", "epoch",
-                 "epochs", "epochs_spinning", "spin_time_s", "window_s")
+    __slots__ = ("_backoff", "_busy", "_hits", "_idle", "_learned_s", "_margin",
+                 "_max_backoff", "_max_misses", "_max_s", "_min_hit", "_pad_s", "_q",
+                 "_spins", "_waits", "epoch", "epochs", "epochs_spinning", "spin_time_s",
+                 "window_s")
 
     def __init__(self, max_s: float = DEFAULT_SPIN_MAX_S, *, margin: float = 1.5,
                  pad_s: float = 0.00001, quantile: float = 0.9, epoch: int = 128,
-                 min_hit_ratio: float = 0.6, max_backoff: int = 64) -> None:
+                 min_hit_ratio: float = 0.6, max_backoff: int = 64,
+                 host_busy: Callable[[], bool] | None = None) -> None:
         if not (math.isfinite(max_s) and 0.0 < max_s <= 0.01):
             raise ConfigError(f"max_s={max_s!r} is out of range: use (0, 0.01] s")
         if not (0.0 < quantile <= 1.0 and 0.0 <= min_hit_ratio <= 1.0 and epoch >= 8
@@ -86,6 +111,7 @@ class AdaptiveSpin:
         self.epoch = epoch
         self._min_hit = min_hit_ratio
         self._max_backoff = max_backoff
+        self._busy = host_busy if host_busy is not None else _host_busy
         #: misses after which an epoch's spin cannot reach ``min_hit_ratio``
         self._max_misses = int((1.0 - min_hit_ratio) * epoch)
         self._waits: list[float] = []
@@ -170,7 +196,7 @@ class AdaptiveSpin:
                 self.window_s = self._learned_s
             return
         paid = spins == 0 or hits >= self._min_hit * spins
-        if want <= self._max_s and paid:
+        if want <= self._max_s and paid and not self._busy():
             self._learned_s = self.window_s = want
             self._backoff = 1
             self.epochs_spinning += 1
