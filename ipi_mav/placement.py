@@ -39,7 +39,8 @@ from typing import Any
 from ipi_mav.affinity import idlest_cpu
 from ipi_mav.errors import ConfigError
 
-__all__ = ["PLACEMENTS", "cache_path", "calibrate", "host_key", "host_placement"]
+__all__ = ["PIN_GAIN", "PLACEMENTS", "cache_path", "calibrate", "children_placement", "host_key",
+           "host_placement"]
 
 #: The placements: left to the scheduler, both programs on one CPU, or one CPU each.
 PLACEMENTS = ("free", "shared", "split")
@@ -194,3 +195,23 @@ def host_placement(*, path: Path | None = None) -> dict[str, Any]:
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(path, result)
     return {**result, "source": "measured"}
+
+
+def children_placement(cpu: int | str, *, lockstep: bool) -> dict[str, Any]:
+    """Where a run's children go for ``RunSpec.cpu`` = ``cpu``:
+    ``{"placement", "sim_cpu", "autopilot_cpu", ...}`` (CPUs None: not pinned).
+
+    An integer pins both there; ``"auto"`` in lockstep takes :func:`host_placement`
+    (``free``: not pinned; ``shared``: both on the idlest CPU; ``split``: the sim there,
+    the autopilot on another); anything else, or a real-time run: not pinned.
+    """
+    if isinstance(cpu, int) and hasattr(os, "sched_setaffinity"):
+        return {"placement": "shared", "sim_cpu": cpu, "autopilot_cpu": cpu}
+    if cpu != "auto" or not lockstep or not hasattr(os, "sched_setaffinity"):
+        return {"placement": "none", "sim_cpu": None, "autopilot_cpu": None}
+    chosen = host_placement()
+    first = None if chosen["placement"] == "free" else idlest_cpu()
+    other = first
+    if chosen["placement"] == "split" and first is not None:
+        other = next((c for c in sorted(os.sched_getaffinity(0)) if c != first), first)
+    return {**chosen, "sim_cpu": first, "autopilot_cpu": other}

@@ -231,22 +231,10 @@ class RunSpec:
         return cpu
 
     def placement(self) -> dict[str, Any]:
-        """Where the children run: ``{"placement", "sim_cpu", "autopilot_cpu", ...}``
-        (CPUs None: not pinned). ``"auto"`` in lockstep: the host's measured placement
-        (:func:`ipi_mav.placement.host_placement`: both on the idlest CPU, or one each)."""
-        if isinstance(self.cpu, int) and hasattr(os, "sched_setaffinity"):
-            return {"placement": "shared", "sim_cpu": self.cpu, "autopilot_cpu": self.cpu}
-        if self.cpu != "auto" or not self.lockstep or not hasattr(os, "sched_setaffinity"):
-            return {"placement": "none", "sim_cpu": None, "autopilot_cpu": None}
-        from ipi_mav.affinity import idlest_cpu
-        from ipi_mav.placement import host_placement
+        """Where the children run (:func:`ipi_mav.placement.children_placement`)."""
+        from ipi_mav.placement import children_placement
 
-        chosen = host_placement()
-        cpu = None if chosen["placement"] == "free" else idlest_cpu()
-        other = cpu
-        if chosen["placement"] == "split" and cpu is not None:
-            other = next((c for c in sorted(os.sched_getaffinity(0)) if c != cpu), cpu)
-        return {**chosen, "sim_cpu": cpu, "autopilot_cpu": other}
+        return children_placement(self.cpu, lockstep=self.lockstep)
 
 
 # ----------------------------------------------------------------- the programs' setups
