@@ -11,7 +11,7 @@ Which wins differs between hosts of the same kind (docs/bench.md), so it is meas
 process (UDP on loopback, each side busy for ``side_work_us`` after sending, both
 with the adaptive busy-poll of :mod:`ipi_mav.mavlink.spin`, as the programs), both
 left to the scheduler (``"free"``), pinned to one CPU (``"shared"``) and to two
-(``"split"``), alternating, and returns the median cycle of each and the choice: the
+(``"split"``), alternating, and returns the mean cycle of each and the choice: the
 faster pinned placement if it beats ``free`` by 15 % (:data:`PIN_GAIN`), else ``free``
 (pinning takes away the scheduler's way out when another job takes a pinned CPU: on
 a loaded host a pinned pair ran at a fraction of the free pair's speed).
@@ -85,7 +85,7 @@ def _cpu_model() -> str:
 def host_key() -> dict[str, Any]:
     """What identifies a host for the cache: CPU model, CPU count, kernel release."""
     return {"cpu_model": _cpu_model(), "nproc": os.cpu_count(), "kernel": platform.release(),
-            "calibration": 2}
+            "calibration": 3}
 
 
 def _two_cpus() -> tuple[int, int] | None:
@@ -100,7 +100,8 @@ def _two_cpus() -> tuple[int, int] | None:
 
 
 def _pingpong(child_port: int, n: int, side_work_s: float) -> float:
-    """Median cycle [s] of ``n`` exchanges with the echo child."""
+    """Mean cycle [s] of ``n`` exchanges with the echo child (the mean, not the median:
+    a pinned pair's stalls when another job takes its CPU are what slows a flight)."""
     from ipi_mav.mavlink.spin import AdaptiveSpin
     from ipi_mav.mavlink.transport import UdpTransport
 
@@ -117,8 +118,7 @@ def _pingpong(child_port: int, n: int, side_work_s: float) -> float:
             if t.recv(1.0) is None:
                 break
             cycles.append(clock() - t0)
-    cycles.sort()
-    return cycles[len(cycles) // 2] if cycles else float("inf")
+    return sum(cycles) / len(cycles) if len(cycles) == n else float("inf")
 
 
 def calibrate(*, exchanges: int = 400, rounds: int = 2,
@@ -164,7 +164,7 @@ def calibrate(*, exchanges: int = 400, rounds: int = 2,
         except subprocess.TimeoutExpired:
             child.kill()
             child.wait(timeout=3.0)
-    cycle = {p: min(v) for p, v in found.items()}
+    cycle = {p: sum(v) / len(v) for p, v in found.items()}
     pinned = min(("shared", "split"), key=lambda p: cycle[p])
     best = pinned if cycle[pinned] < PIN_GAIN * cycle["free"] else "free"
     return {"placement": best, "cycle_us": cycle, "cpus": [a, b], "exchanges": exchanges,

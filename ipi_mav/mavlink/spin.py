@@ -193,7 +193,10 @@ class AdaptiveSpin:
             if want <= self._max_s:
                 self._learned_s = want
             if self._idle == 0:
-                self.window_s = self._learned_s
+                if self._busy():
+                    self._idle = 1  # no idle CPU: look again after the next epoch
+                else:
+                    self.window_s = self._learned_s
             return
         paid = spins == 0 or hits >= self._min_hit * spins
         if want <= self._max_s and paid and not self._busy():
