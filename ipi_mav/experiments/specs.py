@@ -139,10 +139,9 @@ class RunSpec:
     link
         The link emulator between autopilot and simulator (None: direct).
     cpu
-        ``"none"`` (default: the scheduler's choice), ``"auto"`` (a lockstep run placed
-        as measured on this host, :mod:`ipi_mav.placement`: both children on the idlest
-        CPU, or the sim there and the autopilot on another; a real-time run unpinned),
-        or the CPU number to pin the children to (Linux; elsewhere ignored).
+        ``"none"`` (default: the scheduler's choice), ``"auto"`` (lockstep: as measured on
+        this host, :func:`ipi_mav.placement.children_placement`; real time: unpinned), or
+        the CPU number to pin the children to (Linux; elsewhere ignored).
     model_backend
         The simulator's NPS AUV II step (``ipi-mav sim --model-backend``): ``"python"``,
         ``"numba"`` (``pip install 'ipi-mav[fast]'``) or ``"auto"``; None (default): the
@@ -227,8 +226,7 @@ class RunSpec:
 
     def pin_cpu(self) -> int | None:
         """The CPU the sim (and the link) are pinned to (None: not pinned)."""
-        cpu: int | None = self.placement()["sim_cpu"]
-        return cpu
+        return self.placement()["sim_cpu"]  # type: ignore[no-any-return]
 
     def placement(self) -> dict[str, Any]:
         """Where the children run (:func:`ipi_mav.placement.children_placement`)."""
