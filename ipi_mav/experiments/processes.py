@@ -254,8 +254,7 @@ class SitlProcesses:
         self.sim_port = 0
         self.link_port = 0
         self.cpu: int | None = None
-        #: where the children run (:meth:`RunSpec.placement`)
-        self.placement: dict[str, Any] = {}
+        self.placement: dict[str, Any] = {}  # where the children run (RunSpec.placement)
         self.sim_ready: dict[str, Any] = {}
         self.autopilot_ready: dict[str, Any] = {}
         self.link_ready: dict[str, Any] = {}
@@ -288,8 +287,7 @@ class SitlProcesses:
                                                  duration_s=self.duration_s), work, cpu=self.cpu)
             # the others start importing now; they get their command lines (the port of
             # their peer) as soon as that peer is ready
-            self.autopilot = _Child("autopilot", None, work,
-                                    cpu=self.placement["autopilot_cpu"])
+            self.autopilot = _Child("autopilot", None, work, cpu=self.placement["autopilot_cpu"])
             if self.spec.link is not None:
                 self.link = _Child("link", None, work, cpu=self.cpu)
             self.sim_ready = self._wait_ready(self.sim, work / "sim.ready")
