@@ -258,3 +258,35 @@ def test_up_refuses_a_bad_link_option_in_one_line(capsys: pytest.CaptureFixture[
     assert main(["up", "--link-delay-ms", "-5", "--gcs", "udpin:127.0.0.1:0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["ipi-mav up: error: link delay_s=-0.005 is invalid: valid range [0, 600] s"]
+
+
+def test_sweep_autotune_rows_predict_from_the_identified_model(tmp_path: Any) -> None:
+    """An ``autotune = "on"`` row's pred_* are the model axis' plant under the gains tuned
+    on what the auto-tune identified, not the fixed tuning (issue 18)."""
+    from ipi_mav.experiments.sweep import Measurement, SweepPoint, evaluate_point
+
+    kp, d = 0.5723, 12.89  # what the auto-tune identified through a 2 s loop delay
+
+    def flown(point: SweepPoint, work: Any) -> Measurement:
+        t = np.arange(0.0, 700.0, 0.5)
+        sp = np.where(t >= 400.0, 30.0, 20.0)
+        y = 20.0 + 10.0 * np.clip((t - 400.0) / 60.0, 0.0, 1.0)
+        return Measurement(metrics={"overshoot_pct": 0.0, "autotune_kp": kp,
+                                    "autotune_dead_time_s": d},
+                           time_s=t, depth_m=y, setpoint_m=sp, run_dir=str(work))
+
+    common: dict[str, Any] = dict(vehicle="npsauv", model="linear", step_time_s=400.0,
+                                  duration_s=700.0, k=0.16, link_delay_s=2.0, step_m=10.0,
+                                  sim_rate_hz=20.0)
+    on = evaluate_point(SweepPoint(autotune="on", **common), tmp_path / "on", flown)
+    off = evaluate_point(SweepPoint(**common), tmp_path / "off", flown)
+    # the linear plant does not depend on model_kp / model_dead_time_s, only the gains do:
+    # an off point tuned by hand on the identified values is the same prediction
+    by_hand = evaluate_point(SweepPoint(model_kp=kp, model_dead_time_s=d, **common),
+                             tmp_path / "hand", flown)
+    assert on["status"] == "ok" and on["autotune_dead_time_s"] == d
+    for col in ("pred_overshoot_pct", "pred_iae", "pred_settling_s", "pred_peak_stern_deg"):
+        assert on[col] == pytest.approx(by_hand[col], rel=1e-12), col
+    # the fixed tuning (Kc 0.0702, not 0.0632) is a different loop
+    assert abs(on["pred_iae"] - off["pred_iae"]) > 1.0
+    assert abs(on["pred_overshoot_pct"] - off["pred_overshoot_pct"]) > 0.3

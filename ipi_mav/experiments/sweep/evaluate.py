@@ -76,7 +76,7 @@ def evaluate_point(point: SweepPoint, out_dir: str | os.PathLike[str],
     row["transport_delay_s"] = None if p.lockstep else transport
     dead = p.model_dead_time_s + (link_applied or 0.0) + transport
     row["dead_time_s"] = dead
-    row.update(_prediction_columns(p, (link_applied or 0.0) + transport))
+    row.update(_prediction_columns(p, (link_applied or 0.0) + transport, _autotuned(p, row)))
     try:
         row.update(predicted_loop_columns(p, (link_applied or 0.0) + transport))
     except IpiMavError as exc:
@@ -117,12 +117,23 @@ def _stability_columns(p: SweepPoint, meas: Measurement) -> dict[str, Any]:
             "envelope_ratio": finite_or_none(v.envelope_ratio)}
 
 
-def _prediction_columns(p: SweepPoint, extra_delay_s: float) -> dict[str, Any]:
+def _autotuned(p: SweepPoint, row: dict[str, Any]) -> tuple[float, float] | None:
+    """``(Kp [m/s/rad], d [s])`` an ``autotune = "on"`` row identified and tuned its
+    controller on (issue 18, docs/autotune.md "Sweep"), else None."""
+    kp, d = row.get("autotune_kp"), row.get("autotune_dead_time_s")
+    if p.autotune != "on" or kp is None or d is None:
+        return None
+    return float(kp), float(d)
+
+
+def _prediction_columns(p: SweepPoint, extra_delay_s: float,
+                        tuned_on: tuple[float, float] | None = None) -> dict[str, Any]:
     """The predicted columns of a row: the point's chosen depth model (``model`` axis,
     :func:`sim.loop_models.vehicle_depth_plant`) under the point's I + PI with
-    ``extra_delay_s`` of link (and transport) delay (:func:`predict_for_point`)."""
+    ``extra_delay_s`` of link (and transport) delay (:func:`predict_for_point`); an
+    auto-tuned row's I + PI is tuned on what it identified (``tuned_on``)."""
     try:
-        pred = predict_for_point(p, extra_delay_s)
+        pred = predict_for_point(p, extra_delay_s, tuned_on=tuned_on)
     except IpiMavError as exc:
         return {"pred_error": str(exc)}
     num = finite_or_none
@@ -138,9 +149,11 @@ def _prediction_columns(p: SweepPoint, extra_delay_s: float) -> dict[str, Any]:
     }
 
 
-def predict_for_point(p: SweepPoint, extra_delay_s: float) -> Prediction:
+def predict_for_point(p: SweepPoint, extra_delay_s: float,
+                      tuned_on: tuple[float, float] | None = None) -> Prediction:
     """What the point's chosen model predicts with ``extra_delay_s`` beyond the plant's own
-    dead time: the controller tuned on ``model_kp``, ``model_dead_time_s``, the plant
+    dead time: the controller tuned on ``model_kp``, ``model_dead_time_s`` (or on
+    ``tuned_on = (Kp, d)``: an auto-tuned point's identified model, link included), the plant
     ``tangent`` / ``ipdt-lsq`` (``Kp e^{-ds}/s`` as identified at the speed), ``ipdt-lag``
     (integrator + lag + dead time) or ``linear`` (the linearised heave-pitch loop with the
     actuator lag); for the ``ipdt`` vehicle the plant itself behind the actuator lag.
@@ -157,7 +170,8 @@ def predict_for_point(p: SweepPoint, extra_delay_s: float) -> Prediction:
     p = p.resolved()
     assert p.model_kp is not None and p.model_dead_time_s is not None and p.model is not None
     assert p.step_m is not None and p.duration_s is not None
-    loop = DepthLoopConfig(kp_m_s_per_rad=p.model_kp, dead_time_s=p.model_dead_time_s,
+    kp, d = (p.model_kp, p.model_dead_time_s) if tuned_on is None else tuned_on
+    loop = DepthLoopConfig(kp_m_s_per_rad=kp, dead_time_s=d,
                            zeta=p.zeta, wn_rad_s=p.wn_rad_s, k=p.k, rate_hz=p.rate_hz)
     plant = vehicle_depth_plant(vehicle=p.vehicle, model=p.model, speed_m_s=p.speed_m_s,
                                 ipdt_kp=p.model_kp, ipdt_dead_time_s=p.model_dead_time_s)
