@@ -124,6 +124,27 @@ def test_autotune_through_a_delayed_lockstep_link_absorbs_the_delay() -> None:
     assert grow == pytest.approx(2.0, rel=0.10), (base, delayed)
 
 
+@pytest.mark.slow  # two 900 s lockstep flights (~35-70 s wall each); the tool flies them too
+@pytest.mark.timeout(900)  # a loaded machine: up to a few minutes a flight
+def test_at_5_s_of_loop_delay_the_auto_tuned_step_keeps_its_design_the_untuned_does_not() -> None:
+    """Issue 18's must-show at 5 s (docs/autotune.md, delay table, k form IPI_K 0.16):
+    the auto-tuned 10 m step within 5 points of the overshoot its own model predicts,
+    the untuned loop's more than 5 points off its design. (At 2 s both are within 5
+    points on this vehicle: its own 11.5 s dead time dominates; the docs give the figures.)"""
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from autotune_delays import flight  # type: ignore[import-not-found]
+    finally:
+        sys.path.pop(0)
+    tuned = flight(5.0, autotune=True)
+    assert tuned["autotune_text"].startswith("Autotune: done"), tuned
+    assert tuned["settling_s"] is not None, tuned  # settled: stable
+    assert abs(tuned["overshoot_pct"] - tuned["design_overshoot_pct"]) <= 5.0, tuned
+    untuned = flight(5.0, autotune=False)
+    assert untuned["settling_s"] is not None, untuned
+    assert abs(untuned["overshoot_pct"] - untuned["design_overshoot_pct"]) > 5.0, untuned
+
+
 def _skip_if_slow(seen: list[Any], wall_s: float) -> None:
     """Skip (with the measured factor) when the sim ran slower than 0.8 x SPEEDUP: the
     messages' ``time_boot_ms`` is sim time."""

@@ -93,7 +93,8 @@ def main() -> int:
             rows.append(flight(delay, autotune=tuned, method=method, k=args.k))
             r = rows[-1]
             print(json.dumps(r), flush=True)
-    base = next(r["dead_time_s"] for r in rows if r["autotune"] and r["loop_delay_s"] == 0.0)
+    base = next((r["dead_time_s"] for r in rows if r["autotune"] and r["loop_delay_s"] == 0.0),
+                math.nan)  # no zero-delay point asked: no growth column
     print("\n| loop delay (s) | loop | Kp | d (s) | d - d(0) (s) | Kc | Ti (s) | "
           "overshoot (%) | design (%) |")
     print("|---|---|---|---|---|---|---|---|---|")
