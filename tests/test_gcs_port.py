@@ -176,8 +176,9 @@ def test_a_flood_is_taken_in_bounded_bites_fairly_and_the_heartbeat_behind_it_co
     """One service call handles at most max_datagrams per endpoint, shared round-robin by
     sender; the rest is read, dropped and counted, except the heartbeat of the ground
     station the GCS failsafe watches (SYSID_MYGCS 255), wherever it is in the queue."""
+    # the counts decide here, not the time budget (which a loaded machine cuts short)
     port = GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=10,
-                   budget=IntakeBudget(backlog=0))
+                   budget=IntakeBudget(backlog=0, handle_s=1.0, drain_s=1.0))
     addr = port.local_addresses[0]
     flood = Client(UdpTransport(peer=addr), sysid=200)
     gcs = Client(UdpTransport(peer=addr))
@@ -213,7 +214,9 @@ def test_a_flood_is_taken_in_bounded_bites_fairly_and_the_heartbeat_behind_it_co
 def test_a_burst_is_handled_over_the_next_calls_not_dropped(state: VehicleState) -> None:
     """A client's burst (QGroundControl connecting) beyond one call's budget waits in the
     backlog (256) and is handled by the next calls: late, never lost."""
-    port = GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=10)
+    # the counts decide here, not the time budget (which a loaded machine cuts short)
+    port = GcsPort(GcsCore(state), [parse_endpoint("udpin:127.0.0.1:0")], max_datagrams=10,
+                   budget=IntakeBudget(handle_s=1.0, drain_s=1.0))
     c = Client(UdpTransport(peer=port.local_addresses[0]))
     try:
         for _ in range(35):

@@ -66,7 +66,7 @@ def _fly(*, vehicle: str, steps: str, duration_s: float, seed: int = 0,
          ) -> tuple[AutopilotCore, SitlCore, RunLog]:
     sim_cfg = SimConfig(vehicle=vehicle, seed=seed, initial_depth_m=initial_depth_m)
     sitl = SitlCore(SimCore(sim_cfg), SitlConfig(duration_s=duration_s))
-    ap = AutopilotCore(AutopilotConfig(depth=depth or DepthLoopConfig()),
+    ap = AutopilotCore(AutopilotConfig(depth=depth or DepthLoopConfig(), vehicle=vehicle),
                        schedule=parse_depth_steps(steps))
     pair = LinkPair(ap, sitl)
     pair.pump(budget=_budget(duration_s))
@@ -116,7 +116,10 @@ def _free_surge(*, loop: bool) -> RunLog:
     from ipi_mav.autopilot.core import SurgeLoopConfig
 
     sitl = SitlCore(SimCore(SimConfig(surge="free", u_m_s=0.8)), SitlConfig(duration_s=80.0))
-    ap = AutopilotCore(AutopilotConfig(surge=SurgeLoopConfig(enabled=loop)),
+    # fixed depth gains: the surge loop alone (scheduled on the measured speed, the depth
+    # gains would change the dive, and so its drag, with the speed the loop is holding)
+    ap = AutopilotCore(AutopilotConfig(surge=SurgeLoopConfig(enabled=loop),
+                                       depth=DepthLoopConfig(gain_schedule=0)),
                        schedule=parse_depth_steps("0:20,5:30"))
     LinkPair(ap, sitl).pump(budget=_budget(80.0))
     return RunLog.from_records(ap.drain_records())
