@@ -27,7 +27,7 @@ from ipi_mav.mavlink.transport import UdpTransport
 
 _BUSY = "{busy}"  # a port this module holds bound
 _RO = "{ro}"  # a directory this process cannot write
-_SIM_OK = ["--port", "0", "--connect-timeout-s", "1"]  # never the well-known 4560
+_SIM_OK = ["--port", "0", "--connect-timeout-s", "1"]  # a port the kernel picks
 _AP_OK = ["--sim", "udpout:127.0.0.1:5", "--start-timeout-s", "1"]
 _LINK_OK = ["--listen", "udpin:127.0.0.1:0", "--forward", "udpout:127.0.0.1:5"]
 _RUN_OK = ["--depth-steps", "0:20", "--duration-s", "5", "--out", "o"]

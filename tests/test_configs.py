@@ -8,6 +8,7 @@ import dataclasses
 import enum
 import json
 import math
+import socket
 import typing
 from pathlib import Path
 from typing import Any
@@ -43,20 +44,30 @@ from sim.setup import SimSetup
 ROOTS: tuple[type, ...] = (SimSetup, AutopilotSetup, LinkSetup, RunSpec)
 
 _SCHEDULE = parse_depth_steps("0:20,60:30")
+
+
+def _free_port() -> int:
+    """A UDP port the kernel had free (the configs only carry it; no socket is kept)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+_SIM_PORT, _FORWARD_PORT = _free_port(), _free_port()
 #: Valid instances of the classes that have fields without defaults.
 _BASES: dict[type, Any] = {
-    Endpoint: Endpoint("udpout", "127.0.0.1", 45601),
+    Endpoint: Endpoint("udpout", "127.0.0.1", _SIM_PORT),
     LinkProcessConfig: LinkProcessConfig(listen=Endpoint("udpin"),
-                                         forward=Endpoint("udpout", port=45602),
+                                         forward=Endpoint("udpout", port=_FORWARD_PORT),
                                          link=LinkConfig()),
     DepthStep: DepthStep(0.0, 20.0),
     SpeedStep: SpeedStep(0.0, 0.8),
     SpeedSchedule: SpeedSchedule((SpeedStep(0.0, 0.8), SpeedStep(100.0, 1.5))),
     DepthSchedule: _SCHEDULE,
     RunSpec: RunSpec(schedule=_SCHEDULE, duration_s=30.0),
-    AutopilotProcConfig: AutopilotProcConfig(sim=Endpoint("udpout", "127.0.0.1", 45601)),
+    AutopilotProcConfig: AutopilotProcConfig(sim=Endpoint("udpout", "127.0.0.1", _SIM_PORT)),
     LinkSetup: LinkSetup(process=LinkProcessConfig(listen=Endpoint("udpin"),
-                                                   forward=Endpoint("udpout", port=45602),
+                                                   forward=Endpoint("udpout", port=_FORWARD_PORT),
                                                    link=LinkConfig())),
 }
 #: Fields that can only change together with another (the class's cross-field rules).
@@ -317,7 +328,7 @@ def test_a_missing_required_field_is_named() -> None:
 
 
 def test_overlay_takes_what_the_options_change() -> None:
-    base = AutopilotSetup(armed=False, gcs=("udpout:127.0.0.1:45603",))
+    base = AutopilotSetup(armed=False, gcs=(f"udpout:127.0.0.1:{_free_port()}",))
     default = AutopilotSetup()
     changed = dataclasses.replace(default, config=dataclasses.replace(
         default.config, depth=DepthLoopConfig(zeta=0.9)))
