@@ -8,14 +8,23 @@ fails the test, exactly as it would on the wire.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from ipi_mav.autopilot.core import (
+    NPSAUV_DEAD_TIME_S,
+    NPSAUV_KP_M_S_PER_RAD,
+    PLANE_LIMIT_RAD,
+    AutopilotCore,
+)
 from ipi_mav.autopilot.params import ParamStore
 from ipi_mav.autopilot.vehicle_state import Telemetry, VehicleState
 from ipi_mav.gcs.core import GcsConfig, GcsCore
+from ipi_mav.gcs.port import params_from_depth_loop
 from ipi_mav.mavlink.codec import MavCodec
+from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
 M = mavlink2
 
@@ -116,3 +125,66 @@ def ready_link(depth_m: float = 5.0, **kwargs: Any) -> GcsLink:
 
 def isclose(a: float, b: float, tol: float = 1e-6) -> bool:
     return math.isclose(a, b, rel_tol=0.0, abs_tol=tol)
+
+
+#: Control period of :class:`IpdtRig` [s of sim time].
+RIG_DT_S = 0.05
+
+
+class IpdtRig:
+    """An IPDT plant ``kp e^{-dead_s s}/s`` (default: the NPS AUV II's identified model)
+    <-> AutopilotCore <-> one VehicleState <-> GcsCore <-> a GCS codec, as the autopilot
+    process wires them minus the sockets: ground-station messages go to the GcsCore through
+    MAVLink bytes, sensor messages to the AutopilotCore every ``RIG_DT_S`` of sim time.
+    ``sent`` holds every message the ground station received (replies and telemetry),
+    ``sterns`` every stern plane commanded [rad]."""
+
+    def __init__(self, *, kp: float = NPSAUV_KP_M_S_PER_RAD,
+                 dead_s: float = NPSAUV_DEAD_TIME_S, depth_m: float = 20.0,
+                 params: dict[str, float] | None = None) -> None:
+        self.state = VehicleState()  # ArduSub power-on: MANUAL, disarmed
+        self.ap = AutopilotCore(state=self.state)
+        overrides = {**params_from_depth_loop(self.ap.depth_config), **(params or {})}
+        self.params = ParamStore(overrides=overrides)
+        self.gcs = GcsCore(self.state, self.params)
+        self.gcs_codec = MavCodec(system_id=255, component_id=190)
+        self.ap_codec = MavCodec(system_id=1, component_id=1)
+        self.kp = kp
+        self.depth_m = depth_m
+        self.delay: deque[float] = deque([0.0] * round(dead_s / RIG_DT_S))
+        self.t_us = 0
+        self.sent: list[Any] = []
+        self.sterns: list[float] = []
+
+    def send(self, msg: Any) -> list[Any]:
+        """Send one message from the ground station; return (and record) the replies."""
+        out: list[Any] = []
+        for m in self.ap_codec.feed(self.gcs_codec.encode(msg)):
+            for reply in self.gcs.handle(m, self.t_us / 1e6):
+                out.extend(self.gcs_codec.feed(self.ap_codec.encode(reply)))
+        self.sent.extend(out)
+        return out
+
+    def fly(self, duration_s: float, *, until_idle: bool = False) -> None:
+        """Fly ``duration_s`` of sim time (``until_idle``: stop once no auto-tune runs)."""
+        for _ in range(round(duration_s / RIG_DT_S)):
+            sensor = mavlink2.MAVLink_hil_sensor_message(
+                self.t_us, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.45,
+                depth_to_pressure_hpa(self.depth_m), 0.0, 0.0, 10.0, 0x1FFF, 0)
+            (act,) = self.ap.handle(sensor)
+            stern = act.controls[0] * PLANE_LIMIT_RAD
+            self.sterns.append(stern)
+            for msg in self.gcs.tick(self.t_us / 1e6):
+                self.sent.extend(self.gcs_codec.feed(self.ap_codec.encode(msg)))
+            self.delay.append(stern)
+            self.depth_m += self.kp * self.delay.popleft() * RIG_DT_S
+            self.t_us += round(RIG_DT_S * 1e6)
+            if until_idle and not self.state.autotune.active:
+                return
+
+    def command(self, cmd: int, *p: float) -> Any:
+        """COMMAND_LONG ``cmd`` with params ``p`` (the rest 0); its COMMAND_ACK."""
+        params = list(p) + [0.0] * (7 - len(p))
+        (ack,) = of_type(self.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *params)),
+                         "COMMAND_ACK")
+        return ack

@@ -14,77 +14,21 @@ is not possible now is FAILED with the reason as STATUSTEXT, a bad param1 DENIED
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any
 
 import numpy as np
 import pytest
-from gcs_harness import M, of_type
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from gcs_harness import IpdtRig, M, of_type
 
 from ipi_mav.autopilot.autotune import AutotunePhase
 from ipi_mav.autopilot.autotune_fit import fit_ipdt_record
-from ipi_mav.autopilot.core import PLANE_LIMIT_RAD, AutopilotCore
-from ipi_mav.autopilot.params import ParamStore
-from ipi_mav.autopilot.vehicle_state import VehicleState
 from ipi_mav.errors import ConfigError
-from ipi_mav.gcs.core import GcsCore
-from ipi_mav.gcs.port import params_from_depth_loop
-from ipi_mav.mavlink.codec import MavCodec
-from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
-DT_S = 0.05
 ATUNE = M.MAV_CMD_DO_AUTOTUNE_ENABLE
 
 
-class Rig:
+class Rig(IpdtRig):
     """IPDT plant (gain ``kp``, dead time ``dead_s``) <-> autopilot <-> GcsCore <-> codec."""
-
-    def __init__(self, *, kp: float = 0.5888, dead_s: float = 11.47, depth_m: float = 20.0,
-                 params: dict[str, float] | None = None) -> None:
-        self.state = VehicleState()
-        self.ap = AutopilotCore(state=self.state)
-        overrides = {**params_from_depth_loop(self.ap.depth_config), **(params or {})}
-        self.params = ParamStore(overrides=overrides)
-        self.gcs = GcsCore(self.state, self.params)
-        self.gcs_codec = MavCodec(system_id=255, component_id=190)
-        self.ap_codec = MavCodec(system_id=1, component_id=1)
-        self.kp = kp
-        self.depth_m = depth_m
-        self.delay: deque[float] = deque([0.0] * round(dead_s / DT_S))
-        self.t_us = 0
-        self.sent: list[Any] = []
-        self.sterns: list[float] = []
-
-    def send(self, msg: Any) -> list[Any]:
-        out: list[Any] = []
-        for m in self.ap_codec.feed(self.gcs_codec.encode(msg)):
-            for reply in self.gcs.handle(m, self.t_us / 1e6):
-                out.extend(self.gcs_codec.feed(self.ap_codec.encode(reply)))
-        self.sent.extend(out)
-        return out
-
-    def fly(self, duration_s: float, *, until_idle: bool = False) -> None:
-        for _ in range(round(duration_s / DT_S)):
-            sensor = mavlink2.MAVLink_hil_sensor_message(
-                self.t_us, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.45,
-                depth_to_pressure_hpa(self.depth_m), 0.0, 0.0, 10.0, 0x1FFF, 0)
-            (act,) = self.ap.handle(sensor)
-            stern = act.controls[0] * PLANE_LIMIT_RAD
-            self.sterns.append(stern)
-            for msg in self.gcs.tick(self.t_us / 1e6):
-                self.sent.extend(self.gcs_codec.feed(self.ap_codec.encode(msg)))
-            self.delay.append(stern)
-            self.depth_m += self.kp * self.delay.popleft() * DT_S
-            self.t_us += round(DT_S * 1e6)
-            if until_idle and not self.state.autotune.active:
-                return
-
-    def command(self, cmd: int, *p: float) -> Any:
-        params = list(p) + [0.0] * (7 - len(p))
-        (ack,) = of_type(self.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *params)),
-                         "COMMAND_ACK")
-        return ack
 
     def texts(self) -> list[str]:
         return [m.text for m in of_type(self.sent, "STATUSTEXT")]

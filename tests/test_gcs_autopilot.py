@@ -11,75 +11,28 @@ side's own numbers.
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any
 
 import pytest
-from gcs_harness import M, of_type
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from gcs_harness import IpdtRig, M, of_type
 
 from ipi_mav.autopilot.core import (
     NPSAUV_DEAD_TIME_S,
     NPSAUV_KP_M_S_PER_RAD,
     PLANE_LIMIT_RAD,
-    AutopilotCore,
 )
 from ipi_mav.autopilot.modes import Mode
-from ipi_mav.autopilot.params import ParamStore
-from ipi_mav.autopilot.vehicle_state import VehicleState
-from ipi_mav.gcs.core import GcsCore
-from ipi_mav.gcs.port import params_from_depth_loop
-from ipi_mav.mavlink.codec import MavCodec
-from ipi_mav.mavlink.pressure import depth_to_pressure_hpa
 
-DT_S = 0.05
 # The plant the loop is designed for (the identified NPS AUV II IPDT model).
 KP = NPSAUV_KP_M_S_PER_RAD
 DEAD_TIME_S = NPSAUV_DEAD_TIME_S
 
 
-class Rig:
+class Rig(IpdtRig):
     """IPDT plant <-> AutopilotCore <-> VehicleState <-> GcsCore <-> a GCS codec."""
 
     def __init__(self, depth_m: float = 10.0) -> None:
-        self.state = VehicleState()  # ArduSub power-on: MANUAL, disarmed
-        self.ap = AutopilotCore(state=self.state)
-        params = ParamStore(overrides=params_from_depth_loop(self.ap.depth_config))
-        self.gcs = GcsCore(self.state, params)
-        self.gcs_codec = MavCodec(system_id=255, component_id=190)
-        self.ap_codec = MavCodec(system_id=1, component_id=1)
-        self.depth_m = depth_m
-        self.delay: deque[float] = deque([0.0] * round(DEAD_TIME_S / DT_S))
-        self.t_us = 0
-        self.sent: list[Any] = []
-        self.sterns: list[float] = []
-
-    def send(self, msg: Any) -> list[Any]:
-        out: list[Any] = []
-        for m in self.ap_codec.feed(self.gcs_codec.encode(msg)):
-            for reply in self.gcs.handle(m, self.t_us / 1e6):
-                out.extend(self.gcs_codec.feed(self.ap_codec.encode(reply)))
-        return out
-
-    def fly(self, duration_s: float) -> None:
-        for _ in range(round(duration_s / DT_S)):
-            sensor = mavlink2.MAVLink_hil_sensor_message(
-                self.t_us, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.45,
-                depth_to_pressure_hpa(self.depth_m), 0.0, 0.0, 10.0, 0x1FFF, 0)
-            (act,) = self.ap.handle(sensor)
-            stern = act.controls[0] * PLANE_LIMIT_RAD
-            self.sterns.append(stern)
-            for msg in self.gcs.tick(self.t_us / 1e6):
-                self.sent.extend(self.gcs_codec.feed(self.ap_codec.encode(msg)))
-            self.delay.append(stern)
-            self.depth_m += KP * self.delay.popleft() * DT_S
-            self.t_us += round(DT_S * 1e6)
-
-    def command(self, cmd: int, *p: float) -> Any:
-        params = list(p) + [0.0] * (7 - len(p))
-        (ack,) = of_type(self.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *params)),
-                         "COMMAND_ACK")
-        return ack
+        super().__init__(kp=KP, dead_s=DEAD_TIME_S, depth_m=depth_m)
 
     def target(self, alt_m: float) -> list[Any]:
         return self.send(M.MAVLink_set_position_target_global_int_message(
