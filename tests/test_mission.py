@@ -171,6 +171,23 @@ def test_duplicates_other_partners_and_out_of_order_items() -> None:
     assert [r.get_type() for r in done] == ["MISSION_ACK"] and len(proto.items()) == 3
 
 
+def test_the_last_item_re_sent_after_the_upload_gets_its_ack_again() -> None:
+    """Its final ACK lost (a lossy link), the client re-sends the last item: the ACK is
+    repeated (ArduPilot ignores it, MissionItemProtocol.cpp: no link after
+    transfer_is_complete, and the client retries until it gives up); another item, another
+    partner or a new upload get nothing of the kind."""
+    proto = MissionProtocol()
+    done = upload(proto, PROFILE[:3])
+    assert _ack_and_request(done[-1:]) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]
+    again = proto.handle(wire(PROFILE[2]), 1.0).messages
+    assert _ack_and_request(again) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]
+    assert len(proto.items()) == 3 and not proto.uploading
+    assert proto.handle(wire(PROFILE[1]), 1.0).messages == []  # not the last one
+    assert proto.handle(wire(PROFILE[2], OTHER), 1.0).messages == []  # not the partner
+    upload(proto, PROFILE[:1])  # a new upload replaces what "the last" means
+    assert proto.handle(wire(PROFILE[2]), 2.0).messages == []
+
+
 def test_a_new_count_restarts_and_an_idle_upload_times_out() -> None:
     proto = MissionProtocol(upload_timeout_s=5.0)
     proto.handle(wire(M.MAVLink_mission_count_message(1, 1, 4, 0)), 0.0)

@@ -151,6 +151,9 @@ class MissionProtocol:
         self._timeout_s = upload_timeout_s
         self._store: dict[int, tuple[MissionItem, ...]] = {t: () for t in MISSION_TYPES}
         self._upload: _Upload | None = None
+        # the last upload completed: (partner, mission type, its last seq), to answer
+        # that item again if the partner re-sends it (its final ACK was lost)
+        self._done: tuple[tuple[int, int], int, int] | None = None
         self._current = 0
 
     def items(self, mission_type: int = MISSION) -> tuple[MissionItem, ...]:
@@ -263,7 +266,7 @@ class MissionProtocol:
             reply.statustexts.append((_M.MAV_SEVERITY_WARNING,
                                       f"Mission too long: {count} > {self._max_items} items"))
             return
-        self._upload = None
+        self._upload = self._done = None
         if count == 0:
             self._store[mtype] = ()
             if mtype == MISSION:
@@ -280,6 +283,13 @@ class MissionProtocol:
         up = self._upload
         if int(getattr(msg, "current", 0)) in (2, 3):
             return  # guided / change-altitude items: the GCS core handles them
+        if up is None and self._done == (src, int(msg.mission_type), int(msg.seq)):
+            # the last item of the upload just completed, again: its ACK was lost on the
+            # way. ArduPilot ignores it (MissionItemProtocol.cpp: no link after
+            # transfer_is_complete) and the client retries until it gives up; here the
+            # ACK is repeated, so an upload over a lossy link always ends.
+            reply.messages.append(self._ack(src, _M.MAV_MISSION_ACCEPTED, self._done[1]))
+            return
         if up is None or src != up.partner or int(msg.mission_type) != up.mission_type:
             return  # not in an upload with this partner: ignore (ArduPilot does)
         expected = len(up.items)
@@ -305,6 +315,7 @@ class MissionProtocol:
             reply.messages.append(self._request(up, now_s))
             return
         self._upload = None
+        self._done = (src, up.mission_type, up.count - 1)
         self._store[up.mission_type] = tuple(up.items)
         if up.mission_type == MISSION:
             reply.mission_changed = True
