@@ -59,6 +59,10 @@ def test_every_other_figure_is_reported(report: dict[str, Any]) -> None:
         d = report[key]
         assert _positive(d["p50"]) and _positive(d["p99"]), (key, d)
         assert d["p50"] <= d["p99"], (key, d)
+    rt = report["realtime_period_error_us"]
+    # one trial per --quick run; on Linux the kernel stamps each arrival (no spinning receiver)
+    assert len(rt["trial_p99"]) == report["config"]["realtime_trials"]
+    assert rt["receiver"] == ("kernel timestamps" if sys.platform.startswith("linux") else "spin")
     links = report["link_delay_error_us"]
     assert set(links) == {"1ms", "10ms", "100ms"}
     for d in links.values():

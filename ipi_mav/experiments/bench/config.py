@@ -37,7 +37,9 @@ class BenchConfig:
     raw_round_trips
         Round trips per raw trial (>= 100).
     realtime_s
-        Wall (= sim) time of the real-time pacing run [s] (> 0).
+        Wall (= sim) time of each real-time pacing run [s] (> 0).
+    realtime_trials
+        Real-time pacing runs with the sim's default spin window (1..20), pooled.
     link_count
         Datagrams per link-emulator delay (>= 10).
     sweep_points
@@ -53,6 +55,7 @@ class BenchConfig:
     lockstep_sim_s: float = 40.0
     raw_round_trips: int = 2000
     realtime_s: float = 5.0
+    realtime_trials: int = 3
     link_count: int = 250
     sweep_points: int = 4
     sweep_sim_s: float = 200.0
@@ -68,6 +71,9 @@ class BenchConfig:
         if not 100 <= self.raw_round_trips <= 10**6:
             raise ConfigError(f"raw_round_trips={self.raw_round_trips} is out of range: "
                               "use 100..1000000")
+        if not 1 <= self.realtime_trials <= 20:
+            raise ConfigError(f"realtime_trials={self.realtime_trials} is out of range: "
+                              "use 1..20")
         if not 10 <= self.link_count <= 10**5:
             raise ConfigError(f"link_count={self.link_count} is out of range: use 10..100000")
         if not 2 <= self.sweep_points <= 100:
@@ -77,6 +83,6 @@ class BenchConfig:
     def quick_config(cls) -> BenchConfig:
         """The ``--quick`` settings (about half a minute on this machine)."""
         return cls(quick=True, trials=2, lockstep_sim_s=5.0, raw_round_trips=500,
-                   realtime_s=1.0, link_count=30, sweep_points=2, sweep_sim_s=5.0,
-                   inprocess_sim_s=3.0)
+                   realtime_s=1.0, realtime_trials=1, link_count=30, sweep_points=2,
+                   sweep_sim_s=5.0, inprocess_sim_s=3.0)
 
