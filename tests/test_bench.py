@@ -114,6 +114,16 @@ def test_the_sim_on_the_numba_step_is_measured_beside_the_default(
     assert "lockstep_rtf >= 100, sim on the numba model" in report["targets"]
 
 
+def test_the_lockstep_trials_are_flown_again_with_the_receive_spin_off(
+        report: dict[str, Any]) -> None:
+    for key in ("lockstep_nospin_rtf", "lockstep_nospin_sim_cpu_per_cycle_us",
+                "lockstep_nospin_ap_cpu_per_cycle_us"):
+        fig = report[key]
+        assert _positive(fig["median"]) and len(fig["trials"]) == report["config"]["trials"]
+    # the command-line options reached both programs over their setup files: neither spun
+    assert report["lockstep_nospin_spin_off"] is True
+
+
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(ConfigError, match="trials"):
         BenchConfig(trials=1)

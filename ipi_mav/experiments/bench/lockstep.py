@@ -5,8 +5,10 @@ Each lockstep trial is what ``ipi-mav run`` starts
 exchange, tlog, CSV and truth CSV written); each is preceded by a raw-floor trial
 (:class:`~ipi_mav.experiments.bench.raw.Echo`), so that every cycle is divided by
 the round trip measured just before it. With two usable CPUs or more the trial is
-repeated with both processes pinned to one CPU, and with numba installed with the
-sim on the numba model step.
+repeated with both processes pinned to one CPU, with numba installed with the
+sim on the numba model step, and with the adaptive receive spin of both programs off
+(``--lockstep-spin-max-us 0`` / ``--spin-max-us 0``: the CPU each program spends on its
+own work per exchange, comparable with a build that has no busy-poll).
 """
 
 from __future__ import annotations
@@ -43,17 +45,21 @@ __all__ = ["lockstep_trial", "measure_lockstep"]
 def lockstep_trial(work: Path, sim_s: float, seed: int, rss: RssTracker, *,
                    pin_cpu: int | None = None,
                    model_backend: ModelBackend | None = None,
-                   cpu: int | str = "auto") -> dict[str, Any]:
+                   cpu: int | str = "auto", spin: bool = True) -> dict[str, Any]:
     """One ``ipi-mav run``-style lockstep flight; ``pin_cpu``: both processes on that CPU;
     ``model_backend``: the sim's model step (None: the sim's default; its RSS is then
     tracked as ``sim``, otherwise as ``sim_<backend>``); ``cpu``: ``RunSpec.cpu`` (default
-    ``"auto"``, the host's measured placement, as ``ipi-mav run``)."""
+    ``"auto"``, the host's measured placement, as ``ipi-mav run``); ``spin``: False turns
+    both programs' adaptive receive spin off (their command-line options over the
+    setup files)."""
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.experiments.runner import RunSpec, SitlProcesses
 
     spec = RunSpec(schedule=parse_depth_steps("0:20,5:30"), duration_s=sim_s,
                    vehicle="npsauv", lockstep=True, seed=seed, sim_rate_hz=RATE_HZ,
-                   model_backend=model_backend, cpu="none" if pin_cpu is not None else cpu)
+                   model_backend=model_backend, cpu="none" if pin_cpu is not None else cpu,
+                   sim_args=() if spin else ("--lockstep-spin-max-us", "0"),
+                   autopilot_args=() if spin else ("--spin-max-us", "0"))
     sim_role = "sim" if model_backend is None else f"sim_{model_backend}"
     # start-up is not measured: a loaded host may take long to import (ready in 120 s)
     procs = SitlProcesses(spec, work, duration_s=sim_s, ready_timeout_s=120.0)
@@ -127,6 +133,8 @@ def _trial_figures(work: Path, cpu_flight: float) -> dict[str, Any]:
                                   for x in (sim, ap)) / steps * 1e6 if steps > 0 else math.nan),
         "spin_window_sim_us": float((sim.get("receive_spin") or {}).get("window_us", math.nan)),
         "spin_window_ap_us": float((ap.get("receive_spin") or {}).get("window_us", math.nan)),
+        # neither program had an adaptive spin (spin max 0, or a fixed --spin-us)
+        "spin_off": sim.get("receive_spin") is None and ap.get("receive_spin") is None,
     }
 
 
@@ -141,6 +149,7 @@ class _Trials:
     ls: list[dict[str, Any]] = field(default_factory=list)
     pinned: list[dict[str, Any]] = field(default_factory=list)
     jit: list[dict[str, Any]] = field(default_factory=list)
+    nospin: list[dict[str, Any]] = field(default_factory=list)
 
 
 def measure_lockstep(cfg: BenchConfig, work: Path, rss: RssTracker) -> dict[str, Any]:
@@ -162,6 +171,7 @@ def measure_lockstep(cfg: BenchConfig, work: Path, rss: RssTracker) -> dict[str,
     if t.jit:
         res.update(_numba_figures(t))
     res.update(_cpu_figures(ls))
+    res.update(_nospin_figures(t.nospin))
     res["lockstep_placement"] = ls[0]["placement"] if ls else {}
     res["lockstep_spin_per_cycle_us"] = spread([x["spin_per_cycle_us"] for x in ls])
     res["lockstep_spin_window_us"] = {
@@ -187,6 +197,8 @@ def _interleaved_trials(cfg: BenchConfig, work: Path, rss: RssTracker) -> _Trial
             if t.pin_cpu is not None:
                 t.pinned.append(lockstep_trial(work / f"lockstep-pinned-{i}",
                                                cfg.lockstep_sim_s, i, rss, pin_cpu=t.pin_cpu))
+            t.nospin.append(lockstep_trial(work / f"lockstep-nospin-{i}", cfg.lockstep_sim_s,
+                                           i, rss, spin=False))
             if with_numba:
                 t.jit.append(lockstep_trial(work / f"lockstep-numba-{i}", cfg.lockstep_sim_s,
                                             i, rss, model_backend="numba"))
@@ -227,6 +239,20 @@ def _numba_figures(t: _Trials) -> dict[str, Any]:
         [x["sim_cpu_per_cycle_us"] for x in jit])
     res["lockstep_numba_ap_cpu_per_cycle_us"] = spread(
         [x["ap_cpu_per_cycle_us"] for x in jit])
+    return res
+
+
+def _nospin_figures(nospin: list[dict[str, Any]]) -> dict[str, Any]:
+    res: dict[str, Any] = {"lockstep_nospin_rtf": spread([x["rtf"] for x in nospin])}
+    res["lockstep_nospin_rtf"]["note"] = (
+        "as lockstep_rtf with both programs' adaptive receive spin off "
+        "(--lockstep-spin-max-us 0, --spin-max-us 0): each waits in the kernel at once")
+    res["lockstep_nospin_sim_cpu_per_cycle_us"] = spread(
+        [x["sim_cpu_per_cycle_us"] for x in nospin])
+    res["lockstep_nospin_ap_cpu_per_cycle_us"] = spread(
+        [x["ap_cpu_per_cycle_us"] for x in nospin])
+    # True when the options took effect in both programs of every trial
+    res["lockstep_nospin_spin_off"] = bool(nospin) and all(x["spin_off"] for x in nospin)
     return res
 
 

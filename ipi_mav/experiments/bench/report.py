@@ -104,6 +104,14 @@ def _table_lockstep(res: dict[str, Any]) -> list[str]:
         _row("lockstep CPU per cycle in flight: autopilot [us]",
              res["lockstep_ap_cpu_per_cycle_us"]),
     ]
+    if "lockstep_nospin_rtf" in res:
+        lines += [
+            _row("lockstep, receive spin off: sim s per wall s", res["lockstep_nospin_rtf"]),
+            _row("lockstep, spin off: sim CPU per cycle [us]",
+                 res["lockstep_nospin_sim_cpu_per_cycle_us"]),
+            _row("lockstep, spin off: autopilot CPU per cycle [us]",
+                 res["lockstep_nospin_ap_cpu_per_cycle_us"]),
+        ]
     if "lockstep_numba_rtf" in res:
         lines += [
             _row("lockstep, sim on numba: sim s per wall s", res["lockstep_numba_rtf"]),
@@ -238,6 +246,14 @@ def _md_lockstep(res: dict[str, Any]) -> list[tuple[str, str]]:
          f"{res['lockstep_sim_cpu_per_cycle_us']['median']:.0f} / "
          f"{res['lockstep_ap_cpu_per_cycle_us']['median']:.0f}"),
     ]
+    if "lockstep_nospin_rtf" in res:
+        rows += [
+            ("lockstep, both programs' receive spin off (`--spin-max-us 0`): sim s per wall s",
+             _sp(res["lockstep_nospin_rtf"])),
+            ("lockstep, spin off: CPU per cycle in flight, sim / autopilot [µs]",
+             f"{res['lockstep_nospin_sim_cpu_per_cycle_us']['median']:.0f} / "
+             f"{res['lockstep_nospin_ap_cpu_per_cycle_us']['median']:.0f}"),
+        ]
     if "lockstep_numba_rtf" in res:
         rows += [
             ("lockstep, sim on the numba step (`--model-backend numba`): sim s per wall s",
