@@ -18,8 +18,9 @@ rate held, the p99 of the sensor intervals during the flood under the nominal pe
 station's heartbeats noted all the same), the parameter file written at most once a
 second. The machine must keep time for this to mean anything: if the sensor interval
 p99 without the flood (before or after it) is already over nominal + 2 ms, or the
-flooder could not send 80 % of its rate, the test is skipped with the measured figures;
-on fewer than 3 CPUs the timing half is reported, not judged (see the test).
+flooder could not send 80 % of its rate, or a control phase (the same sends to a socket
+of the station's own: the flooder's work without the flood) already left less than 1 ms
+of the margin, the test is skipped with the measured figures (see the test).
 ArduPilot's rules followed: ``libraries/GCS_MAVLink/GCS_Param.cpp`` (one queued
 parameter transfer per channel, paced), ``GCS.h`` / ``GCS_Common.cpp`` (the 30-entry
 STATUSTEXT queue, oldest overwritten, 5-s prune).
@@ -28,7 +29,6 @@ STATUSTEXT queue, oldest overwritten, 5-s prune).
 from __future__ import annotations
 
 import importlib.util
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -55,8 +55,8 @@ def test_a_flood_of_20000_valid_messages_per_s_keeps_the_vehicle_armed_and_on_ti
         tmp_path: Path) -> None:
     flood = _tool()
     r = flood.run_flood("mix", rate_hz=RATE_HZ, flood_s=3.0, baseline_s=2.0, after_s=2.0,
-                        params=True, work=tmp_path)
-    b, f, a = r["baseline"], r["flood"], r["after"]
+                        params=True, work=tmp_path, control_s=2.0)
+    b, c, f, a = r["baseline"], r["control"], r["flood"], r["after"]
     nominal = f["nominal_ms"]
     print(f"\n{flood._line(r)}\nhost {r['cpu']}, load {r['load_avg']:.1f}")
     if f["flood_rate_hz"] < 0.8 * RATE_HZ:
@@ -79,21 +79,25 @@ def test_a_flood_of_20000_valid_messages_per_s_keeps_the_vehicle_armed_and_on_ti
     assert f["statustext"] <= 20 + 10 * f["seconds"] + 5
     assert port["statustext"]["suppressed"] > 0
     assert port["param_held_saves"] <= f["seconds"] + a["seconds"] + 3
-    # The timing half: only on a machine that can run the flooder, the sim and the
-    # autopilot at once (each keeps a CPU busy or wakes 100 times a second) and kept time
-    # without the flood. On 2 CPUs the flooder takes one and the vehicle's two processes
-    # share the other (measured in CI at load 3: p99 32 ms): reported, not asserted.
+    # The timing half: only where the machine kept time without the flood, and with the
+    # flooder's own work alone. The control phase sends the same frames at the same rate
+    # from the same loop to a socket of the station's own (tools/flood.py, "sink"): the
+    # host's timing with a busy flooder and no flood. On a VM a busy vCPU delays the other
+    # vCPU's wake-ups (2-vCPU AMD EPYC: p99 0.36 -> 2.4 ms for an 8 ms sleep), and on 2
+    # CPUs the vehicle's two processes share one while the flooder takes the other (CI at
+    # load 3 measured the flood's p99 at 32 ms): so the target is judged only if the
+    # control left 1 ms of the 2 ms margin, and the test skips with the figures otherwise.
     quiet = max(b["interval_p99_ms"], a["interval_p99_ms"])
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if cpus is None or cpus < 3:
-        pytest.skip(f"timing not judged on {cpus} CPUs for 3 busy processes: flood p99 "
-                    f"{f['interval_p99_ms']:.1f} ms, telemetry {f['telemetry_hz']:.1f} Hz "
-                    f"(before {b['telemetry_hz']:.1f}), nominal {nominal:.2f} ms ({r['cpu']}, "
-                    f"load {r['load_avg']:.1f}); the safety half above passed")
     if not quiet < nominal + MARGIN_MS:
         pytest.skip(f"the machine did not keep time without the flood: sensor interval p99 "
                     f"{quiet:.1f} ms against a nominal {nominal:.2f} ms (load "
                     f"{r['load_avg']:.1f}, {r['cpu']})")
+    if not c["interval_p99_ms"] < nominal + MARGIN_MS - 1.0:
+        pytest.skip(f"the machine did not keep time with the flooder's work alone (control, "
+                    f"same sends to a sink): p99 {c['interval_p99_ms']:.1f} ms against a "
+                    f"nominal {nominal:.2f} ms; flood p99 {f['interval_p99_ms']:.1f} ms, "
+                    f"telemetry {f['telemetry_hz']:.1f} Hz (before {b['telemetry_hz']:.1f}) "
+                    f"({r['cpu']}, load {r['load_avg']:.1f}); the safety half above passed")
     # the control loop kept its period: the p99 of the flood's sensor intervals
     assert f["intervals"] >= 0.8 * f["seconds"] * 1e3 / nominal
     assert f["interval_p99_ms"] < nominal + MARGIN_MS

@@ -17,7 +17,13 @@ sent, the kernel's drops on the port (``/proc/net/udp``), and the port's own cou
 sent and suppressed, parameter-file writes). Kinds: ``param_request_list``,
 ``param_set`` (PILOT_SPEED_UP 50/60 cm/s alternately: with ``--params`` a write each),
 ``request_message`` (AUTOPILOT_VERSION), ``set_mode`` (ALT_HOLD/POSHOLD alternately,
-ending in ALT_HOLD), ``heartbeat`` (a stranger's, MAV_TYPE_GCS), ``mix`` (all in turn).
+ending in ALT_HOLD), ``heartbeat`` (a stranger's, MAV_TYPE_GCS), ``mix`` (all in turn),
+and the control ``sink``: the ``mix`` frames at the same rate from the same loop, sent to
+a socket of the station's own instead of the vehicle's port. The vehicle then gets no
+flood, yet the host does the flooder's work: on a VM whose vCPUs share host cores a busy
+vCPU delays the other vCPU's wake-ups (2-vCPU AMD EPYC: an 8 ms ``select`` woke p99
+0.36 ms late with the other CPU idle, 2.4 ms with it busy), so the flood's sensor-interval
+p99 is read beside the sink's: what the flood adds beyond it is the port's cost.
 
 ``--cost``: instead, the CPU and wall time of one ``GcsPort.service`` call taking the
 flood's share of one 100 Hz period (``--rate``/100 datagrams), in this process.
@@ -55,6 +61,8 @@ from ipi_mav.mavlink.transport import free_udp_port  # noqa: E402
 
 M = mavlink2
 KINDS = ("param_request_list", "param_set", "request_message", "set_mode", "heartbeat")
+#: the control: the mix's frames and rate, sent to the station's own sink socket
+SINK = "sink"
 _NAMES = {msg_id: cls.msgname for msg_id, cls in M.mavlink_map.items()}
 #: what the vehicle sends in answer to someone (not its streamed telemetry)
 REPLIES = frozenset({"PARAM_VALUE", "STATUSTEXT", "COMMAND_ACK", "AUTOPILOT_VERSION"})
@@ -106,7 +114,7 @@ def cpu_s(pid: int | None) -> float:
 def flood_frames(kind: str) -> list[bytes]:
     """The flood's datagrams (a ring), encoded by pymavlink from system 200."""
     codec = MavCodec(system_id=200, component_id=1)
-    kinds = KINDS if kind == "mix" else (kind,)
+    kinds = KINDS if kind in ("mix", SINK) else (kind,)
     frames: list[bytes] = []
     for k in kinds:
         if k == "param_request_list":
@@ -142,6 +150,10 @@ class Station:
         self.flooder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.flooder.bind(("127.0.0.1", 0))
         self.flooder.setblocking(False)
+        # the control's destination: the same loopback traffic, not to the vehicle
+        # (a small buffer that nobody reads: the kernel drops the rest, as on the port)
+        self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sink.bind(("127.0.0.1", 0))
         self.codec = MavCodec(system_id=255, component_id=190)
         self._hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                                0, 3)
@@ -149,25 +161,28 @@ class Station:
     def close(self) -> None:
         self.sock.close()
         self.flooder.close()
+        self.sink.close()
 
     def phase(self, seconds: float, *, frames: list[bytes] | None = None,
-              rate_hz: float = 0.0) -> dict[str, Any]:
-        """Heartbeat at 1 Hz, read everything, flood ``frames`` at ``rate_hz``; bounded."""
+              rate_hz: float = 0.0, to_sink: bool = False) -> dict[str, Any]:
+        """Heartbeat at 1 Hz, read everything, flood ``frames`` at ``rate_hz`` (to the
+        vehicle, or with ``to_sink`` to the station's sink socket); bounded."""
         t0 = time.monotonic()
         next_hb, sent, tried, got = t0, 0, 0, Counter[str]()
         beats: list[tuple[float, int, bool]] = []  # (arrival, mode, armed)
-        dest, send = self.dest, self.flooder.sendto
+        flood_dest = self.sink.getsockname() if to_sink else self.dest
+        send = self.flooder.sendto
         ring = frames or []
         n = len(ring)
         while (now := time.monotonic()) - t0 < seconds:
             if now >= next_hb:
-                self.sock.sendto(self.codec.encode(self._hb), dest)
+                self.sock.sendto(self.codec.encode(self._hb), self.dest)
                 next_hb += 1.0
             if n and rate_hz > 0.0:
                 due = min(int((now - t0) * rate_hz) - tried, 4000)
                 for i in range(tried, tried + due):
                     try:
-                        send(ring[i % n], dest)
+                        send(ring[i % n], flood_dest)
                         sent += 1
                     except BlockingIOError:  # (our own buffer full: not sent, not counted)
                         continue
@@ -267,8 +282,10 @@ def summarise(phase: dict[str, Any], stats: dict[str, Any], nominal_ms: float) -
 
 def run_flood(kind: str, *, rate_hz: float, flood_s: float, baseline_s: float = 3.0,
               after_s: float = 2.0, params: bool = False, work: Path | None = None,
-              start_timeout_s: float = 60.0) -> dict[str, Any]:
-    """One ``up`` run with a flood of ``kind``; the figures (see the module docstring)."""
+              start_timeout_s: float = 60.0, control_s: float = 0.0) -> dict[str, Any]:
+    """One ``up`` run with a flood of ``kind``; the figures (see the module docstring).
+    ``control_s`` > 0: a ``sink`` control phase of that length between the baseline and
+    the flood (the same sending work, nothing to the vehicle), reported as ``control``."""
     tmp = Path(tempfile.mkdtemp(prefix="ipi-mav-flood-")) if work is None else work
     out = tmp / f"up-{kind}"
     gcs_port = free_udp_port()
@@ -284,17 +301,21 @@ def run_flood(kind: str, *, rate_hz: float, flood_s: float, baseline_s: float = 
         if not station.wait_armed(start_timeout_s):
             raise RuntimeError(f"ipi-mav up did not report armed within {start_timeout_s:g} s")
         pid = _autopilot_pid(out)
-        drops0 = kernel_drops(gcs_port)
         cpu = [cpu_s(pid)]
-        base = station.phase(baseline_s)
+        phases: list[tuple[str, dict[str, Any]]] = [("baseline", station.phase(baseline_s))]
         cpu.append(cpu_s(pid))
-        flood = station.phase(flood_s, frames=flood_frames(kind), rate_hz=rate_hz)
+        if control_s > 0.0:
+            phases.append(("control", station.phase(control_s, frames=flood_frames(SINK),
+                                                    rate_hz=rate_hz, to_sink=True)))
+            cpu.append(cpu_s(pid))
+        drops0 = kernel_drops(gcs_port)  # the flood's own (the control sends none here)
+        phases.append(("flood", station.phase(flood_s, frames=flood_frames(kind),
+                                              rate_hz=rate_hz, to_sink=kind == SINK)))
         cpu.append(cpu_s(pid))
         drops1 = kernel_drops(gcs_port)
-        after = station.phase(after_s)
+        phases.append(("after", station.phase(after_s)))
         cpu.append(cpu_s(pid))
-        for ph, c0, c1 in ((base, cpu[0], cpu[1]), (flood, cpu[1], cpu[2]),
-                           (after, cpu[2], cpu[3])):
+        for (_name, ph), c0, c1 in zip(phases, cpu[:-1], cpu[1:], strict=True):
             ph["cpu_s"] = c1 - c0
     finally:
         station.close()
@@ -312,9 +333,7 @@ def run_flood(kind: str, *, rate_hz: float, flood_s: float, baseline_s: float = 
     result = {
         "kind": kind, "rate_hz": rate_hz, "params": params, "cpu": cpu_model(),
         "load_avg": os.getloadavg()[0],
-        "baseline": summarise(base, stats, nominal_ms),
-        "flood": summarise(flood, stats, nominal_ms),
-        "after": summarise(after, stats, nominal_ms),
+        **{name: summarise(ph, stats, nominal_ms) for name, ph in phases},
         "kernel_drops": (None if drops0 is None or drops1 is None else drops1 - drops0),
         "gcs_losses": stats["failsafe"].get("gcs_losses"),
         "sim_link_losses": stats["failsafe"].get("sim_link_losses"),
@@ -377,25 +396,33 @@ def _line(r: dict[str, Any]) -> str:
             f"dropped {intake.get('dropped')} late hb {intake.get('late_heartbeats')} "
             f"texts {f['statustext']} (suppressed {port.get('statustext', {}).get('suppressed')})"
             f" file writes {port.get('param_held_saves')} autopilot CPU "
-            f"{b['autopilot_cpu_pct']}->{f['autopilot_cpu_pct']} %")
+            f"{b['autopilot_cpu_pct']}->{f['autopilot_cpu_pct']} %"
+            + (f" (control, same sends to a sink: interval p99 "
+               f"{r['control']['interval_p99_ms']:.2f} ms)" if "control" in r else ""))
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0])
-    p.add_argument("--kind", default="all", help=f"{', '.join(KINDS)}, mix, or all")
+    p.add_argument("--kind", default="all",
+                   help=f"{', '.join(KINDS)}, mix, {SINK} (the control), or all")
     p.add_argument("--rate", type=float, default=20_000.0, help="flood datagrams/s")
     p.add_argument("--flood-s", type=float, default=10.0)
     p.add_argument("--baseline-s", type=float, default=3.0)
+    p.add_argument("--control-s", type=float, default=0.0,
+                   help="a sink control phase of this length before each flood (0: none)")
     p.add_argument("--params", action="store_true",
                    help="run up with --params (a PARAM_SET flood then writes the file)")
     p.add_argument("--json", type=Path, default=None, help="write every result here")
     p.add_argument("--cost", action="store_true",
                    help="only the in-process cost of one service call under the flood")
     args = p.parse_args(argv)
-    kinds = [*KINDS, "mix"] if args.kind == "all" else [args.kind]
+    # the control first and last: the host's timing with the flooder's work, before and after
+    kinds = [SINK, *KINDS, "mix", SINK] if args.kind == "all" else [args.kind]
     print(f"host: {cpu_model()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     if args.cost:
         for kind in kinds:
+            if kind == SINK:
+                continue  # the vehicle's port gets nothing from the control
             c = service_cost(kind, per_call=max(1, round(args.rate / 100.0)))
             print(f"{kind:<19} one service call: CPU {c['cpu_median_ms']:.2f} ms median, "
                   f"{c['cpu_p99_ms']:.2f} p99; wall {c['wall_median_ms']:.2f} / "
@@ -404,7 +431,8 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for kind in kinds:
         r = run_flood(kind, rate_hz=args.rate, flood_s=args.flood_s,
-                      baseline_s=args.baseline_s, params=args.params or kind == "param_set")
+                      baseline_s=args.baseline_s, params=args.params or kind == "param_set",
+                      control_s=args.control_s)
         results.append(r)
         print(_line(r), flush=True)
     if args.json is not None:
