@@ -22,6 +22,7 @@ import os
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -74,15 +75,75 @@ def run(args: argparse.Namespace) -> int:
     import shutil
     import tempfile
 
+    from ipi_mav.errors import SimulationError
+    from ipi_mav.experiments.processes import SitlProcesses
+
+    _check_paths(args)
+    plan = _plan(args)
+    spec, endpoints, relays = plan.spec, plan.endpoints, plan.relays
+    fresh_out = args.out is not None and not Path(args.out).exists()
+    work = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="ipi-mav-up-"))
+    stop: list[int] = []
+
+    def _on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.append(signum)
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs = SitlProcesses(spec, Path(work), duration_s=None)
+    try:
+        for relay in relays:
+            relay.start()
+        try:
+            _write_keys(plan.passphrase_key)
+            procs.start()
+        except BaseException:
+            procs.stop()
+            if fresh_out:  # a refused start leaves no half-written output directory
+                shutil.rmtree(work, ignore_errors=True)
+            raise
+        pids = procs.pids()
+        print(f"ipi-mav up: sim pid {pids['sim']} on udpin:127.0.0.1:{procs.sim_port} "
+              f"(real time x{args.speedup:g}), autopilot pid {pids['autopilot']}", flush=True)
+        _print_link(spec, pids)
+        _print_ground_stations(endpoints, plan.has_gcs, relays)
+        print(f"ipi-mav up: logs in {work}; Ctrl-C stops both", flush=True)
+        while not stop:
+            dead = procs.first_dead()
+            if dead is not None:
+                raise SimulationError(f"stopped: {dead.failure()}")
+            time.sleep(0.1)
+        print("ipi-mav up: stopping both processes", file=sys.stderr, flush=True)
+    finally:
+        procs.stop()
+        for relay in relays:
+            relay.stop(Path(work) / "gcs-link.json" if args.out is not None else None)
+        for s, h in old.items():
+            signal.signal(s, h)
+        _finish(procs, Path(work), keep=args.out is not None)
+        _write_keys(plan.passphrase_key, remove=True)
+    return 0
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What ``up`` starts: the flight, the ground-station endpoints and their bad-link
+    relays (bound, not started), signing keys to write once the clean-up is in place."""
+
+    spec: Any  # RunSpec
+    endpoints: list[str]
+    relays: list[Any]
+    passphrase_key: list[tuple[Path, bytes]]
+    has_gcs: bool
+
+
+def _plan(args: argparse.Namespace) -> _Plan:
+    """Check the options and build :class:`_Plan` (raises ConfigError, one line)."""
     from ipi_mav.api import gcs_available
     from ipi_mav.autopilot.schedule import parse_depth_steps
     from ipi_mav.commands.autopilot import depth_loop_from_args
-    from ipi_mav.errors import SimulationError
-    from ipi_mav.experiments.processes import SitlProcesses
     from ipi_mav.experiments.specs import RunSpec
     from ipi_mav.mavlink.endpoint import parse_endpoint
 
-    _check_paths(args)
     has_gcs = gcs_available()
     passphrase_key: list[tuple[Path, bytes]] = []  # written once the cleanup is in place
     endpoints = [str(parse_endpoint(e)) for e in (args.gcs or [DEFAULT_GCS])]
@@ -110,47 +171,8 @@ def run(args: argparse.Namespace) -> int:
                    surge_speed_m_s=args.speed, initial_depth_m=args.initial_depth,
                    autopilot_args=tuple(ap_args), link=_sim_link(args),
                    sim_args=("--surge", "free") if args.surge == "free" else ())
-    fresh_out = args.out is not None and not Path(args.out).exists()
-    work = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="ipi-mav-up-"))
-    stop: list[int] = []
-
-    def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.append(signum)
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    procs = SitlProcesses(spec, Path(work), duration_s=None)
-    try:
-        for relay in relays:
-            relay.start()
-        try:
-            _write_keys(passphrase_key)
-            procs.start()
-        except BaseException:
-            procs.stop()
-            if fresh_out:  # a refused start leaves no half-written output directory
-                shutil.rmtree(work, ignore_errors=True)
-            raise
-        pids = procs.pids()
-        print(f"ipi-mav up: sim pid {pids['sim']} on udpin:127.0.0.1:{procs.sim_port} "
-              f"(real time x{args.speedup:g}), autopilot pid {pids['autopilot']}", flush=True)
-        _print_link(spec, pids)
-        _print_ground_stations(endpoints, has_gcs, relays)
-        print(f"ipi-mav up: logs in {work}; Ctrl-C stops both", flush=True)
-        while not stop:
-            dead = procs.first_dead()
-            if dead is not None:
-                raise SimulationError(f"stopped: {dead.failure()}")
-            time.sleep(0.1)
-        print("ipi-mav up: stopping both processes", file=sys.stderr, flush=True)
-    finally:
-        procs.stop()
-        for relay in relays:
-            relay.stop(Path(work) / "gcs-link.json" if args.out is not None else None)
-        for s, h in old.items():
-            signal.signal(s, h)
-        _finish(procs, Path(work), keep=args.out is not None)
-        _write_keys(passphrase_key, remove=True)
-    return 0
+    return _Plan(spec=spec, endpoints=endpoints, relays=relays,
+                 passphrase_key=passphrase_key, has_gcs=has_gcs)
 
 
 def _gcs_link_relays(args: argparse.Namespace, endpoints: list[str], has_gcs: bool) -> list[Any]:
