@@ -6,7 +6,7 @@ MANUAL_CONTROL ``r`` via ArduSub/joystick.cpp) is a target yaw *rate*
 for 250 ms and then the heading of that moment is held; the forward stick (channel 5,
 ``x``) is forward thrust (``motors.set_forward``). On the NPS AUV II (rudder + propeller)
 the rate is flown on the rudder and the forward stick moves the surge loop's speed target
-(ipi_mav/autopilot/control_law.py, module docstring). ArduSub/mode_manual.cpp passes the
+(ipi_mav/autopilot/pilot.py, module docstring). ArduSub/mode_manual.cpp passes the
 sticks straight through: MANUAL's rudder and propeller follow them open loop.
 
 Signs: NED, yaw rate r > 0 = clockwise seen from above = a right turn.
@@ -17,75 +17,13 @@ from __future__ import annotations
 import math
 
 import pytest
+from pilot_harness import DT_S, Loop
 
-from ipi_mav.autopilot.config import AutopilotConfig
-from ipi_mav.autopilot.control_law import (
-    PILOT_YAW_DECEL_S,
-    PILOT_YAW_RATE_MAX_RAD_S,
-    ControlLaw,
-)
 from ipi_mav.autopilot.intent import Intent
 from ipi_mav.autopilot.modes import Mode
-from ipi_mav.autopilot.truth import Truth
-from ipi_mav.autopilot.vehicle_state import ControlKind, ManualInputs, VehicleState
+from ipi_mav.autopilot.pilot import PILOT_YAW_DECEL_S, PILOT_YAW_RATE_MAX_RAD_S
+from ipi_mav.autopilot.vehicle_state import ControlKind
 from ipi_mav.control.loops import wrap_pi
-from ipi_mav.mavlink.hil import HilCommand
-from sim.actuators import ActuatorCommand
-from sim.core import SimConfig, SimCore
-
-DT_S = 0.1
-
-
-class Loop:
-    """The control law flying the NPS AUV II (free surge: the propeller drives the speed)."""
-
-    def __init__(self, mode: Mode = Mode.STABILIZE) -> None:
-        self.cfg = AutopilotConfig()
-        self.law = ControlLaw(self.cfg)
-        self.sim = SimCore(SimConfig(initial_depth_m=20.0, surge="free"))
-        self.state = VehicleState(mode=mode, armed=True)
-        self.intent = Intent(mode=mode, armed=True)
-        self.t_s = 0.0
-        self.cmd = HilCommand()
-
-    def stick(self, *, yaw: float = 0.0, forward: float = 0.0) -> None:
-        self.state.manual = ManualInputs(yaw=yaw, forward=forward, time_s=self.t_s,
-                                         source="manual_control", stale_after_s=1e9)
-
-    def truth(self) -> Truth:
-        tr = self.sim.truth()
-        t = Truth()
-        t.roll_rad, t.pitch_rad, t.yaw_rad = (float(a) for a in tr.euler_rad)
-        t.surge_m_s = float(tr.velocity_body_m_s[0])
-        t.valid = True
-        return t
-
-    @property
-    def r_rad_s(self) -> float:
-        return float(self.sim.truth().rates_body_rad_s[2])
-
-    @property
-    def yaw_rad(self) -> float:
-        return float(self.sim.truth().euler_rad[2])
-
-    @property
-    def u_m_s(self) -> float:
-        return float(self.sim.truth().velocity_body_m_s[0])
-
-    def fly(self, duration_s: float) -> None:
-        for _ in range(round(duration_s / DT_S)):
-            gyro = tuple(float(g) for g in self.sim.truth().rates_body_rad_s)
-            kind = self.intent.control_kind()
-            self.cmd, _ = self.law.update(
-                kind, self.intent, self.state, self.truth(), gyro=gyro,  # type: ignore[arg-type]
-                depth_m=20.0, start_depth_m=20.0, now_s=self.t_s, dt_s=DT_S, prev=self.cmd)
-            c = self.cmd
-            self.sim.set_command(ActuatorCommand(rudder_rad=c.rudder_rad, stern_rad=c.stern_rad,
-                                                 bow_port_rad=c.bow_port_rad,
-                                                 bow_stbd_rad=c.bow_stbd_rad,
-                                                 prop_rpm=c.prop_rpm))
-            self.sim.advance(DT_S)
-            self.t_s += DT_S
 
 
 def test_stabilize_is_the_control_kind_of_the_mode() -> None:

@@ -6,10 +6,11 @@ it only reads: mode, arming and targets are written by the
 :class:`~ipi_mav.autopilot.commander.Commander` alone):
 
 * ``DEPTH_HOLD``: the depth loop on the stern plane (engaged bumplessly from the plane in
-  force; with no depth yet, the last plane is held), heading and surge loops;
+  force; with no depth yet, the last plane is held), heading and surge loops; in ALT_HOLD,
+  POSHOLD and SURFACE the pilot's yaw and forward sticks steer (see *The pilot* below);
 * ``STABILIZE``: the pilot's pitch stick (+ = nose up) on the stern plane; the yaw stick a
   yaw-rate target on the rudder (released: the heading is held), the forward stick the
-  surge-speed target of the propeller (see *The pilot in STABILIZE* below);
+  surge-speed target of the propeller (see *The pilot* below);
 * ``MANUAL``: the sticks on every actuator (full deflection = the vehicle's plane limit);
 * ``OPEN_LOOP_SURFACE``: the pitch hold of :mod:`ipi_mav.autopilot.surface`, heading and
   surge loops, everything neutral when the climb is over;
@@ -32,27 +33,17 @@ leaving it, it is disabled and tracks the held output. With no depth target
 yet, entering depth hold targets the depth measured then (as ArduSub's
 ALT_HOLD does; the commander applies that rule in ``Commander.advance``).
 
-The pilot in STABILIZE (issue 15 item 5). ArduSub/mode_stabilize.cpp ``ModeStabilize::run``
-turns the yaw stick (RC channel 4; MANUAL_CONTROL ``r`` in ArduSub/joystick.cpp) into a
-target yaw *rate* (``get_pilot_desired_yaw_rate``, ArduSub/Attitude.cpp: stick x
-ACRO_YAW_P), flies it while the stick is out of its dead zone, then for 250 ms commands
-a zero rate (so the vehicle's inertia does not bounce it back) and from then on holds the
-heading it had (``last_pilot_heading``); the forward stick (channel 5, MANUAL_CONTROL
-``x``) goes to the forward thrust (``motors.set_forward``). ArduSub's vehicle has
-thrusters; ours has a rudder and a propeller, so:
-
-* the yaw-rate target is ``r_ref = yaw x PILOT_YAW_RATE_MAX_RAD_S`` (+ = clockwise seen
-  from above, NED), flown on the rudder by ``δr = s·lim·(−r_ref/r_max) + s·kr·(r − r_ref)``
-  (feedforward of the rudder that turns at about ``r_ref``, plus the heading loop's rate
-  gain ``kr`` on the rate error), clipped at the rudder limit; released: 250 ms at
-  ``r_ref = 0``, then the :class:`~ipi_mav.control.loops.HeadingHold` on the heading at
-  that moment (held until the mode changes);
-* the forward stick moves the surge loop's speed target: neutral = the cruise speed
-  (a fin vehicle without way on cannot steer: ArduSub's zero thrust at neutral would
-  stop it), full forward = the propeller limit's speed ``rpm_limit / rpm_per_m_s``, full
-  back = 0 (propeller stopped; no astern);
-* MANUAL stays ArduSub's pass-through (ArduSub/mode_manual.cpp: ``set_yaw(yaw stick)``,
-  ``set_forward(forward stick)``): rudder and propeller straight from the sticks.
+The pilot (issue 15 item 5; ALT_HOLD, POSHOLD and SURFACE too since round 6): in
+STABILIZE and in the depth-holding modes where ArduSub flies the pilot's yaw and forward
+sticks (ArduSub/mode_stabilize.cpp, mode_althold.cpp, mode_poshold.cpp, mode_surface.cpp),
+the yaw stick is a yaw-rate target on the rudder (released: 250 ms at zero rate, then
+the heading of that moment held) and the forward stick the surge loop's speed target,
+:class:`ipi_mav.autopilot.pilot.PilotSteering` (one implementation for every such mode;
+:func:`~ipi_mav.autopilot.pilot.pilot_steers` says where). The depth loop keeps holding
+the depth meanwhile; ALT_HOLD's throttle (heave) stick moves the depth target
+(:mod:`ipi_mav.gcs.setpoints`). MANUAL stays ArduSub's pass-through
+(ArduSub/mode_manual.cpp: ``set_yaw(yaw stick)``, ``set_forward(forward stick)``):
+rudder and propeller straight from the sticks.
 
 Active gains (the hook for anything that changes the depth gains at run time: the
 ``IPI_*`` parameters, the speed schedule, an auto-tuner): :meth:`ControlLaw.set_active_gains`
@@ -72,6 +63,7 @@ from typing import Any
 
 from ipi_mav.autopilot.config import AutopilotConfig, DepthLoopConfig, depth_changes_from_params
 from ipi_mav.autopilot.intent import Intent
+from ipi_mav.autopilot.pilot import PilotSteering, pilot_steers
 from ipi_mav.autopilot.surface import OpenLoopSurface
 from ipi_mav.autopilot.truth import Truth
 from ipi_mav.autopilot.vehicle_state import ControlKind, VehicleState
@@ -83,8 +75,7 @@ from ipi_mav.control.schedule_rule import ScheduledGains
 from ipi_mav.errors import ConfigError
 from ipi_mav.mavlink.hil import HilCommand
 
-__all__ = ["PILOT_DEAD_ZONE", "PILOT_PITCH_TO_STERN", "PILOT_YAW_DECEL_S",
-           "PILOT_YAW_RATE_MAX_RAD_S", "STEERING", "ControlLaw"]
+__all__ = ["PILOT_PITCH_TO_STERN", "STEERING", "ControlLaw"]
 
 #: Stern plane [per unit of plane limit] per unit of the pilot's pitch input. The
 #: pilot's pitch (ManualInputs.pitch, from RC channel 1 or MANUAL_CONTROL ``s``) is
@@ -94,19 +85,6 @@ __all__ = ["PILOT_DEAD_ZONE", "PILOT_PITCH_TO_STERN", "PILOT_YAW_DECEL_S",
 #: deflection pitches the nose down, hence the minus sign (issue 15 item 1: ch1 = 1900
 #: gave -16.5 deg, a dive, before this sign).
 PILOT_PITCH_TO_STERN = -1.0
-
-#: STABILIZE: yaw rate [rad/s] for a full yaw stick (+1 = right = clockwise seen from above).
-#: ArduSub's is ``4500 cd x ACRO_YAW_P`` (3.375 by default, ArduSub/config.h), 152 deg/s, a
-#: thruster vehicle's. The NPS AUV II at its 0.8 m/s cruise turns at 2.9 deg/s with the
-#: rudder at its 20 deg limit (sim, surge held; 2.2 deg/s in free surge), so a full stick
-#: asks for 3 deg/s: the full rudder, and half a stick about half of it.
-PILOT_YAW_RATE_MAX_RAD_S = math.radians(3.0)
-#: STABILIZE: after the yaw stick is released, a zero yaw rate is flown this long [s]
-#: before the heading is captured and held (ArduSub/mode_stabilize.cpp: 250 ms).
-PILOT_YAW_DECEL_S = 0.25
-#: STABILIZE: a yaw or forward stick within this of neutral counts as neutral (5 % of full
-#: stick, 20 us of the +-400 us RC range).
-PILOT_DEAD_ZONE = 0.05
 
 #: The control kinds in which the heading and surge loops run.
 STEERING = frozenset({ControlKind.DEPTH_HOLD, ControlKind.STABILIZE,
@@ -141,8 +119,8 @@ class ControlLaw:
                                        cruise_speed_m_s=surge.speed_m_s)
         self._kind: ControlKind | None = None
         self._heading_ref: float | None = None
-        self._pilot_heading: float | None = None  # STABILIZE: the heading the pilot left
-        self._pilot_yaw_s = -math.inf  # STABILIZE: when the yaw stick was last out
+        #: the pilot's yaw and forward sticks where they steer (module docstring)
+        self.pilot = PilotSteering(self.heading, surge)
         #: speed schedule, retunes and low-speed guard (the module docstring)
         self.scheduler = GainScheduler(vehicle_schedule(config.vehicle),
                                        self.depth_config.design_point(),
@@ -152,19 +130,24 @@ class ControlLaw:
         """Start over (a new run): every loop off, no heading reference."""
         self._kind = None
         self._heading_ref = None
-        self._pilot_heading = None
-        self._pilot_yaw_s = -math.inf
+        self.pilot.reset()
         self.surge.reset()
         self.surface.reset()
         self.depth.disengage()
 
     @property
     def pilot_heading_rad(self) -> float | None:
-        """STABILIZE: the heading [rad] held since the pilot's last turn (None: none)."""
-        return self._pilot_heading
+        """The heading [rad] held since the pilot's last turn (None: none)."""
+        return self.pilot.heading_rad
 
     def heading_target(self, intent: Intent) -> float | None:
-        """The heading reference [rad]: the commanded one, else the held one (None: none yet)."""
+        """The heading reference [rad]: the one the pilot left, else the commanded one, else
+        the one held since the loops engaged (None: none yet)."""
+        pilot = self.pilot.heading_rad
+        return self._own_heading(intent) if pilot is None else pilot
+
+    def _own_heading(self, intent: Intent) -> float | None:
+        """The heading reference [rad] without the pilot: the commanded one, else the held one."""
         tgt = intent.heading_target_rad
         if tgt is not None and math.isfinite(tgt):
             return tgt
@@ -186,6 +169,7 @@ class ControlLaw:
             self._heading_ref = heading  # hold the heading we have when the loop engages
         tgt = intent.speed_target_m_s
         u_ref = tgt if tgt is not None and math.isfinite(tgt) else self._config.surge.speed_m_s
+        pilot, yaw, u_ref = self._pilot_sticks(kind, intent, st, u_ref, now_s)
         guarded = self._schedule(kind, st, truth, u_ref, now_s, dt_s)
         stern, step = self._stern(kind, intent, depth_m, dt_s, prev, guarded=guarded)
         rudder, bow, rpm = 0.0, 0.0, 0.0
@@ -208,13 +192,12 @@ class ControlLaw:
                 stern = stern_ol
         else:
             self.surface.reset()
-        if kind is not ControlKind.STABILIZE:
-            self._pilot_heading, self._pilot_yaw_s = None, -math.inf
         if steering:
-            if kind is ControlKind.STABILIZE:
-                man = st.manual.effective(now_s)
-                rudder = self._pilot_rudder(man.yaw, heading, intent, gyro[2], now_s)
-                u_ref = self._pilot_speed(man.forward, u_ref)
+            if pilot:
+                rudder = self.pilot.rudder(
+                    yaw, heading, gyro[2], mode=intent.mode,
+                    commanded_rad=intent.heading_target_rad,
+                    reference_rad=self._own_heading(intent), now_s=now_s)
             else:
                 rudder = self.heading.step(heading, self.heading_target(intent), gyro[2])
             rpm = self.surge.step(truth.surge_m_s, u_ref, dt_s)
@@ -235,39 +218,18 @@ class ControlLaw:
         lim = self.depth_config.stern_limit_rad
         return replace(cmd, stern_rad=max(-lim, min(lim, plane_rad))), None
 
-    def _pilot_rudder(self, yaw: float, heading_rad: float, intent: Intent,
-                      yaw_rate_rad_s: float, now_s: float) -> float:
-        """STABILIZE's rudder [rad]: the yaw stick as a yaw-rate target, else a heading hold
-        (module docstring; ArduSub/mode_stabilize.cpp)."""
-        hold = self.heading
-        if abs(yaw) > PILOT_DEAD_ZONE:
-            self._pilot_yaw_s = now_s
-            r_ref = clip(yaw, 1.0) * PILOT_YAW_RATE_MAX_RAD_S
-        elif now_s < self._pilot_yaw_s + PILOT_YAW_DECEL_S:
-            r_ref = 0.0  # stop the turn before the heading is captured
-        else:
-            ref = self._pilot_heading
-            return hold.step(heading_rad, self.heading_target(intent) if ref is None else ref,
-                             yaw_rate_rad_s)
-        if math.isfinite(heading_rad):
-            self._pilot_heading = heading_rad
-        if not hold.enabled or not math.isfinite(yaw_rate_rad_s):
-            return 0.0
-        lim = hold.limit_rad
-        ff = -r_ref / PILOT_YAW_RATE_MAX_RAD_S * lim
-        return clip(hold.sign * (ff + hold.k_r_s * (yaw_rate_rad_s - r_ref)), lim)
-
-    def _pilot_speed(self, forward: float, cruise_m_s: float) -> float:
-        """STABILIZE's surge-speed target [m/s] for the forward stick: neutral the cruise
-        speed, full forward the propeller limit's speed, full back 0."""
-        if abs(forward) <= PILOT_DEAD_ZONE:
-            return cruise_m_s
-        surge = self._config.surge
-        f = clip(forward, 1.0)
-        if f > 0.0:
-            top = max(cruise_m_s, surge.rpm_limit / surge.rpm_per_m_s)
-            return cruise_m_s + f * (top - cruise_m_s)
-        return cruise_m_s * (1.0 + f)
+    def _pilot_sticks(self, kind: ControlKind, intent: Intent, st: VehicleState,
+                      u_ref: float, now_s: float) -> tuple[bool, float, float]:
+        """Whether the pilot steers now (:func:`pilot_steers`; if not, the pilot's last turn
+        is forgotten), the yaw stick (0 when stale) and the speed target [m/s] the forward
+        stick makes of ``u_ref`` (before the gain schedule, which follows that speed)."""
+        if not pilot_steers(kind, intent.mode):
+            self.pilot.reset()
+            return False, 0.0, u_ref
+        man = st.manual
+        if not man.is_fresh(now_s):  # FS_PILOT_TIMEOUT: neutral sticks
+            return True, 0.0, u_ref
+        return True, man.yaw, self.pilot.speed(man.forward, u_ref)
 
     def _schedule(self, kind: ControlKind, st: VehicleState, truth: Truth, u_ref: float,
                   now_s: float, dt_s: float) -> bool:

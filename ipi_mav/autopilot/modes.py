@@ -20,13 +20,14 @@ STABILIZE  0    open loop; stern plane from the pilot's pitch stick (the yaw
                 stick a yaw rate on the rudder, forward the speed target)
 ACRO       1    as MANUAL
 ALT_HOLD   2    I + PI holds the depth target (current depth on entry);
-                setpoints accepted; the pilot's heave stick moves the target
+                setpoints accepted; the pilot's heave stick moves the target,
+                yaw and forward as in STABILIZE (ipi_mav/autopilot/pilot.py)
 AUTO       3    flies the uploaded depth-profile mission (needs >= 1 item
                 after the home item 0)
 GUIDED     4    I + PI holds the depth target from setpoints
 CIRCLE     7    depth hold, rudder held over (turns in a circle)
-SURFACE    9    depth hold at the surface (SURFACE_DEPTH)
-POSHOLD    16   depth hold, heading hold
+SURFACE    9    depth hold at the surface (SURFACE_DEPTH); yaw, forward: pilot
+POSHOLD    16   depth hold, heading hold; heave, yaw, forward as in ALT_HOLD
 MANUAL     19   planes and propeller straight from the pilot (ArduSub's
                 default mode)
 MOTOR_DETECT 20 refused: it probes thruster directions; this vehicle has none

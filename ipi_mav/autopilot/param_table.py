@@ -173,9 +173,10 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
        "depth (as an altitude, negative) below which the vehicle counts as submerged; "
        "SURFACE mode holds this depth"),
     _p("PILOT_SPEED_UP", _INT16, 50, 20, 500, "cm/s",
-       "ALT_HOLD: depth-target rate for full up pilot heave input"),
+       "ALT_HOLD, POSHOLD: depth-target rate for full up pilot heave input"),
     _p("PILOT_SPEED_DN", _INT16, 0, 0, 500, "cm/s",
-       "ALT_HOLD: depth-target rate for full down pilot heave input (0 = PILOT_SPEED_UP)"),
+       "ALT_HOLD, POSHOLD: depth-target rate for full down pilot heave input "
+       "(0 = PILOT_SPEED_UP)"),
     _p("GCS_PID_MASK", _INT16, 0, 0, 15, "",
        "PID_TUNING stream bitmask (ArduSub): 8 = the depth loop (axis ACCZ)"),
     _p("SYSID_THISMAV", _INT16, 1, 1, 255, "",

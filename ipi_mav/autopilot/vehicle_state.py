@@ -49,7 +49,9 @@ Call :meth:`~ipi_mav.autopilot.commander.Intent.control_kind` on the step's inte
     holds ``intent.depth_target_m`` (metres, positive down, always finite when
     this kind is returned; the commander keeps it within the depth limits).
     ``heading_target_rad`` / ``speed_target_m_s`` are the targets of the
-    heading and surge loops; ``None`` means "the autopilot's own default".
+    heading and surge loops; ``None`` means "the autopilot's own default". In
+    ALT_HOLD, POSHOLD and SURFACE the pilot's ``manual.yaw`` and ``manual.forward``
+    steer as in STABILIZE (:mod:`ipi_mav.autopilot.pilot`).
 ``ControlKind.OPEN_LOOP_SURFACE``
     SURFACE while ``intent.open_loop_surface`` is set (the depth-sensor failsafe
     with ``FS_PRESS_ACTION`` = 2, :mod:`ipi_mav.autopilot.failsafe`): no depth is

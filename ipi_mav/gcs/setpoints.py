@@ -5,8 +5,9 @@ ALT_HOLD and GUIDED, ``type_mask`` Z_IGNORE honoured; SET_POSITION_TARGET_LOCAL_
 GUIDED: LOCAL_NED absolute z down, the offset frames relative to the current depth)
 go through the commander, which refuses a target that is non-finite, above the surface
 or deeper than FS_DEPTH_MAX (a rate-limited STATUSTEXT says so; the previous target
-stays). Horizontal targets are accepted but not flown. In ALT_HOLD the pilot's heave
-stick moves the depth target (ArduSub's PILOT_SPEED_UP / _DN).
+stays). Horizontal targets are accepted but not flown. In ALT_HOLD and POSHOLD the
+pilot's heave stick moves the depth target (ArduSub's PILOT_SPEED_UP / _DN;
+:data:`ipi_mav.autopilot.pilot.PILOT_CLIMB_MODES`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.modes import MODE_SPECS, Mode
+from ipi_mav.autopilot.pilot import PILOT_CLIMB_MODES
 from ipi_mav.autopilot.vehicle_state import ManualInputs
 from ipi_mav.gcs.base import GcsBase
 from ipi_mav.gcs.wire import INT16_MAX, UINT16_MAX, WARNING, Msg, Out, clip1, wrap_2pi
@@ -29,9 +31,10 @@ class SetpointsMixin(GcsBase):
     """Target and pilot-input handlers of the ground-station core."""
 
     def _pilot_depth_rate(self, now_s: float, dt: float) -> None:
-        """ALT_HOLD: the pilot's heave stick moves the depth target (ArduSub PILOT_SPEED_*)."""
+        """ALT_HOLD, POSHOLD: the pilot's heave stick moves the depth target (ArduSub
+        PILOT_SPEED_*)."""
         st = self.state
-        if not (st.armed and st.mode == Mode.ALT_HOLD and st.depth_target_m is not None):
+        if not (st.armed and st.mode in PILOT_CLIMB_MODES and st.depth_target_m is not None):
             return
         manual = st.manual.effective(now_s)
         heave = manual.heave
