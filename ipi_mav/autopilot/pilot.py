@@ -30,9 +30,12 @@ What ArduSub does (read in ArduPilot's source, ArduSub/):
 * SURFACE flies the pilot's yaw rate (``input_euler_angle_roll_pitch_euler_rate_yaw_cd``);
   released, the rate is zero and the attitude target stays where it stopped. Here that
   is the same turn, stop and hold (the 250 ms zero-rate step included).
-* GUIDED and AUTO (``mode_guided.cpp``, ``mode_auto.cpp``) are not pilot-steered here:
-  there the stick overrides the automatic heading only while it is held and the forward
-  effort is the position controller's, a different rule (not built).
+* GUIDED, AUTO and CIRCLE (``mode_guided.cpp``, ``mode_auto.cpp``, ``mode_circle.cpp``) are
+  not pilot-steered here: there the yaw stick overrides the automatic heading (GUIDED:
+  while it is held, ``AUTO_YAW_HOLD`` then ``AUTO_YAW_LOOK_AT_HEADING`` again; AUTO's
+  waypoint legs: from then on, ``AUTO_YAW_HOLD``; CIRCLE: until the mode is entered again,
+  ``circle_pilot_yaw_override``) and the forward effort is the navigation controller's,
+  other rules (not built: a deviation).
 
 ArduSub's vehicle has thrusters; ours has a rudder and a propeller, so:
 
