@@ -83,11 +83,12 @@ def test_udpin_answers_whoever_speaks_and_serves_two_clients(udpin_port: GcsPort
         (ack, *_) = serve_until(udpin_port, a, "COMMAND_ACK")
         assert (ack.command, ack.result, ack.target_system) == (176, 0, 255)
         assert state.mode == 2
-        # Both clients get the telemetry (and b sees the ACK addressed to a).
+        # Both clients get the telemetry; the ACK went to a's address only (an answer goes
+        # where its request came from: tests/test_gcs_reply_routing.py)
         serve_until(udpin_port, b, "HEARTBEAT", sim_time_s=2.0)
         hb = serve_until(udpin_port, a, "HEARTBEAT", sim_time_s=2.0)[-1]
         assert hb.custom_mode == 2 and hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
-        assert b.of("COMMAND_ACK")[0].target_system == 255
+        assert b.of("COMMAND_ACK") == []
         assert set(state.gcs_heartbeat_s) == {254, 255}
     finally:
         a.t.close()

@@ -94,15 +94,14 @@ class ParamSetResult:
 
 @dataclass
 class ParamReply:
-    """What :meth:`ParamStore.handle` produced.
-
-    ``messages``: PARAM_VALUE messages to send; ``statustexts``: (MAV_SEVERITY,
-    text) pairs for STATUSTEXT; ``changed``: names whose value changed.
-    """
+    """What :meth:`ParamStore.handle` produced: ``messages`` (PARAM_VALUE to send),
+    ``statustexts`` ((MAV_SEVERITY, text) pairs), ``changed`` (names whose value changed),
+    ``refused`` (names whose PARAM_SET was refused: their PARAM_VALUE echoes the old value)."""
 
     messages: list[mavlink2.MAVLink_message] = field(default_factory=list)
     statustexts: list[tuple[int, str]] = field(default_factory=list)
     changed: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
 
 
 def load_param_file(path: str | os.PathLike[str]) -> dict[str, float]:
@@ -386,6 +385,7 @@ class ParamStore:
             result = self.set(name, float(msg.param_value))
             if not result.accepted:
                 reply.statustexts.append((_SEV_WARNING, result.reason))
+                reply.refused.append(name)
             elif result.value != old:
                 reply.changed.append(name)
             reply.messages.append(self.param_value(name))

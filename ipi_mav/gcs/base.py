@@ -42,6 +42,7 @@ from ipi_mav.gcs.wire import (
     GcsConfig,
     Msg,
     Out,
+    ReplyTo,
     Stream,
     i32,
 )
@@ -86,8 +87,13 @@ class GcsBase:
         #: handler's own (announced in place), the earlier ones wait for ``tick``
         self._events: list[Event] = []
         self._mark = 0
-        #: PARAM_REQUEST_LIST transfers, one per client, paced by :meth:`tick`
+        #: PARAM_REQUEST_LIST transfers, one per client, paced by :meth:`tick`, each sent
+        #: where its request came from (``_param_routes``), as ArduPilot's per channel
         self.param_transfers = ParamTransfers(self.params.count)
+        self._param_routes: dict[tuple[int, int], ReplyTo | None] = {}
+        #: where the open mission upload's partner asked from (its re-sent requests and
+        #: its timeout go there, as MissionItemProtocol's ``link``)
+        self._mission_route: ReplyTo | None = None
         self.commander.subscribe(self._on_event)
         self._text_last: dict[str, float] = {}
         self._text_id = 0
@@ -187,7 +193,9 @@ class GcsBase:
         return [self.params.param_value(names[i]) for i in indices]
 
     def _ack(self, out: Out, cmd: int, result: int, src: tuple[int, int]) -> None:
-        out.msgs.append(_M.MAVLink_command_ack_message(cmd, result, 0, 0, src[0], src[1]))
+        # to the requesting link only: mavlink_msg_command_ack_send(chan, ...) in
+        # handle_command_long / handle_command_int (libraries/GCS_MAVLink/GCS_Common.cpp)
+        out.reply(_M.MAVLink_command_ack_message(cmd, result, 0, 0, src[0], src[1]))
 
     def _on_event(self, event: Event) -> None:
         if not isinstance(event, TargetChanged):  # targets need no announcement
@@ -279,7 +287,8 @@ class GcsBase:
             self._runner.set_current(seq)
             self.state.mission_seq = self._runner.seq
             self.mission.current = self._runner.seq
-        out.msgs.append(self._mission_current())
+        # the asker's link (handle_mission_set_current: send_mission_current on its chan)
+        out.reply(self._mission_current())
         del now_s
 
     def _mission_current(self) -> Msg:

@@ -1,7 +1,11 @@
 """COMMAND_LONG / COMMAND_INT: one handler per MAV_CMD in a table, each answered by an ACK.
 
-Every command gets a COMMAND_ACK addressed to its sender: ACCEPTED, DENIED (invalid
-parameters: out-of-range or non-finite target, DO_CHANGE_SPEED not above 0), FAILED
+Every command gets a COMMAND_ACK addressed to its sender, on the link and to the address it
+came from only (the other answers of a command too: AUTOPILOT_VERSION, HOME_POSITION,
+MESSAGE_INTERVAL, a requested message), as ArduPilot's ``handle_command_long`` sends on the
+requesting channel (``libraries/GCS_MAVLink/GCS_Common.cpp``); STATUSTEXT goes to every link.
+Results: ACCEPTED, DENIED (invalid parameters: out-of-range or non-finite target,
+DO_CHANGE_SPEED not above 0), FAILED
 (cannot be done: an unknown or refused mode, as ArduPilot's ``_set_mode_common`` in
 libraries/GCS_MAVLink/GCS_Common.cpp; a pre-arm check), UNSUPPORTED (not in
 :attr:`CommandsMixin._COMMANDS`).
@@ -91,15 +95,15 @@ class CommandsMixin(GcsBase):
         if built is None:
             self._text(out, WARNING, f"REQUEST_MESSAGE: message {int(msg_id)} not available")
             return FAILED
-        out.msgs.extend(built)
+        out.reply(*built)  # send_message(id) on the asking link (handle_command_request_message)
         return ACCEPTED
 
     def _cmd_capabilities(self, c: Command, now_s: float, out: Out) -> int:
-        out.msgs.append(self._autopilot_version())
+        out.reply(self._autopilot_version())
         return ACCEPTED
 
     def _cmd_home(self, c: Command, now_s: float, out: Out) -> int:
-        out.msgs.append(self._home_position(now_s))
+        out.reply(self._home_position(now_s))
         return ACCEPTED
 
     def _cmd_message_interval(self, c: Command, now_s: float, out: Out) -> int:
@@ -133,7 +137,8 @@ class CommandsMixin(GcsBase):
         else:
             iv = self._streams[name].interval_s
             interval = -1 if iv is None else round(iv * 1e6)
-        out.msgs.append(_M.MAVLink_message_interval_message(int(msg_id), interval))
+        # mavlink_msg_message_interval_send(chan, ...): the asking link only
+        out.reply(_M.MAVLink_message_interval_message(int(msg_id), interval))
         return ACCEPTED
 
     def _cmd_reposition(self, c: Command, now_s: float, out: Out) -> int:

@@ -5,9 +5,15 @@
 the messages to send back; :meth:`GcsCore.tick` returns the periodic
 telemetry. It never touches a socket or a clock: ``now_s`` is the
 autopilot's **sim time** [s] (from HIL_SENSOR), so telemetry rates, timeouts
-and ``time_boot_ms`` scale with the simulation's speed-up. Every returned
-message is meant for every connected ground station (the process shell
-broadcasts; replies carry the requester in their target fields).
+and ``time_boot_ms`` scale with the simulation's speed-up.
+
+Where each message goes (:meth:`GcsCore.handle_routed`, :meth:`GcsCore.tick_routed`):
+a direct answer (COMMAND_ACK, MESSAGE_INTERVAL, a requested message, PARAM_VALUE for a
+read or a refused set, the parameter list, the mission protocol, TIMESYNC, PING, FTP) to
+the link and address that asked only; a broadcast (STATUSTEXT, PARAM_VALUE after an
+accepted PARAM_SET, AUTO's progress, the telemetry) to every link: ArduPilot's split
+(docs/ground-station.md, "Where answers go"). The port sends; :meth:`GcsCore.handle`
+and :meth:`GcsCore.tick` give the same messages without the routing.
 
 It asks the commander of the shared
 :class:`~ipi_mav.autopilot.vehicle_state.VehicleState` for mode changes, arming and
@@ -84,6 +90,7 @@ from ipi_mav.gcs.wire import (
     GcsConfig,
     Msg,
     Out,
+    ReplyTo,
 )
 
 __all__ = ["DEFAULT_RATES_HZ", "STREAM_GROUPS", "GcsConfig", "GcsCore"]
@@ -116,31 +123,43 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
 
     def handle(self, msg: Msg, now_s: float) -> list[Msg]:
         """Process one message from a ground station at sim time ``now_s`` [s]; return replies."""
+        return self.handle_routed(msg, now_s, None).msgs
+
+    def handle_routed(self, msg: Msg, now_s: float, reply_to: ReplyTo | None) -> Out:
+        """:meth:`handle` for a message that came from ``reply_to`` (the port's link and
+        sender address; None: unknown): the replies, the direct answers among them marked
+        for ``reply_to`` (:class:`~ipi_mav.gcs.wire.Out`)."""
         self._clock(now_s)
+        out = Out(asker=reply_to)
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == (self.config.system_id, self.config.component_id):
-            return []  # our own echo (e.g. a router looping back)
+            return out  # our own echo (e.g. a router looping back)
         kind = msg.get_type()
         if kind == "BAD_DATA" or not self._for_us(msg):
             self.counters["ignored"] += 1
-            return []
+            return out
         handler = self._HANDLERS.get(kind)
         if handler is None:
             self.counters["unhandled"] += 1
-            return []
+            return out
         self.counters["handled"] += 1
-        out = Out()
         self._mark = len(self._events)
         handler(self, msg, src, now_s, out)
         self._flush(out)
         self._mark = 0
-        return out.msgs
+        return out
 
     def tick(self, now_s: float, *, streams: bool = True) -> list[Msg]:
         """Periodic work at sim time ``now_s`` [s]: telemetry due, mission progress, outbox.
 
         ``streams=False``: without the selected link's telemetry streams (a port with
         several links asks each link's with :meth:`use_link` + :meth:`stream_messages`)."""
+        return self.tick_routed(now_s, streams=streams).msgs
+
+    def tick_routed(self, now_s: float, *, streams: bool = True) -> Out:
+        """:meth:`tick` with where each message goes: a parameter list's next batch to where
+        its request came from, a mission upload's re-sent request or timeout to the
+        upload's link, the rest to every link."""
         self._clock(now_s)
         self._built = (-math.inf, {})  # streams are built afresh after each tick
         out = Out()
@@ -153,14 +172,14 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
         self._flush(out)  # status texts and failsafe latches
         self._autotune_tick(now_s, out)
         mrep = self.mission.tick(now_s)
-        out.msgs.extend(mrep.messages)
+        out.send_to(self._mission_route, mrep.messages)
         for sev, text in mrep.statustexts:
             self._text(out, sev, text)
         if self.param_transfers.active:
-            out.msgs.extend(self._param_values(self.param_transfers.next_batch()))
+            self._param_batches(out)
         if streams:
             out.msgs.extend(self.stream_messages(now_s))
-        return out.msgs
+        return out
 
     def _on_heartbeat(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         if msg.type == _M.MAV_TYPE_GCS:
@@ -182,12 +201,21 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
             self._ack(out, _M.MAV_CMD_DO_SET_MODE, result, src)
 
     def _on_param(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
-        if msg.get_type() == "PARAM_REQUEST_LIST":  # one paced transfer per client
-            if self.param_transfers.request(src):
-                out.msgs.extend(self._param_values(self.param_transfers.next_batch(src)))
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_LIST":  # one paced transfer per client, on its link
+            started = self.param_transfers.request(src)
+            if src in self.param_transfers.clients:
+                self._param_routes[src] = out.asker  # a repeat from elsewhere moves it
+            if started:
+                out.reply(*self._param_values(self.param_transfers.next_batch(src)))
             return
         reply = self.params.handle(msg)
-        out.msgs.extend(reply.messages)
+        if kind == "PARAM_SET" and not reply.refused:
+            # AP_Param::save -> GCS::send_parameter_value: to all active channels
+            # (libraries/GCS_MAVLink/GCS_Param.cpp, libraries/AP_Param/AP_Param.cpp)
+            out.msgs.extend(reply.messages)
+        else:  # a read, or a refused set (GCS_MAVLINK::send_parameter_value: this chan)
+            out.reply(*reply.messages)
         for sev, text in reply.statustexts:
             self._text(out, sev, text)
         if reply.changed:
@@ -195,6 +223,16 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
             if "FS_PILOT_TIMEOUT" in reply.changed:
                 self.state.manual = replace(self.state.manual,
                                             stale_after_s=self.params.get("FS_PILOT_TIMEOUT"))
+
+    def _param_batches(self, out: Out) -> None:
+        """The next PARAM_VALUEs of each running list transfer, to where it was asked from
+        (``queued_param_send`` sends on the requesting channel, GCS_Param.cpp)."""
+        routes, transfers = self._param_routes, self.param_transfers
+        for client in transfers.clients:
+            out.send_to(routes.get(client), self._param_values(transfers.next_batch(client)))
+        running = set(transfers.clients)
+        for client in [c for c in routes if c not in running]:
+            del routes[client]  # (that transfer is complete)
 
     def _on_ftp(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         """MAVLink FTP: NAK everything file-related so MAVProxy falls back to PARAM_* at once."""
@@ -213,13 +251,13 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
         body = [rseq & 0xFF, rseq >> 8, session, reply_op, len(data), opcode, 0, 0,
                 0, 0, 0, 0, *data]
         body.extend([0] * (251 - len(body)))
-        out.msgs.append(_M.MAVLink_file_transfer_protocol_message(0, src[0], src[1], body))
+        out.reply(_M.MAVLink_file_transfer_protocol_message(0, src[0], src[1], body))
 
     def _on_timesync(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         if int(msg.tc1) != 0:
             return  # a reply to someone else's request
         tc1 = max(1, int(now_s * 1e9))
-        out.msgs.append(_M.MAVLink_timesync_message(tc1, int(msg.ts1)))
+        out.reply(_M.MAVLink_timesync_message(tc1, int(msg.ts1)))  # handle_timesync: chan
 
     def _on_data_stream(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         stream_id = int(msg.req_stream_id)
@@ -232,8 +270,8 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
 
     def _on_ping(self, msg: Msg, src: tuple[int, int], now_s: float, out: Out) -> None:
         if int(msg.target_system) == 0:  # a request (replies are targeted at the requester)
-            out.msgs.append(_M.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
-                                                    src[0], src[1]))
+            out.reply(_M.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
+                                              src[0], src[1]))
 
     _HANDLERS: ClassVar[dict[str, Callable[[GcsCore, Msg, tuple[int, int], float, Out], None]]] = {
         "HEARTBEAT": _on_heartbeat,

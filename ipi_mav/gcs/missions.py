@@ -5,6 +5,12 @@ The mission microservice itself (upload, download, clear, set current) is
 MISSION_ITEM(_INT) (current=2: GUIDED goto; current=3: MAVProxy's change altitude)
 sets a depth target, and in AUTO the :class:`~ipi_mav.autopilot.mission.MissionRunner`
 steps through the items, setting targets through the commander.
+
+The protocol's answers go to the link and address that asked (ArduPilot's
+``MissionItemProtocol`` answers on the requesting channel, its upload's re-sent requests
+on the upload's link: ``libraries/GCS_MAVLink/MissionItemProtocol.cpp``); AUTO's progress
+(MISSION_ITEM_REACHED, MISSION_CURRENT) goes to every link, as
+``GCS::send_mission_item_reached_message`` (``libraries/GCS_MAVLink/GCS_Common.cpp``).
 """
 
 from __future__ import annotations
@@ -55,11 +61,14 @@ class MissionsMixin(GcsBase):
             # AP_Mission::clear() refuses while the mission runs (libraries/AP_Mission/
             # AP_Mission.cpp) and MissionItemProtocol::handle_mission_clear_all
             # (libraries/GCS_MAVLink/MissionItemProtocol.cpp) then ACKs MAV_MISSION_ERROR.
-            out.msgs.append(_M.MAVLink_mission_ack_message(src[0], src[1], _M.MAV_MISSION_ERROR,
-                                                           int(msg.mission_type)))
+            out.reply(_M.MAVLink_mission_ack_message(src[0], src[1], _M.MAV_MISSION_ERROR,
+                                                     int(msg.mission_type)))
             return
         reply = self.mission.handle(msg, now_s)
-        out.msgs.extend(reply.messages)
+        # every protocol answer on the asking link (MissionItemProtocol.cpp: _link.get_chan())
+        out.reply(*reply.messages)
+        if kind == "MISSION_COUNT" and self.mission.uploading:
+            self._mission_route = out.asker  # the upload's link: re-sent requests, timeout
         for sev, text in reply.statustexts:
             self._text(out, sev, text)
         if reply.mission_changed:
@@ -98,4 +107,4 @@ class MissionsMixin(GcsBase):
                 result = _M.MAV_MISSION_INVALID_PARAM7
             else:
                 result = _M.MAV_MISSION_ACCEPTED
-        out.msgs.append(_M.MAVLink_mission_ack_message(src[0], src[1], result, mtype))
+        out.reply(_M.MAVLink_mission_ack_message(src[0], src[1], result, mtype))

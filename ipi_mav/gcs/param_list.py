@@ -21,7 +21,10 @@ requests would restart the real ground station's download):
   requests costs no more than one transfer;
 * paced by the caller's passes (:meth:`ParamTransfers.next_batch`, at most ``batch``
   PARAM_VALUEs per client and pass; the ground-station core passes once per tick,
-  i.e. per sensor message or ``idle_poll_s``), the first batch sent at once.
+  i.e. per sensor message or ``idle_poll_s``), the first batch sent at once;
+* every batch goes where the client's (latest) request came from, on that link and to
+  that address only, as ArduPilot's runs on the requesting channel (the core keeps the
+  route, :meth:`ipi_mav.gcs.core.GcsCore.tick_routed`).
 """
 
 from __future__ import annotations
@@ -76,6 +79,11 @@ class ParamTransfers:
     def active(self) -> int:
         """Transfers running now."""
         return len(self._running)
+
+    @property
+    def clients(self) -> list[Client]:
+        """The clients whose transfers are running, in the order they started."""
+        return list(self._running)
 
     def request(self, client: Client) -> bool:
         """A PARAM_REQUEST_LIST from ``client``: True if a transfer started (send its first

@@ -14,11 +14,15 @@ then
 2. calls ``GcsCore.tick(sim_time_s)`` for the telemetry that is due;
 3. writes a held parameter change when due (:mod:`ipi_mav.gcs.persist`), limits the
    STATUSTEXT (:mod:`ipi_mav.gcs.textlimit`), and
-4. sends every reply and every telemetry message to **every** ground station:
-   to the fixed address of a ``udpout`` endpoint, and to each peer heard
-   within ``peer_timeout_s`` (wall) on a ``udpin`` endpoint (so several
-   clients may share one ``udpin`` port, as with ArduPilot's SITL). Replies
-   name their requester in their target fields, as ArduPilot's do.
+4. sends (:mod:`ipi_mav.gcs.delivery`) the telemetry and the broadcasts (STATUSTEXT,
+   PARAM_VALUE after an accepted PARAM_SET, ...) to **every** ground station: to the
+   fixed address of a ``udpout`` endpoint, and to each peer heard within
+   ``peer_timeout_s`` (wall) on a ``udpin`` endpoint (so several clients may share one
+   ``udpin`` port); and each direct answer (COMMAND_ACK, MESSAGE_INTERVAL, PARAM_VALUE
+   for a read, the mission protocol, ...) on the link and to the address its request
+   came from only, as ArduPilot answers on the requesting channel (the core marks
+   them, :meth:`GcsCore.handle_routed`; docs/ground-station.md, "Where answers go").
+   Replies also name their requester in their target fields, as ArduPilot's do.
 
 Who speaks first: a ``udpout`` endpoint (the default,
 ``udpout:127.0.0.1:14550``, what ArduSub SITL and BlueOS do) sends from the
@@ -49,14 +53,15 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from ipi_mav.autopilot.params import ParamStore
 from ipi_mav.autopilot.vehicle_state import VehicleState
-from ipi_mav.errors import ConfigError, LinkError
+from ipi_mav.errors import ConfigError
 from ipi_mav.gcs.core import GcsConfig, GcsCore
+from ipi_mav.gcs.delivery import Link, deliver
 from ipi_mav.gcs.headless import (
     HeadlessGcs,
     headless_gcs,
@@ -68,7 +73,7 @@ from ipi_mav.gcs.persist import DebouncedSaver
 from ipi_mav.gcs.stall import StallClock
 from ipi_mav.gcs.textlimit import TextLimiter
 from ipi_mav.gcs.tlog import GcsTlog
-from ipi_mav.gcs.wire import WARNING
+from ipi_mav.gcs.wire import WARNING, Routed
 from ipi_mav.mavlink.codec import MavCodec, SigningHook
 from ipi_mav.mavlink.endpoint import Endpoint, parse_endpoint
 from ipi_mav.mavlink.signing_link import LinkSigning
@@ -81,17 +86,6 @@ _log = logging.getLogger(__name__)
 
 #: Where ArduSub SITL and BlueOS send by default (BlueROV2 scripts listen with udpin :14550).
 DEFAULT_GCS_ENDPOINT = "udpout:127.0.0.1:14550"
-
-_MAX_PEERS = 16
-
-
-@dataclass
-class _Link:
-    endpoint: Endpoint
-    transport: Transport
-    codec: MavCodec
-    intake: Intake
-    peers: dict[Address, float] = field(default_factory=dict)
 
 
 class GcsPort:
@@ -159,7 +153,7 @@ class GcsPort:
             raise ConfigError(f"peer_timeout_s={peer_timeout_s!r} is invalid: must be > 0 s")
         self.core = core
         self._peer_timeout_s = peer_timeout_s
-        self._links: list[_Link] = []
+        self._links: list[Link] = []
         sysid, compid = core.config.system_id, core.config.component_id
         try:
             for i, ep in enumerate(endpoints):
@@ -167,7 +161,7 @@ class GcsPort:
                 codec = MavCodec(system_id=sysid, component_id=compid, signing=signing)
                 intake = Intake(tr, budget)
                 intake.configure()
-                self._links.append(_Link(ep, tr, codec, intake))
+                self._links.append(Link(i, ep, tr, codec, intake))
         except BaseException:
             self.close()
             raise
@@ -200,7 +194,7 @@ class GcsPort:
         self._last_service_s = wall_s
         self._flooded = False
         core = self.core
-        out: list[Any] = []
+        out: list[Routed] = []  # each message with where it goes (None: every link)
         stats = self.stats
         # whose heartbeats count even over budget: the failsafe's GCS, every GCS seen
         wanted = {int(core.params.get("SYSID_MYGCS"))} | {s for s, _ in core.gcs_seen}
@@ -214,23 +208,24 @@ class GcsPort:
         self._signing_clock(time.time())  # LinkSigning's timestamps follow the wall clock
         own: list[list[Any]] = []  # each link's own telemetry streams
         try:
-            out.extend(core.tick(sim_time_s, streams=False))
+            out.extend(core.tick_routed(sim_time_s, streams=False).routed())
             own = core.link_streams(len(self._links), sim_time_s)
             if self._stall.due(sim_time_s, wall_s):  # sim time stands still (stall.py)
-                out.extend(core.status_messages(sim_time_s))
+                out.extend((m, None) for m in core.status_messages(sim_time_s))
                 stats["wall_heartbeats"] += 1
         except Exception:
             stats["errors"] += 1
             _log.exception("ground-station tick failed")
         self._persist(wall_s, out)
-        out = self.texts.filter(out, wall_s)
+        out = self.texts.filter(out, wall_s, msg_of=_message)
         if out or any(own):
-            self._broadcast(out, wall_s, own)
+            deliver(self._links, out, own, wall_s=wall_s, peer_timeout_s=self._peer_timeout_s,
+                    tlog=self._tlog, stats=stats)
         if self._tlog is not None:
             self._tlog.tick(wall_s)
 
-    def _take(self, link: _Link, sim_time_s: float, wanted: set[int], wall_s: float,
-              out: list[Any]) -> None:
+    def _take(self, link: Link, sim_time_s: float, wanted: set[int], wall_s: float,
+              out: list[Routed]) -> None:
         """One endpoint's datagrams within its budget (:class:`Intake`); of the rest, the
         heartbeats of the ``wanted`` systems only."""
         intake = link.intake
@@ -254,16 +249,17 @@ class GcsPort:
                              "can take; the excess is dropped (heartbeats kept) and counted",
                              link.endpoint)
 
-    def _handle(self, link: _Link, data: bytes, addr: Address, sim_time_s: float,
-                wall_s: float, out: list[Any], *, beats_only: bool) -> None:
+    def _handle(self, link: Link, data: bytes, addr: Address, sim_time_s: float,
+                wall_s: float, out: list[Routed], *, beats_only: bool) -> None:
         stats = self.stats
         stats["datagrams_in"] += 1
         msgs = link.codec.feed(data)
         if msgs and link.endpoint.kind == "udpin":
             # a peer is remembered only for a valid MAVLink frame, so garbage from
             # anywhere can neither become a destination nor evict a real one
-            self._remember(link, addr, wall_s)
+            link.remember(addr, wall_s)
         core = self.core
+        asker = (link.index, addr)  # where its direct answers go (delivery.py)
         for msg in msgs:
             if beats_only and msg.get_type() != "HEARTBEAT":
                 continue
@@ -271,15 +267,15 @@ class GcsPort:
             if self._tlog is not None:
                 self._tlog.record(msg.get_msgbuf(), wall_s)
             try:
-                out.extend(core.handle(msg, sim_time_s))
+                out.extend(core.handle_routed(msg, sim_time_s, asker).routed())
             except Exception:  # one bad message must never stop the autopilot
                 stats["errors"] += 1
                 _log.exception("ground-station message %s not processed", msg.get_type())
 
-    def _persist(self, wall_s: float, out: list[Any], *, final: bool = False) -> None:
+    def _persist(self, wall_s: float, out: list[Routed], *, final: bool = False) -> None:
         news = self.saver.poll(wall_s, final=final)
         if news:
-            out.extend(self.core.text_messages(WARNING, news))
+            out.extend((m, None) for m in self.core.text_messages(WARNING, news))
 
     def report(self) -> dict[str, Any]:
         """The port's counters for the autopilot's stats file: datagrams, the budget's
@@ -291,40 +287,6 @@ class GcsPort:
         return {**self.stats, "intake": intake, "param_held_saves": self.saver.held_saves,
                 "param_lists": dict(self.core.param_transfers.stats),
                 "statustext": dict(self.texts.stats)}
-
-    def _remember(self, link: _Link, addr: Address, wall_s: float) -> None:
-        peers = link.peers
-        peers[addr] = wall_s
-        if len(peers) > _MAX_PEERS:
-            oldest = min(peers, key=peers.__getitem__)
-            del peers[oldest]
-
-    def _broadcast(self, common: list[Any], wall_s: float, own: list[list[Any]]) -> None:
-        for idx, link in enumerate(self._links):
-            msgs = common + own[idx] if idx < len(own) else common
-            if link.endpoint.kind == "udpin":
-                stale = [a for a, t in link.peers.items() if wall_s - t > self._peer_timeout_s]
-                for a in stale:
-                    del link.peers[a]
-                dests: list[Address | None] = list(link.peers)
-                if not dests:
-                    continue
-            else:
-                dests = [None]
-            tlog = self._tlog
-            for msg in msgs:
-                data = link.codec.encode(msg)
-                if tlog is not None:
-                    tlog.record(data, wall_s)
-                for dest in dests:
-                    try:
-                        link.transport.send(data, dest)
-                        self.stats["messages_out"] += 1
-                    except LinkError as exc:
-                        self.stats["send_errors"] += 1
-                        if self.stats["send_errors"] <= 3:
-                            _log.warning("ground-station send failed on %s: %s",
-                                         link.endpoint, exc)
 
     def close(self) -> None:
         """Write a held parameter change, say what the budget dropped, close every socket
@@ -341,6 +303,10 @@ class GcsPort:
         if tlog is not None:
             tlog.close()
         self._closed = True
+
+
+def _message(item: Routed) -> Any:
+    return item[0]
 
 
 def build_gcs_ports(endpoints: Sequence[str], *, core: Any,

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -31,6 +32,10 @@ from ipi_mav.errors import ConfigError
 __all__ = ["TextLimiter"]
 
 _CRITICAL = mavlink2.MAV_SEVERITY_CRITICAL
+
+
+def _itself(item: Any) -> Any:
+    return item
 
 
 class TextLimiter:
@@ -75,28 +80,34 @@ class TextLimiter:
         """Texts in the queue."""
         return len(self._queue)
 
-    def filter(self, msgs: list[Any], now_s: float) -> list[Any]:
-        """``msgs`` with their STATUSTEXT limited, plus queued texts now due, at wall ``now_s``."""
+    def filter(self, msgs: list[Any], now_s: float, *,
+               msg_of: Callable[[Any], Any] | None = None) -> list[Any]:
+        """``msgs`` with their STATUSTEXT limited, plus queued texts now due, at wall ``now_s``.
+
+        ``msg_of(item)`` is the MAVLink message of an item when the items are not messages
+        themselves (the port's ``(message, where)`` pairs); default: the item."""
         self._refill(now_s)
         queue, stats = self._queue, self.stats
-        if not queue and not any(m.get_type() == "STATUSTEXT" for m in msgs):
+        get = msg_of if msg_of is not None else _itself
+        if not queue and not any(get(m).get_type() == "STATUSTEXT" for m in msgs):
             return msgs
         out: list[Any] = []
-        for m in msgs:
+        for item in msgs:
+            m = get(item)
             if m.get_type() != "STATUSTEXT":
-                out.append(m)
+                out.append(item)
             elif int(m.severity) <= _CRITICAL:
                 self._tokens -= 1.0  # (may go negative: the next texts wait for it)
                 stats["sent"] += 1
-                out.append(m)
+                out.append(item)
             elif not queue and self._tokens >= 1.0:
                 self._tokens -= 1.0
                 stats["sent"] += 1
-                out.append(m)
+                out.append(item)
             else:
                 if len(queue) == queue.maxlen:
                     stats["suppressed"] += 1  # the oldest is overwritten (push_force)
-                queue.append((now_s, m))
+                queue.append((now_s, item))
                 stats["delayed"] += 1
         while queue and now_s - queue[0][0] > self.max_age_s:
             queue.popleft()

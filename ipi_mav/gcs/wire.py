@@ -8,6 +8,7 @@ handlers share, and the numeric helpers that encode values for the wire.
 from __future__ import annotations
 
 import math
+from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
 from typing import TypeAlias
 
@@ -17,6 +18,11 @@ from ipi_mav.errors import ConfigError
 
 _M = mavlink2
 Msg: TypeAlias = mavlink2.MAVLink_message
+#: Where a direct answer goes: the link and address a request came from. Opaque to the core
+#: (the port passes ``(link index, sender address)``); None is every link (a broadcast).
+ReplyTo: TypeAlias = Hashable
+#: One outgoing message and where it goes (None: every link and every peer).
+Routed: TypeAlias = tuple[Msg, Hashable | None]
 
 #: Default telemetry rates [Hz] in sim time (``gcs-clients.md`` section 0).
 DEFAULT_RATES_HZ: dict[str, float] = {
@@ -220,7 +226,34 @@ class Command:
 
 @dataclass
 class Out:
+    """What one handler call or tick produces, in order.
+
+    ``msgs[i]`` goes to every link unless ``to[i]`` names the link and address it answers
+    (a direct answer: ArduPilot sends it on the requesting channel only, see
+    docs/ground-station.md, "Where answers go"). ``asker`` is where the message being
+    handled came from (None: unknown, every answer is then a broadcast, as for a core
+    driven without a port).
+    """
+
     msgs: list[Msg] = field(default_factory=list)
+    to: dict[int, ReplyTo] = field(default_factory=dict)
+    asker: ReplyTo | None = None
+
+    def reply(self, *msgs: Msg) -> None:
+        """Append direct answers to the asker (on its link only)."""
+        self.send_to(self.asker, msgs)
+
+    def send_to(self, dest: ReplyTo | None, msgs: Iterable[Msg]) -> None:
+        """Append messages for ``dest`` (None: every link)."""
+        for m in msgs:
+            if dest is not None:
+                self.to[len(self.msgs)] = dest
+            self.msgs.append(m)
+
+    def routed(self) -> list[Routed]:
+        """Each message with where it goes (None: every link)."""
+        to = self.to
+        return [(m, to.get(i)) for i, m in enumerate(self.msgs)]
 
 
 # ======================================================================== helpers
