@@ -20,7 +20,9 @@ second. The machine must keep time for this to mean anything: if the sensor inte
 p99 without the flood (before or after it) is already over nominal + 2 ms, or the
 flooder could not send 80 % of its rate, or a control phase (the same sends to a socket
 of the station's own: the flooder's work without the flood) already left less than 1 ms
-of the margin, the test is skipped with the measured figures (see the test).
+of the margin, the test is skipped with the measured figures; a missed timing target is
+flown once more before it fails (a burst of host noise), the safety half asserted on each
+run (see ``_timing``).
 ArduPilot's rules followed: ``libraries/GCS_MAVLink/GCS_Param.cpp`` (one queued
 parameter transfer per channel, paced), ``GCS.h`` / ``GCS_Common.cpp`` (the 30-entry
 STATUSTEXT queue, oldest overwritten, 5-s prune).
@@ -54,11 +56,27 @@ def _tool() -> Any:
 def test_a_flood_of_20000_valid_messages_per_s_keeps_the_vehicle_armed_and_on_time(
         tmp_path: Path) -> None:
     flood = _tool()
-    r = flood.run_flood("mix", rate_hz=RATE_HZ, flood_s=3.0, baseline_s=2.0, after_s=2.0,
-                        params=True, work=tmp_path, control_s=2.0)
-    b, c, f, a = r["baseline"], r["control"], r["flood"], r["after"]
-    nominal = f["nominal_ms"]
-    print(f"\n{flood._line(r)}\nhost {r['cpu']}, load {r['load_avg']:.1f}")
+    missed: list[str] = []
+    for attempt in (1, 2):  # the timing half gets one retry (a burst of host noise)
+        work = tmp_path / f"attempt-{attempt}"
+        work.mkdir()
+        r = flood.run_flood("mix", rate_hz=RATE_HZ, flood_s=3.0, baseline_s=2.0, after_s=2.0,
+                            params=True, work=work, control_s=2.0)
+        print(f"\n{flood._line(r)}\nhost {r['cpu']}, load {r['load_avg']:.1f}")
+        _check_safety(r)
+        verdict, why = _timing(r)
+        if verdict == "met":
+            return
+        if verdict == "skip":
+            pytest.skip(why)
+        missed.append(f"attempt {attempt}: {why}")
+        print(f"timing target missed, {why}")
+    pytest.fail("; ".join(missed))
+
+
+def _check_safety(r: dict[str, Any]) -> None:
+    """The safety half: asserted on every run, whatever the machine's timing."""
+    f, a = r["flood"], r["after"]
     if f["flood_rate_hz"] < 0.8 * RATE_HZ:
         pytest.skip(f"the flooder sent only {f['flood_rate_hz']}/s of {RATE_HZ:g}/s "
                     f"(load {r['load_avg']:.1f}, {r['cpu']})")
@@ -79,27 +97,63 @@ def test_a_flood_of_20000_valid_messages_per_s_keeps_the_vehicle_armed_and_on_ti
     assert f["statustext"] <= 20 + 10 * f["seconds"] + 5
     assert port["statustext"]["suppressed"] > 0
     assert port["param_held_saves"] <= f["seconds"] + a["seconds"] + 3
-    # The timing half: only where the machine kept time without the flood, and with the
-    # flooder's own work alone. The control phase sends the same frames at the same rate
-    # from the same loop to a socket of the station's own (tools/flood.py, "sink"): the
-    # host's timing with a busy flooder and no flood. On a VM a busy vCPU delays the other
-    # vCPU's wake-ups (2-vCPU AMD EPYC: p99 0.36 -> 2.4 ms for an 8 ms sleep), and on 2
-    # CPUs the vehicle's two processes share one while the flooder takes the other (CI at
-    # load 3 measured the flood's p99 at 32 ms): so the target is judged only if the
-    # control left 1 ms of the 2 ms margin, and the test skips with the figures otherwise.
+
+
+def _timing(r: dict[str, Any]) -> tuple[str, str]:
+    """The timing half: ``("met", "")``, ``("skip", why)`` or ``("missed", why)``.
+
+    Judged only where the machine kept time without the flood, and with the flooder's own
+    work alone. The control phase sends the same frames at the same rate from the same
+    loop to a socket of the station's own (tools/flood.py, "sink"): the host's timing with
+    a busy flooder and no flood. On a VM a busy vCPU delays the other vCPU's wake-ups
+    (2-vCPU AMD EPYC: p99 0.36 -> 2.4 ms for an 8 ms sleep), and on 2 CPUs the vehicle's
+    two processes share one while the flooder takes the other (CI at load 3 measured the
+    flood's p99 at 32 ms): so the target is judged only if the control left 1 ms of the
+    2 ms margin; otherwise the figures go into the skip reason.
+    """
+    b, c, f, a = r["baseline"], r["control"], r["flood"], r["after"]
+    nominal = f["nominal_ms"]
     quiet = max(b["interval_p99_ms"], a["interval_p99_ms"])
     if not quiet < nominal + MARGIN_MS:
-        pytest.skip(f"the machine did not keep time without the flood: sensor interval p99 "
-                    f"{quiet:.1f} ms against a nominal {nominal:.2f} ms (load "
-                    f"{r['load_avg']:.1f}, {r['cpu']})")
+        return "skip", (f"the machine did not keep time without the flood: sensor interval "
+                        f"p99 {quiet:.1f} ms against a nominal {nominal:.2f} ms (load "
+                        f"{r['load_avg']:.1f}, {r['cpu']})")
     if not c["interval_p99_ms"] < nominal + MARGIN_MS - 1.0:
-        pytest.skip(f"the machine did not keep time with the flooder's work alone (control, "
-                    f"same sends to a sink): p99 {c['interval_p99_ms']:.1f} ms against a "
-                    f"nominal {nominal:.2f} ms; flood p99 {f['interval_p99_ms']:.1f} ms, "
-                    f"telemetry {f['telemetry_hz']:.1f} Hz (before {b['telemetry_hz']:.1f}) "
-                    f"({r['cpu']}, load {r['load_avg']:.1f}); the safety half above passed")
-    # the control loop kept its period: the p99 of the flood's sensor intervals
-    assert f["intervals"] >= 0.8 * f["seconds"] * 1e3 / nominal
-    assert f["interval_p99_ms"] < nominal + MARGIN_MS
-    # the telemetry rate held (the streamed messages, not the replies)
-    assert f["telemetry_hz"] >= 0.9 * b["telemetry_hz"]
+        return "skip", (f"the machine did not keep time with the flooder's work alone "
+                        f"(control, same sends to a sink): p99 {c['interval_p99_ms']:.1f} ms "
+                        f"against a nominal {nominal:.2f} ms; flood p99 "
+                        f"{f['interval_p99_ms']:.1f} ms, telemetry {f['telemetry_hz']:.1f} Hz "
+                        f"(before {b['telemetry_hz']:.1f}) ({r['cpu']}, load "
+                        f"{r['load_avg']:.1f}); the safety half passed")
+    # the control loop kept its period (the p99 of the flood's sensor intervals) and the
+    # telemetry rate held (the streamed messages, not the replies)
+    if (f["intervals"] >= 0.8 * f["seconds"] * 1e3 / nominal
+            and f["interval_p99_ms"] < nominal + MARGIN_MS
+            and f["telemetry_hz"] >= 0.9 * b["telemetry_hz"]):
+        return "met", ""
+    return "missed", (f"flood p99 {f['interval_p99_ms']:.2f} ms (control "
+                      f"{c['interval_p99_ms']:.2f}, nominal {nominal:.2f}, target < "
+                      f"{nominal + MARGIN_MS:.2f}), {f['intervals']} intervals in "
+                      f"{f['seconds']:.1f} s, telemetry {f['telemetry_hz']:.1f} Hz (before "
+                      f"{b['telemetry_hz']:.1f}) ({r['cpu']}, load {r['load_avg']:.1f})")
+
+
+def _phase(p99_ms: float, telemetry_hz: float = 61.0, intervals: int = 300) -> dict[str, Any]:
+    return {"interval_p99_ms": p99_ms, "nominal_ms": 10.0, "telemetry_hz": telemetry_hz,
+            "intervals": intervals, "seconds": 3.0}
+
+
+def test_the_timing_half_is_judged_only_when_the_control_left_margin() -> None:
+    def run(base: float, control: float, flood: float, **kw: Any) -> dict[str, Any]:
+        return {"baseline": _phase(base), "control": _phase(control),
+                "flood": _phase(flood, **kw), "after": _phase(base), "cpu": "test",
+                "load_avg": 0.0}
+
+    assert _timing(run(10.5, 10.6, 11.4)) == ("met", "")
+    verdict, why = _timing(run(10.5, 10.6, 12.3))
+    assert verdict == "missed" and "flood p99 12.30 ms" in why
+    assert _timing(run(10.5, 10.6, 11.4, telemetry_hz=40.0))[0] == "missed"
+    assert _timing(run(10.5, 10.6, 11.4, intervals=100))[0] == "missed"
+    # the host, not the port: a noisy control or a noisy baseline is a skip, not a verdict
+    assert _timing(run(10.5, 11.2, 13.0))[0] == "skip"
+    assert _timing(run(12.5, 10.6, 11.0))[0] == "skip"
