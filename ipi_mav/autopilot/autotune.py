@@ -26,9 +26,10 @@ The experiment, around the depth held when it starts (``y_ref``, the ALT_HOLD ta
 
 Bounds (ATUN_* parameters): ``band_m`` (any ``|y - y_ref| > band_m`` aborts),
 ``plane_rad`` (the excitation amplitude ``a``), ``tmax_s`` (the whole experiment).
-It also aborts when the vehicle leaves ALT_HOLD, is disarmed, a failsafe latches, or
-the abort command comes; an abort changes no gain (the loop resumes with exactly the
-gains it had). Times are sim-time seconds passed in.
+It also aborts when the vehicle leaves ALT_HOLD, is disarmed, a failsafe latches, the
+abort command comes, or the pilot moves a stick that ALT_HOLD flies (yaw, forward,
+throttle; :mod:`ipi_mav.autopilot.autotune_rules`); an abort changes no gain (the loop
+resumes with exactly the gains it had). Times are sim-time seconds passed in.
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from ipi_mav.autopilot.autotune_fit import RecordFit, fit_ipdt_record
-from ipi_mav.autopilot.intent import ControlKind, Intent
-from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.autotune_rules import stop_reason
+from ipi_mav.autopilot.intent import Intent
+from ipi_mav.autopilot.pilot import Sticks
 from ipi_mav.errors import ConfigError
 from ipi_mav.validate import in_range, positive
 
@@ -242,16 +244,18 @@ class AutotuneSession:
 
     # ------------------------------------------------------------------ the control side
     def update(self, now_s: float, depth_m: float, intent: Intent,
-               failsafes: Mapping[str, str], loop_plane_rad: float) -> float | None:
+               failsafes: Mapping[str, str], loop_plane_rad: float,
+               manual: Sticks | None = None) -> float | None:
         """One control update: the stern plane to command [rad], or None to let the depth
         loop's ``loop_plane_rad`` stand (trim, or no experiment running).
 
         ``intent`` is the commander's snapshot of this update (read only); ``failsafes``
-        the active latches. Any reason to stop ends the experiment here (and returns None).
+        the active latches; ``manual`` the pilot's inputs (None: no pilot). Any reason to
+        stop ends the experiment here (and returns None).
         """
         if not self.active:
             return None
-        why = self._abort or _stop_reason(intent, failsafes, depth_m)
+        why = self._abort or stop_reason(intent, failsafes, depth_m, manual, now_s)
         if not why and math.isnan(self._t0):
             self._t0 = self._t_phase = now_s
             self._y_ref = float(intent.depth_target_m)  # type: ignore[arg-type]
@@ -383,16 +387,3 @@ class AutotuneSession:
         self._report = {"phase": "failed", "method": self._cfg.method.name.lower(), "text": text}
         self._events.append(AutotuneEvent(AutotunePhase.FAILED, text))
 
-
-def _stop_reason(intent: Intent, failsafes: Mapping[str, str], depth_m: float) -> str:
-    """Why the experiment cannot go on under this intent ("" if it can)."""
-    if not intent.armed:
-        return "disarmed"
-    if intent.mode != Mode.ALT_HOLD:
-        return f"mode changed to {intent.mode.name}"
-    if failsafes:
-        name, text = next(iter(failsafes.items()))
-        return f"failsafe {name}: {text}"
-    if intent.control_kind() is not ControlKind.DEPTH_HOLD or not math.isfinite(depth_m):
-        return "no depth to hold"
-    return ""

@@ -1,7 +1,8 @@
 """The ground-station side of the auto-tune: start checks, announcements, the result applied.
 
 :func:`start_refusal` is the rule for ``MAV_CMD_DO_AUTOTUNE_ENABLE`` param1 = 1 (armed, in
-ALT_HOLD, a depth, no failsafe); :func:`config_from_params` reads the ``ATUN_*``
+ALT_HOLD, a depth, no failsafe; :mod:`ipi_mav.autopilot.autotune_rules`, which also has
+the rule that stops a running one); :func:`config_from_params` reads the ``ATUN_*``
 parameters; :func:`apply_result` writes the identified model through the parameter
 store's validated path (:meth:`ipi_mav.autopilot.params.ParamStore.set`, so the tuning
 rule of :func:`~ipi_mav.autopilot.param_table.tuning_error` judges it, and a
@@ -24,8 +25,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from ipi_mav.autopilot.autotune import AutotuneConfig, AutotuneMethod, AutotuneResult
-from ipi_mav.autopilot.intent import Intent
-from ipi_mav.autopilot.modes import Mode
+from ipi_mav.autopilot.autotune_rules import start_refusal
 from ipi_mav.autopilot.params import ParamStore
 from ipi_mav.control.ipdt import IpdtModel
 from ipi_mav.control.tuning import IpiTuning, tune_ipi
@@ -53,20 +53,6 @@ def config_from_params(param: Callable[[str], float]) -> AutotuneConfig:
                           plane_rad=math.radians(param("ATUN_PLANE_DEG")),
                           tmax_s=param("ATUN_TMAX_S"),
                           method=AutotuneMethod(int(param("ATUN_METHOD"))))
-
-
-def start_refusal(intent: Intent, failsafes: Mapping[str, str], depth_ok: bool) -> str:
-    """Why an auto-tune cannot start now ("" if it can): armed, ALT_HOLD, a depth, no
-    failsafe."""
-    if not intent.armed:
-        return "not armed"
-    if intent.mode != Mode.ALT_HOLD:
-        return f"ALT_HOLD only (mode {intent.mode.name})"
-    if failsafes:
-        return f"failsafe {next(iter(failsafes))} active"
-    if not depth_ok or intent.depth_target_m is None:
-        return "no depth"
-    return ""
 
 
 def tuning_from_params(values: Mapping[str, float]) -> IpiTuning:

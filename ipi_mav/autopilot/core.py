@@ -373,7 +373,7 @@ class AutopilotCore:
                                      depth_m=depth, start_depth_m=self.gate.dead_reckoned_depth_m,
                                      now_s=now_s, dt_s=dt_s, prev=prev)
         if st.autotune.active:  # issue 18: the auto-tune's plane replaces the depth loop's
-            plane = st.autotune.update(now_s, depth, intent, st.failsafes, cmd.stern_rad)
+            plane = st.autotune.update(now_s, depth, intent, st.failsafes, cmd.stern_rad, st.manual)
             cmd, step = self._law.take_stern(cmd, step, plane)
         try:
             self._controls = hil.controls_from_command(cmd, self._scaling)

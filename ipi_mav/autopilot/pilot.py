@@ -57,6 +57,10 @@ ArduSub's vehicle has thrusters; ours has a rudder and a propeller, so:
   back = 0 (propeller stopped; no astern). In the depth-holding modes the speed
   schedule and the low-speed guard of the depth loop see that target.
 
+:func:`held_stick` names a stick held out of its dead zone by these same rules
+(:func:`stick_out`, :func:`climb_stick_out`): the auto-tune ends on one
+(:mod:`ipi_mav.autopilot.autotune_rules`).
+
 Stale input (older than ``FS_PILOT_TIMEOUT``, :class:`ManualInputs.is_fresh
 <ipi_mav.autopilot.vehicle_state.ManualInputs>`) counts as neutral sticks in every mode
 (ArduSub: ``failsafe.pilot_input`` sets neutral controls). Sans-IO: time is ``now_s``.
@@ -65,6 +69,7 @@ Stale input (older than ``FS_PILOT_TIMEOUT``, :class:`ManualInputs.is_fresh
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 from ipi_mav.autopilot.config import SurgeLoopConfig
 from ipi_mav.autopilot.intent import ControlKind
@@ -72,7 +77,8 @@ from ipi_mav.autopilot.modes import Mode
 from ipi_mav.control.loops import HeadingHold, clip
 
 __all__ = ["PILOT_CLIMB_MODES", "PILOT_DEAD_ZONE", "PILOT_STEERED_MODES", "PILOT_YAW_DECEL_S",
-           "PILOT_YAW_RATE_MAX_RAD_S", "PilotSteering", "pilot_steers"]
+           "PILOT_YAW_RATE_MAX_RAD_S", "PilotSteering", "Sticks", "climb_stick_out",
+           "held_stick", "pilot_steers", "stick_out"]
 
 #: Yaw rate [rad/s] for a full yaw stick (+1 = right = clockwise seen from above).
 #: ArduSub's is ``4500 cd x ACRO_YAW_P`` (3.375 by default, ArduSub/config.h), 152 deg/s, a
@@ -102,6 +108,58 @@ def pilot_steers(kind: ControlKind, mode: Mode) -> bool:
     """True if the pilot's yaw and forward sticks steer in control kind ``kind``, mode ``mode``."""
     return kind is ControlKind.STABILIZE or (kind is ControlKind.DEPTH_HOLD
                                              and mode in PILOT_STEERED_MODES)
+
+
+def stick_out(value: float) -> bool:
+    """True if a yaw or forward stick at ``value`` (-1..1) is out of its dead zone (it turns
+    the vehicle or moves the speed target)."""
+    return abs(value) > PILOT_DEAD_ZONE
+
+
+def climb_stick_out(heave: float) -> bool:
+    """True if the throttle (heave) stick at ``heave`` (-1..1) moves the depth target in
+    :data:`PILOT_CLIMB_MODES` (:mod:`ipi_mav.gcs.setpoints`: from 5 % of full stick on)."""
+    return abs(heave) >= PILOT_DEAD_ZONE
+
+
+class Sticks(Protocol):
+    """The pilot's sticks as :func:`held_stick` reads them: what
+    :class:`~ipi_mav.autopilot.vehicle_state.ManualInputs` is (a protocol, so that the
+    auto-tune, which ``vehicle_state`` holds, need not import it)."""
+
+    @property
+    def yaw(self) -> float:
+        """The yaw stick (-1..1, + = right)."""
+
+    @property
+    def forward(self) -> float:
+        """The forward stick (-1..1, + = ahead)."""
+
+    @property
+    def heave(self) -> float:
+        """The throttle stick (-1..1, + = up)."""
+
+    def is_fresh(self, now_s: float) -> bool:
+        """True if the input is younger than ``FS_PILOT_TIMEOUT`` at sim time ``now_s`` [s]."""
+
+
+def held_stick(manual: Sticks, mode: Mode, now_s: float) -> str:
+    """The first stick that flies in depth-holding mode ``mode`` which the pilot holds out of
+    its dead zone at sim time ``now_s`` [s], as ``"yaw +0.50"`` ("" if none). Yaw and
+    forward count in :data:`PILOT_STEERED_MODES`, the throttle in :data:`PILOT_CLIMB_MODES`;
+    stale input (``FS_PILOT_TIMEOUT``) is neutral, as everywhere."""
+    if not manual.is_fresh(now_s):
+        return ""
+    sticks: list[tuple[str, float, bool]] = []
+    if mode in PILOT_STEERED_MODES:
+        sticks += [("yaw", manual.yaw, stick_out(manual.yaw)),
+                   ("forward", manual.forward, stick_out(manual.forward))]
+    if mode in PILOT_CLIMB_MODES:
+        sticks.append(("throttle", manual.heave, climb_stick_out(manual.heave)))
+    for name, value, out in sticks:
+        if out:
+            return f"{name} {value:+.2f}"
+    return ""
 
 
 class PilotSteering:
@@ -144,7 +202,7 @@ class PilotSteering:
             self._mode = mode
             if self._heading is not None and math.isfinite(heading_rad):
                 self._heading = heading_rad
-        if abs(yaw) > PILOT_DEAD_ZONE:
+        if stick_out(yaw):
             self._yaw_s = now_s
             r_ref = clip(yaw, 1.0) * PILOT_YAW_RATE_MAX_RAD_S
         elif now_s < self._yaw_s + PILOT_YAW_DECEL_S:
@@ -167,7 +225,7 @@ class PilotSteering:
     def speed(self, forward: float, cruise_m_s: float) -> float:
         """The surge-speed target [m/s] for forward stick ``forward`` (-1..1): neutral the
         cruise speed ``cruise_m_s``, full forward the propeller limit's speed, full back 0."""
-        if abs(forward) <= PILOT_DEAD_ZONE:
+        if not stick_out(forward):
             return cruise_m_s
         surge = self._surge
         f = clip(forward, 1.0)

@@ -17,7 +17,7 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.autopilot.modes import MODE_SPECS, Mode
-from ipi_mav.autopilot.pilot import PILOT_CLIMB_MODES
+from ipi_mav.autopilot.pilot import PILOT_CLIMB_MODES, climb_stick_out
 from ipi_mav.autopilot.vehicle_state import ManualInputs
 from ipi_mav.gcs.base import GcsBase
 from ipi_mav.gcs.wire import INT16_MAX, UINT16_MAX, WARNING, Msg, Out, clip1, wrap_2pi
@@ -38,7 +38,7 @@ class SetpointsMixin(GcsBase):
             return
         manual = st.manual.effective(now_s)
         heave = manual.heave
-        if abs(heave) < 0.05 or dt <= 0.0:
+        if not climb_stick_out(heave) or dt <= 0.0:
             return
         up = self.params.get("PILOT_SPEED_UP") / 100.0
         down = self.params.get("PILOT_SPEED_DN") / 100.0 or up
