@@ -133,14 +133,15 @@ def test_stale_sticks_count_as_neutral_as_in_stabilize(mode: Mode) -> None:
 
 @pytest.mark.parametrize(("mode", "steered"), [
     (Mode.ALT_HOLD, True), (Mode.POSHOLD, True), (Mode.SURFACE, True),
-    (Mode.GUIDED, False), (Mode.AUTO, False), (Mode.CIRCLE, False)])
+    (Mode.GUIDED, False), (Mode.AUTO, False)])
 def test_the_depth_modes_the_pilot_steers(mode: Mode, steered: bool) -> None:
     quiet = Loop(mode, depth_target_m=START_DEPTH_M)
     pilot = Loop(mode, depth_target_m=START_DEPTH_M)
     pilot.stick(yaw=1.0, forward=1.0)
     quiet.fly(3.0)
     pilot.fly(3.0)
-    if not steered:  # GUIDED, AUTO, CIRCLE: their own heading and speed (not built here)
+    if not steered:  # GUIDED, AUTO: their own heading and speed (not built here); CIRCLE's
+        # yaw stick overrides its turn: tests/test_circle.py
         assert pilot.cmds == quiet.cmds
         return
     lim = pilot.cfg.heading.rudder_limit_rad

@@ -7,7 +7,11 @@ it only reads: mode, arming and targets are written by the
 
 * ``DEPTH_HOLD``: the depth loop on the stern plane (engaged bumplessly from the plane in
   force; with no depth yet, the last plane is held), heading and surge loops; in ALT_HOLD,
-  POSHOLD and SURFACE the pilot's yaw and forward sticks steer (see *The pilot* below);
+  POSHOLD and SURFACE the pilot's yaw and forward sticks steer (see *The pilot* below); in
+  CIRCLE the rudder turns at ``CIRCLE_RATE`` instead of holding the heading, until the
+  pilot's yaw stick overrides (:mod:`ipi_mav.autopilot.circle`; its plan, the rate and the
+  radius at the speed, goes out in a STATUSTEXT on entry); the heading it turned to is
+  the one held when another mode follows;
 * ``STABILIZE``: the pilot's pitch stick (+ = nose up) on the stern plane; the yaw stick a
   yaw-rate target on the rudder (released: the heading is held), the forward stick the
   surge-speed target of the propeller (see *The pilot* below);
@@ -61,6 +65,7 @@ import math
 from dataclasses import replace
 from typing import Any
 
+from ipi_mav.autopilot.circle import CircleTurn, circles
 from ipi_mav.autopilot.config import AutopilotConfig, DepthLoopConfig, depth_changes_from_params
 from ipi_mav.autopilot.intent import Intent
 from ipi_mav.autopilot.pilot import PilotSteering, pilot_steers
@@ -121,6 +126,8 @@ class ControlLaw:
         self._heading_ref: float | None = None
         #: the pilot's yaw and forward sticks where they steer (module docstring)
         self.pilot = PilotSteering(self.heading, surge)
+        #: CIRCLE's turn at CIRCLE_RATE (module docstring)
+        self.circle = CircleTurn(self.pilot, self.heading)
         #: speed schedule, retunes and low-speed guard (the module docstring)
         self.scheduler = GainScheduler(vehicle_schedule(config.vehicle),
                                        self.depth_config.design_point(),
@@ -131,6 +138,7 @@ class ControlLaw:
         self._kind = None
         self._heading_ref = None
         self.pilot.reset()
+        self.circle.reset()
         self.surge.reset()
         self.surface.reset()
         self.depth.disengage()
@@ -193,13 +201,8 @@ class ControlLaw:
         else:
             self.surface.reset()
         if steering:
-            if pilot:
-                rudder = self.pilot.rudder(
-                    yaw, heading, gyro[2], mode=intent.mode,
-                    commanded_rad=intent.heading_target_rad,
-                    reference_rad=self._own_heading(intent), now_s=now_s)
-            else:
-                rudder = self.heading.step(heading, self.heading_target(intent), gyro[2])
+            rudder = self._rudder(kind, intent, st, (pilot, yaw), heading, gyro[2], u_ref,
+                                  now_s)
             rpm = self.surge.step(truth.surge_m_s, u_ref, dt_s)
         else:
             self.surge.reset()
@@ -218,17 +221,48 @@ class ControlLaw:
         lim = self.depth_config.stern_limit_rad
         return replace(cmd, stern_rad=max(-lim, min(lim, plane_rad))), None
 
+    def _rudder(self, kind: ControlKind, intent: Intent, st: VehicleState,
+                sticks: tuple[bool, float], heading: float, r: float, u_ref: float,
+                now_s: float) -> float:
+        """The rudder [rad] in a steering kind: CIRCLE's turn (:mod:`~ipi_mav.autopilot.circle`;
+        its plan is reported on entry), else the pilot's (``sticks`` = whether the pilot
+        steers, the yaw stick), else the heading loop. ψ ``heading`` [rad], r [rad/s]."""
+        pilot, yaw = sticks
+        if circles(kind, intent.mode):
+            turn = self.circle
+            if turn.plan is None:
+                for text in turn.enter(st.params, u_ref).reports():
+                    st.post_status(6, text)  # MAV_SEVERITY_INFO
+            rudder = turn.rudder(yaw, heading, r, speed_m_s=u_ref,
+                                 commanded_rad=intent.heading_target_rad,
+                                 reference_rad=self._own_heading(intent), now_s=now_s)
+            if turn.turning and math.isfinite(heading):
+                self._heading_ref = heading  # the mode entered next holds the heading then
+            return rudder
+        if pilot:
+            return self.pilot.rudder(yaw, heading, r, mode=intent.mode,
+                                     commanded_rad=intent.heading_target_rad,
+                                     reference_rad=self._own_heading(intent), now_s=now_s)
+        return self.heading.step(heading, self.heading_target(intent), r)
+
     def _pilot_sticks(self, kind: ControlKind, intent: Intent, st: VehicleState,
                       u_ref: float, now_s: float) -> tuple[bool, float, float]:
-        """Whether the pilot steers now (:func:`pilot_steers`; if not, the pilot's last turn
-        is forgotten), the yaw stick (0 when stale) and the speed target [m/s] the forward
-        stick makes of ``u_ref`` (before the gain schedule, which follows that speed)."""
-        if not pilot_steers(kind, intent.mode):
+        """Whether the pilot steers now (:func:`pilot_steers`, or CIRCLE, whose yaw stick
+        overrides; if not, the pilot's last turn is forgotten, and CIRCLE's plan), the yaw
+        stick (0 when stale) and the speed target [m/s] the forward stick makes of ``u_ref``
+        (before the gain schedule, which follows that speed; not in CIRCLE, whose forward
+        effort is the circle's: ArduSub/mode_circle.cpp ``translate_circle_nav_rp``)."""
+        circling = circles(kind, intent.mode)
+        if not circling:
+            self.circle.reset()
+        if not (circling or pilot_steers(kind, intent.mode)):
             self.pilot.reset()
             return False, 0.0, u_ref
         man = st.manual
         if not man.is_fresh(now_s):  # FS_PILOT_TIMEOUT: neutral sticks
             return True, 0.0, u_ref
+        if circling:
+            return True, man.yaw, u_ref
         return True, man.yaw, self.pilot.speed(man.forward, u_ref)
 
     def _schedule(self, kind: ControlKind, st: VehicleState, truth: Truth, u_ref: float,

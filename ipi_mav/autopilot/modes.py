@@ -25,7 +25,10 @@ ALT_HOLD   2    I + PI holds the depth target (current depth on entry);
 AUTO       3    flies the uploaded depth-profile mission (needs >= 1 item
                 after the home item 0)
 GUIDED     4    I + PI holds the depth target from setpoints
-CIRCLE     7    depth hold, rudder held over (turns in a circle)
+CIRCLE     7    I + PI holds the depth (heave stick as in ALT_HOLD); the rudder
+                turns at CIRCLE_RATE, no tighter than CIRCLE_RADIUS at the speed
+                (no centre, no position: ipi_mav/autopilot/circle.py); the yaw
+                stick overrides until the mode is entered again
 SURFACE    9    depth hold at the surface (SURFACE_DEPTH); yaw, forward: pilot
 POSHOLD    16   depth hold, heading hold; heave, yaw, forward as in ALT_HOLD
 MANUAL     19   planes and propeller straight from the pilot (ArduSub's

@@ -183,6 +183,13 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
        "MAVLink system id of this vehicle on the ground-station links (ArduSub 4.5 name); "
        "seeded from the autopilot's id; a saved change applies at the next start (ArduPilot: "
        "reboot required)"),
+    # ArduSub's CIRCLE_ group (libraries/AC_WPNav/AC_Circle.cpp, AP_Float; ipi_mav.autopilot.circle)
+    _p("CIRCLE_RADIUS", _REAL32, 1000.0, 0.0, 200000.0, "cm",
+       "CIRCLE: the circle is no tighter than this at the speed flown (the rate is lowered "
+       "to speed / radius); 0 = no limit; read on entering CIRCLE"),
+    _p("CIRCLE_RATE", _REAL32, 20.0, -90.0, 90.0, "deg/s",
+       "CIRCLE: turn rate, + clockwise seen from above; limited by the rudder (3 deg/s) and "
+       "CIRCLE_RADIUS; read on entering CIRCLE"),
     # --- ArduSub parameters ground stations read (ArduSub/Parameters.cpp 4.5, defaults from
     # ArduSub/config.h; QGroundControl's Sub setup and failsafe pages read them, MAVSDK's
     # param plugin waits 3 s for each missing one). Stored, persisted and echoed; NOT flown:

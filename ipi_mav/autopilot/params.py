@@ -7,7 +7,8 @@ This module owns
   used where ArduSub has the parameter (``ARMING_CHECK``, ``FS_GCS_ENABLE``,
   ``FS_GCS_TIMEOUT``, ``FS_PILOT_INPUT``, ``FS_PILOT_TIMEOUT``,
   ``SYSID_MYGCS``, ``SURFACE_DEPTH``, ``PILOT_SPEED_UP``/``_DN``,
-  ``GCS_PID_MASK``, and, stored but not flown, the ones ground stations read:
+  ``GCS_PID_MASK``, ``CIRCLE_RADIUS``/``_RATE``, and, stored but not flown, the ones
+  ground stations read:
   ``SYSID_THISMAV``, ``FRAME_CONFIG``, ``FS_LEAK_ENABLE``, ``FS_PRESS_ENABLE``/``_MAX``,
   ``FS_TEMP_ENABLE``/``_MAX``, ``FS_EKF_ACTION``/``_THRESH``, ``FS_TERRAIN_ENAB``,
   ``FS_CRASH_CHECK``; ArduSub/Parameters.cpp); the controller tuning (``IPI_*``) and the failsafe

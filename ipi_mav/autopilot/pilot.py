@@ -30,12 +30,16 @@ What ArduSub does (read in ArduPilot's source, ArduSub/):
 * SURFACE flies the pilot's yaw rate (``input_euler_angle_roll_pitch_euler_rate_yaw_cd``);
   released, the rate is zero and the attitude target stays where it stopped. Here that
   is the same turn, stop and hold (the 250 ms zero-rate step included).
-* GUIDED, AUTO and CIRCLE (``mode_guided.cpp``, ``mode_auto.cpp``, ``mode_circle.cpp``) are
-  not pilot-steered here: there the yaw stick overrides the automatic heading (GUIDED:
-  while it is held, ``AUTO_YAW_HOLD`` then ``AUTO_YAW_LOOK_AT_HEADING`` again; AUTO's
-  waypoint legs: from then on, ``AUTO_YAW_HOLD``; CIRCLE: until the mode is entered again,
-  ``circle_pilot_yaw_override``) and the forward effort is the navigation controller's,
-  other rules (not built: a deviation).
+* GUIDED and AUTO (``mode_guided.cpp``, ``mode_auto.cpp``) are not pilot-steered here:
+  there the yaw stick overrides the automatic heading (GUIDED: while it is held,
+  ``AUTO_YAW_HOLD`` then ``AUTO_YAW_LOOK_AT_HEADING`` again; AUTO's waypoint legs: from
+  then on, ``AUTO_YAW_HOLD``) and the forward effort is the navigation controller's, other
+  rules (not built: a deviation).
+* CIRCLE (``mode_circle.cpp``) turns at ``CIRCLE_RATE`` on its own
+  (:mod:`ipi_mav.autopilot.circle`); the yaw stick overrides it from its first move until
+  the mode is entered again (``circle_pilot_yaw_override``), flown as here (turn, stop,
+  hold: :meth:`PilotSteering.rudder`); its forward stick is not the pilot's (ArduSub: the
+  circle controller's forward effort).
 
 ArduSub's vehicle has thrusters; ours has a rudder and a propeller, so:
 
@@ -99,9 +103,11 @@ PILOT_STEERED_MODES: frozenset[Mode] = frozenset({Mode.ALT_HOLD, Mode.POSHOLD, M
 #: The modes whose throttle (heave) stick moves the depth target at ``PILOT_SPEED_UP`` /
 #: ``_DN`` (:mod:`ipi_mav.gcs.setpoints`): ALT_HOLD's ``control_depth``
 #: (``get_pilot_desired_climb_rate``, ArduSub/mode_althold.cpp, Attitude.cpp), which
-#: POSHOLD runs too (``ModePoshold::run`` calls it, ArduSub/mode_poshold.cpp); SURFACE
-#: climbs at a fixed rate whatever the stick (ArduSub/mode_surface.cpp).
-PILOT_CLIMB_MODES: frozenset[Mode] = frozenset({Mode.ALT_HOLD, Mode.POSHOLD})
+#: POSHOLD runs too (``ModePoshold::run`` calls it, ArduSub/mode_poshold.cpp); CIRCLE
+#: flies the same climb rate (``ModeCircle::run``: ``get_pilot_desired_climb_rate``, then
+#: ``set_pos_target_U_from_climb_rate_cm``, ArduSub/mode_circle.cpp); SURFACE climbs at a
+#: fixed rate whatever the stick (ArduSub/mode_surface.cpp).
+PILOT_CLIMB_MODES: frozenset[Mode] = frozenset({Mode.ALT_HOLD, Mode.POSHOLD, Mode.CIRCLE})
 
 
 def pilot_steers(kind: ControlKind, mode: Mode) -> bool:
@@ -216,11 +222,19 @@ class PilotSteering:
         if math.isfinite(heading_rad):
             self._heading = heading_rad
             self._commanded = commanded_rad
+        return self.fly_rate(r_ref, yaw_rate_rad_s)
+
+    def fly_rate(self, r_ref_rad_s: float, yaw_rate_rad_s: float) -> float:
+        """The rudder [rad] that flies the yaw rate ``r_ref_rad_s`` [rad/s, + = clockwise
+        seen from above] at the yaw rate r [rad/s]: the feedforward of the rudder that turns
+        at about ``r_ref`` plus the heading loop's rate gain on the rate error, clipped
+        (module docstring; also CIRCLE's turn, :mod:`ipi_mav.autopilot.circle`)."""
+        hold = self._hold
         if not hold.enabled or not math.isfinite(yaw_rate_rad_s):
             return 0.0
         lim = hold.limit_rad
-        ff = -r_ref / PILOT_YAW_RATE_MAX_RAD_S * lim
-        return clip(hold.sign * (ff + hold.k_r_s * (yaw_rate_rad_s - r_ref)), lim)
+        ff = -r_ref_rad_s / PILOT_YAW_RATE_MAX_RAD_S * lim
+        return clip(hold.sign * (ff + hold.k_r_s * (yaw_rate_rad_s - r_ref_rad_s)), lim)
 
     def speed(self, forward: float, cruise_m_s: float) -> float:
         """The surge-speed target [m/s] for forward stick ``forward`` (-1..1): neutral the
