@@ -112,7 +112,7 @@ def test_deferred_answers_follow_their_request() -> None:
     core.handle_routed(_from(M.MAVLink_param_request_list_message(1, 1)), 1.0, A)
     core.handle_routed(_from(M.MAVLink_mission_count_message(1, 1, 2, 0), 254), 1.0, B)
     batches: list[tuple[Any, Any]] = []
-    for k in range(1, 11):  # bounded: 10 ticks of 0.2 s sim time, the list is 48 / 10 a tick
+    for k in range(1, 11):  # bounded: 10 ticks of 0.2 s sim time, the list is 50 / 10 a tick
         batches += core.tick_routed(1.0 + 0.2 * k).routed()
     values = [to for m, to in batches if m.get_type() == "PARAM_VALUE"]
     requests = [to for m, to in batches if m.get_type() == "MISSION_REQUEST"]
