@@ -58,7 +58,7 @@ from dataclasses import dataclass
 from ipi_mav.autopilot.intent import ControlKind
 from ipi_mav.autopilot.modes import Mode
 from ipi_mav.autopilot.param_table import param_or_default
-from ipi_mav.autopilot.pilot import PILOT_DEAD_ZONE, PILOT_YAW_RATE_MAX_RAD_S, PilotSteering
+from ipi_mav.autopilot.pilot import PILOT_YAW_RATE_MAX_RAD_S, PilotSteering, stick_out
 from ipi_mav.control.loops import HeadingHold
 
 __all__ = ["CirclePlan", "CircleTurn", "circle_rate_rad_s", "circles"]
@@ -183,7 +183,7 @@ class CircleTurn:
         heading hold). Before :meth:`enter` (no plan) the heading loop holds ``reference_rad``."""
         plan = self._plan
         self._rate_flown = False
-        if plan is not None and abs(yaw) > PILOT_DEAD_ZONE:
+        if plan is not None and stick_out(yaw):
             self._override = True  # circle_pilot_yaw_override: until CIRCLE is entered again
         if self._override:
             return self._pilot.rudder(yaw, heading_rad, yaw_rate_rad_s, mode=Mode.CIRCLE,
