@@ -197,7 +197,7 @@ def test_set_message_interval_and_request_data_stream() -> None:
     link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 0)
     assert link.core.rate_hz("ATTITUDE") == DEFAULT_RATES_HZ["ATTITUDE"]
     assert acks(link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, -1)) == [(511, DEN)]
-    assert acks(link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)) == [(511, FAIL)]
+    assert acks(link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)) == [(511, DEN)]
     (iv,) = of_type(link.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, 30), "MESSAGE_INTERVAL")
     assert iv.interval_us == 100_000
     # MAVProxy: REQUEST_DATA_STREAM(ALL, 4 Hz) sets every group.

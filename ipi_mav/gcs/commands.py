@@ -5,9 +5,10 @@ came from only (the other answers of a command too: AUTOPILOT_VERSION, HOME_POSI
 MESSAGE_INTERVAL, a requested message), as ArduPilot's ``handle_command_long`` sends on the
 requesting channel (``libraries/GCS_MAVLink/GCS_Common.cpp``); STATUSTEXT goes to every link.
 Results: ACCEPTED, DENIED (invalid parameters: out-of-range or non-finite target,
-DO_CHANGE_SPEED not above 0), FAILED
-(cannot be done: an unknown or refused mode, as ArduPilot's ``_set_mode_common`` in
-libraries/GCS_MAVLink/GCS_Common.cpp; a pre-arm check), UNSUPPORTED (not in
+DO_CHANGE_SPEED not above 0, SET_MESSAGE_INTERVAL of a message this vehicle does not
+stream), FAILED (cannot be done: an unknown or refused mode, as ArduPilot's
+``_set_mode_common`` in libraries/GCS_MAVLink/GCS_Common.cpp; a pre-arm check; a message
+that cannot be sent or its interval read), UNSUPPORTED (not in
 :attr:`CommandsMixin._COMMANDS`).
 NaN in parameters a command does not use is ignored. Mode changes, arming and targets
 go through the commander (:mod:`ipi_mav.autopilot.commander`).
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -88,9 +90,15 @@ class CommandsMixin(GcsBase):
         return self._arm(p1 == 1.0, force, now_s, out).result
 
     def _cmd_request_message(self, c: Command, now_s: float, out: Out) -> int:
+        """REQUEST_MESSAGE as ``handle_command_request_message`` (GCS_Common.cpp): message
+        244 (MESSAGE_INTERVAL) is GET_MESSAGE_INTERVAL of the message in param2; one this
+        vehicle cannot send is FAILED (with a STATUSTEXT here)."""
         msg_id = c.params[0]
         if not math.isfinite(msg_id):
             return DENIED
+        if int(msg_id) == _M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            asked = replace(c, params=(c.params[1], *c.params[1:]))
+            return self._cmd_get_message_interval(asked, now_s, out)
         built = self._build_by_id(int(msg_id), now_s)
         if built is None:
             self._text(out, WARNING, f"REQUEST_MESSAGE: message {int(msg_id)} not available")
@@ -107,38 +115,60 @@ class CommandsMixin(GcsBase):
         return ACCEPTED
 
     def _cmd_message_interval(self, c: Command, now_s: float, out: Out) -> int:
-        msg_id, interval_us = c.params[0], c.params[1]
-        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+        """SET_MESSAGE_INTERVAL as ArduPilot master's ``handle_command_set_message_interval``
+        and ``set_message_interval`` (libraries/GCS_MAVLink/GCS_Common.cpp): DENIED for a
+        param3 (response target) other than 0 (NaN counts as 0 here), for a message this
+        vehicle cannot stream (``mavlink_id_to_ap_message_id`` gives MSG_LAST) and for a
+        negative interval other than -1; -1 stops the message, 0 restores its default
+        rate (off if it has none), any other interval [us] is cut to whole ms within
+        1 ms .. 60 s (``(int32_t)param2``, ``interval_us / 1000``). HEARTBEAT cannot be
+        stopped here (DENIED; ArduPilot stops it, and the link with it)."""
+        msg_id, interval, target = c.params[0], c.params[1], c.params[2]
+        if not (math.isfinite(msg_id) and math.isfinite(interval)):
+            return DENIED
+        if math.isfinite(target) and target != 0.0:
+            self._text(out, WARNING, f"SET_MESSAGE_INTERVAL: param3 {target:g} not supported "
+                       "(0: the flight stack's default target)")
             return DENIED
         name = NAME_BY_ID.get(int(msg_id))
         if name is None:
             self._text(out, WARNING, f"SET_MESSAGE_INTERVAL: message {int(msg_id)} not "
                        "streamed by this vehicle", key=f"smi{int(msg_id)}", now_s=now_s)
-            return FAILED
-        if interval_us < 0:
+            return DENIED
+        interval_us = int(min(max(interval, -2.0**31), 2.0**31 - 1))  # (int32_t)param2
+        if interval_us < -1:
+            self._text(out, WARNING, f"SET_MESSAGE_INTERVAL: interval {interval_us} us "
+                       "(-1 stops, 0 restores the default)")
+            return DENIED
+        if interval_us == -1:
             if name == "HEARTBEAT":
                 self._text(out, WARNING, "HEARTBEAT cannot be disabled")
                 return DENIED
             self.set_rate(name, None)
         elif interval_us == 0:
-            hz = DEFAULT_RATES_HZ[name]
-            self.set_rate(name, hz)
+            self.set_rate(name, DEFAULT_RATES_HZ[name])  # 0 (off) if none by default
         else:
-            self.set_rate(name, 1e6 / interval_us)
+            interval_ms = min(max(interval_us // 1000, 1), 60_000)
+            self.set_rate(name, 1000.0 / interval_ms)
         return ACCEPTED
 
     def _cmd_get_message_interval(self, c: Command, now_s: float, out: Out) -> int:
+        """GET_MESSAGE_INTERVAL as ``handle_command_get_message_interval`` (GCS_Common.cpp):
+        MESSAGE_INTERVAL 0 ("not available") and FAILED for a message this vehicle cannot
+        stream, -1 and ACCEPTED for one it is not streaming now, else the interval [us]."""
         msg_id = c.params[0]
         if not math.isfinite(msg_id):
             return DENIED
-        name = NAME_BY_ID.get(int(msg_id))
+        mid = int(msg_id)
+        name = NAME_BY_ID.get(mid)
+        # mavlink_msg_message_interval_send(chan, ...): the asking link only; the id as the
+        # uint16 field carries it (an id beyond it is FAILED, "not available", there too)
         if name is None:
-            interval = 0
-        else:
-            iv = self._streams[name].interval_s
-            interval = -1 if iv is None else round(iv * 1e6)
-        # mavlink_msg_message_interval_send(chan, ...): the asking link only
-        out.reply(_M.MAVLink_message_interval_message(int(msg_id), interval))
+            out.reply(_M.MAVLink_message_interval_message(mid & 0xFFFF, 0))
+            return FAILED
+        iv = self._streams[name].interval_s
+        interval = -1 if iv is None else round(iv * 1e6)
+        out.reply(_M.MAVLink_message_interval_message(mid, interval))
         return ACCEPTED
 
     def _cmd_reposition(self, c: Command, now_s: float, out: Out) -> int:

@@ -1,0 +1,89 @@
+"""Ground-station answers that used to differ from ArduPilot's, now as ArduPilot gives them.
+
+Read in ArduPilot's source (ArduPilot/ardupilot master; docs/ground-station.md cites each):
+
+* ``libraries/GCS_MAVLink/GCS_Common.cpp``: ``handle_command_set_message_interval`` and
+  ``set_message_interval`` (DENIED for param3 != 0, for a message without an
+  ``ap_message`` (``mavlink_id_to_ap_message_id`` gives MSG_LAST) and for a negative
+  interval other than -1; -1 stops, 0 the default, else whole ms in 1 ms .. 60 s);
+  ``handle_command_get_message_interval`` (MESSAGE_INTERVAL 0 and FAILED for such a
+  message); ``handle_command_request_message`` (244 is GET_MESSAGE_INTERVAL of param2;
+  FAILED for a message it cannot send).
+
+In memory: a GcsCore behind real MAVLink 2 bytes (tests/gcs_harness.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from gcs_harness import M, acks, of_type, ready_link, texts
+
+ACC, DEN, FAIL = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED
+SMI, GMI = M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL
+ATT = M.MAVLINK_MSG_ID_ATTITUDE
+
+
+# ------------------------------------------------------------------ SET_MESSAGE_INTERVAL
+def test_set_message_interval_results_are_ardupilots() -> None:
+    link = ready_link()
+    before = link.core.rate_hz("ATTITUDE")
+    # a message this vehicle does not stream (9999; RAW_IMU 27): DENIED, not FAILED
+    for msg_id in (9999, M.MAVLINK_MSG_ID_RAW_IMU):
+        r = link.command(SMI, msg_id, 100_000)
+        assert acks(r) == [(SMI, DEN)] and texts(r)
+    # a negative interval other than -1: DENIED, the rate unchanged (it used to stop it)
+    r = link.command(SMI, ATT, -2)
+    assert acks(r) == [(SMI, DEN)] and link.core.rate_hz("ATTITUDE") == before
+    # param3 (the response target) other than 0: DENIED; NaN counts as 0
+    assert acks(link.command(SMI, ATT, 50_000, 1)) == [(SMI, DEN)]
+    assert link.core.rate_hz("ATTITUDE") == before
+    assert acks(link.command(SMI, ATT, 50_000, math.nan)) == [(SMI, ACC)]
+    assert link.core.rate_hz("ATTITUDE") == pytest.approx(20.0)
+    # -1 stops, 0 restores the default (off for one that has none)
+    assert acks(link.command(SMI, ATT, -1)) == [(SMI, ACC)]
+    assert link.core.rate_hz("ATTITUDE") == 0.0
+    assert acks(link.command(SMI, ATT, 0)) == [(SMI, ACC)]
+    assert link.core.rate_hz("ATTITUDE") == before
+    quat = M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    assert acks(link.command(SMI, quat, 100_000)) == [(SMI, ACC)]
+    assert acks(link.command(SMI, quat, 0)) == [(SMI, ACC)]
+    assert link.core.rate_hz("ATTITUDE_QUATERNION") == 0.0
+    # -1.5 is (int32_t) -1: stop, as ArduPilot's cast
+    assert acks(link.command(SMI, ATT, -1.5)) == [(SMI, ACC)]
+    assert link.core.rate_hz("ATTITUDE") == 0.0
+
+
+def test_set_message_interval_is_whole_ms_within_1_ms_and_60_s() -> None:
+    link = ready_link()
+    for interval_us, reported_us in ((33_333, 33_000), (500, 1_000), (120e6, 60_000_000),
+                                     (2_500_000, 2_500_000)):
+        assert acks(link.command(SMI, ATT, interval_us)) == [(SMI, ACC)]
+        (iv,) = of_type(link.command(GMI, ATT), "MESSAGE_INTERVAL")
+        assert iv.interval_us == reported_us, interval_us
+
+
+def test_get_message_interval_of_a_message_not_streamed_is_0_and_failed() -> None:
+    link = ready_link()
+    for msg_id in (9999, 70_000):  # 70 000: beyond the uint16 field, it used to crash
+        r = link.command(GMI, msg_id)
+        (iv,) = of_type(r, "MESSAGE_INTERVAL")
+        assert (iv.message_id, iv.interval_us) == (msg_id & 0xFFFF, 0)
+        assert acks(r) == [(GMI, FAIL)]
+    link.command(SMI, ATT, -1)
+    r = link.command(GMI, ATT)
+    assert [m.interval_us for m in of_type(r, "MESSAGE_INTERVAL")] == [-1]
+    assert acks(r) == [(GMI, ACC)]
+
+
+def test_request_message_244_is_get_message_interval_of_param2() -> None:
+    link = ready_link()
+    rm = M.MAV_CMD_REQUEST_MESSAGE
+    r = link.command(rm, M.MAVLINK_MSG_ID_MESSAGE_INTERVAL, ATT)
+    (iv,) = of_type(r, "MESSAGE_INTERVAL")
+    assert (iv.message_id, iv.interval_us) == (ATT, 100_000) and acks(r) == [(rm, ACC)]
+    r = link.command(rm, M.MAVLINK_MSG_ID_MESSAGE_INTERVAL, 9999)
+    assert [m.interval_us for m in of_type(r, "MESSAGE_INTERVAL")] == [0]
+    assert acks(r) == [(rm, FAIL)]
+    assert acks(link.command(rm, 9999)) == [(rm, FAIL)]  # cannot be sent: FAILED
