@@ -8,7 +8,10 @@ Read in ArduPilot's source (ArduPilot/ardupilot master; docs/ground-station.md c
   interval other than -1; -1 stops, 0 the default, else whole ms in 1 ms .. 60 s);
   ``handle_command_get_message_interval`` (MESSAGE_INTERVAL 0 and FAILED for such a
   message); ``handle_command_request_message`` (244 is GET_MESSAGE_INTERVAL of param2;
-  FAILED for a message it cannot send).
+  FAILED for a message it cannot send);
+* ``libraries/GCS_MAVLink/MissionItemProtocol.cpp``: ``handle_mission_count`` DENIES a
+  MISSION_COUNT from another system or component while ``receiving`` (the upload goes
+  on); ``handle_mission_item`` checks the sequence, then the sender (DENIED).
 
 In memory: a GcsCore behind real MAVLink 2 bytes (tests/gcs_harness.py).
 """
@@ -16,13 +19,17 @@ In memory: a GcsCore behind real MAVLink 2 bytes (tests/gcs_harness.py).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 from gcs_harness import M, acks, of_type, ready_link, texts
 
+from ipi_mav.mavlink.codec import MavCodec
+
 ACC, DEN, FAIL = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED
 SMI, GMI = M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL
 ATT = M.MAVLINK_MSG_ID_ATTITUDE
+OTHER = MavCodec(system_id=254, component_id=1)  # a second ground station (a script)
 
 
 # ------------------------------------------------------------------ SET_MESSAGE_INTERVAL
@@ -87,3 +94,64 @@ def test_request_message_244_is_get_message_interval_of_param2() -> None:
     assert [m.interval_us for m in of_type(r, "MESSAGE_INTERVAL")] == [0]
     assert acks(r) == [(rm, FAIL)]
     assert acks(link.command(rm, 9999)) == [(rm, FAIL)]  # cannot be sent: FAILED
+
+
+# ---------------------------------------------------------------- MISSION_COUNT, two clients
+def _item(seq: int, z: float) -> Any:
+    return M.MAVLink_mission_item_int_message(1, 1, seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                              M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                              367_000_000, -1_219_000_000, z, 0)
+
+
+def _mission(r: list[Any]) -> list[tuple[str, int, int]]:
+    """(type, ACK result or requested seq, target system) of the mission answers in r."""
+    return [(m.get_type(), m.type if m.get_type() == "MISSION_ACK" else m.seq,
+             m.target_system) for m in r if m.get_type() in ("MISSION_ACK", "MISSION_REQUEST")]
+
+
+def test_a_second_clients_mission_count_mid_upload_is_denied_and_the_upload_goes_on() -> None:
+    link = ready_link()
+    r = link.send(M.MAVLink_mission_count_message(1, 1, 3, 0))
+    assert _mission(r) == [("MISSION_REQUEST", 0, 255)]
+    link.send(_item(0, 0.0))
+    # the script (254/1) starts its own upload: DENIED to it, ours is not restarted
+    r = link.send(M.MAVLink_mission_count_message(1, 1, 2, 0), codec=OTHER)
+    assert _mission(r) == [("MISSION_ACK", M.MAV_MISSION_DENIED, 254)]
+    assert any("upload" in t for t in texts(r))
+    # its items: the wrong sequence first, then the sender (as handle_mission_item)
+    r = link.send(_item(0, -9.0), codec=OTHER)
+    assert _mission(r) == [("MISSION_ACK", M.MAV_MISSION_INVALID_SEQUENCE, 254)]
+    r = link.send(_item(1, -9.0), codec=OTHER)
+    assert _mission(r) == [("MISSION_ACK", M.MAV_MISSION_DENIED, 254)]
+    # the first client finishes its upload
+    assert _mission(link.send(_item(1, -5.0))) == [("MISSION_REQUEST", 2, 255)]
+    r = link.send(_item(2, -7.0))
+    assert _mission(r) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED, 255)]
+    assert [it.z for it in link.core.mission.items()] == [0.0, -5.0, -7.0]
+    # once it is over, the second client may upload
+    r = link.send(M.MAVLink_mission_count_message(1, 1, 2, 0), codec=OTHER)
+    assert _mission(r) == [("MISSION_REQUEST", 0, 254)]
+
+
+def test_the_denied_count_does_not_move_the_uploads_link() -> None:
+    """The upload's re-sent request still goes where its MISSION_COUNT came from; the
+    partner's own restart from another link moves it (init_send_requests: link = &_link)."""
+    core = ready_link().core
+    gcs, other = MavCodec(system_id=255, component_id=190), OTHER
+    ap = MavCodec(system_id=1, component_id=1)
+
+    def send(msg: Any, codec: MavCodec, link: str, now_s: float) -> list[tuple[Any, Any]]:
+        (decoded,) = ap.feed(codec.encode(msg))
+        return core.handle_routed(decoded, now_s, link).routed()
+
+    send(M.MAVLink_mission_count_message(1, 1, 2, 0), gcs, "A", 1.0)
+    denied = send(M.MAVLink_mission_count_message(1, 1, 2, 0), other, "B", 1.1)
+    assert [(m.type, to) for m, to in denied if m.get_type() == "MISSION_ACK"] == [
+        (M.MAV_MISSION_DENIED, "B")]
+    resent = [to for m, to in core.tick_routed(2.5).routed()
+              if m.get_type() == "MISSION_REQUEST"]
+    assert resent == ["A"]
+    send(M.MAVLink_mission_count_message(1, 1, 2, 0), gcs, "C", 3.0)  # same partner, link C
+    resent = [to for m, to in core.tick_routed(4.5).routed()
+              if m.get_type() == "MISSION_REQUEST"]
+    assert resent == ["C"]

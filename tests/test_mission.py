@@ -165,7 +165,8 @@ def test_duplicates_other_partners_and_out_of_order_items() -> None:
     ahead = proto.handle(wire(PROFILE[2]), 0).messages  # skipped ahead: 1 is asked for
     assert _ack_and_request(ahead) == [bad_seq, ("MISSION_REQUEST", 1)]
     assert proto.uploading
-    assert proto.handle(wire(PROFILE[1], OTHER), 0).messages == []  # not our partner
+    denied = proto.handle(wire(PROFILE[1], OTHER), 0).messages  # not our partner: DENIED
+    assert _ack_and_request(denied) == [("MISSION_ACK", M.MAV_MISSION_DENIED)]
     proto.handle(wire(PROFILE[1]), 0)
     done = proto.handle(wire(PROFILE[2]), 0).messages
     assert [r.get_type() for r in done] == ["MISSION_ACK"] and len(proto.items()) == 3

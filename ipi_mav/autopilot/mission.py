@@ -54,7 +54,14 @@ one ahead of the expected) gets MISSION_ACK INVALID_SEQUENCE and the request for
 the expected one (``MissionItemProtocol::handle_mission_item`` and ``update``).
 MISSION_CLEAR_ALL of a mission AUTO is flying is refused by the GCS core
 (:mod:`ipi_mav.gcs.missions`), as ``AP_Mission::clear`` refuses a running mission.
-A new MISSION_COUNT always restarts the upload (ArduPilot's behaviour for the same partner).
+A new MISSION_COUNT from the upload's partner (its system and component, on any link)
+restarts the upload; one from another system or component while an upload is open gets
+MISSION_ACK DENIED and the upload goes on, and so does an item from another sender
+(INVALID_SEQUENCE if it is not the one expected, else DENIED), as
+``MissionItemProtocol::handle_mission_count`` and ``handle_mission_item``
+(libraries/GCS_MAVLink/MissionItemProtocol.cpp) answer while ``receiving``. One upload
+is open at a time here, of any type (ArduPilot's mission, fence and rally protocols each
+have their own ``receiving``, so another client may upload a fence meanwhile).
 """
 from __future__ import annotations
 
@@ -173,6 +180,11 @@ class MissionProtocol:
         return self._upload is not None
 
     @property
+    def partner(self) -> tuple[int, int] | None:
+        """(system, component) of the open upload's sender, None without one."""
+        return None if self._upload is None else self._upload.partner
+
+    @property
     def current(self) -> int:
         """The sequence number marked current in downloads (kept by the GCS core)."""
         return self._current
@@ -261,6 +273,16 @@ class MissionProtocol:
         if mtype not in MISSION_TYPES:
             reply.messages.append(self._ack(src, _M.MAV_MISSION_UNSUPPORTED, mtype))
             return
+        up = self._upload
+        if up is not None and src != up.partner:
+            # MissionItemProtocol::handle_mission_count: while ``receiving``, a MISSION_COUNT
+            # from another system or component is DENIED (before the size is
+            # looked at) and the upload goes on
+            reply.messages.append(self._ack(src, _M.MAV_MISSION_DENIED, mtype))
+            reply.statustexts.append((_M.MAV_SEVERITY_WARNING, "Mission upload refused: "
+                                      f"{MISSION_TYPE_NAMES[up.mission_type]} upload from "
+                                      f"{up.partner[0]}/{up.partner[1]} in progress"))
+            return
         if count > self._max_items:
             reply.messages.append(self._ack(src, _M.MAV_MISSION_NO_SPACE, mtype))
             reply.statustexts.append((_M.MAV_SEVERITY_WARNING,
@@ -290,10 +312,16 @@ class MissionProtocol:
             # ACK is repeated, so an upload over a lossy link always ends.
             reply.messages.append(self._ack(src, _M.MAV_MISSION_ACCEPTED, self._done[1]))
             return
-        if up is None or src != up.partner or int(msg.mission_type) != up.mission_type:
-            return  # not in an upload with this partner: ignore (ArduPilot does)
+        if up is None or int(msg.mission_type) != up.mission_type:
+            return  # not in an upload of this type: ignored
         expected = len(up.items)
         seq = int(msg.seq)
+        if src != up.partner:
+            # handle_mission_item: the sequence is checked first, then the sender; the
+            # partner's upload goes on
+            result = _M.MAV_MISSION_INVALID_SEQUENCE if seq != expected else _M.MAV_MISSION_DENIED
+            reply.messages.append(self._ack(src, result, up.mission_type))
+            return
         if seq != expected:
             # MissionItemProtocol::handle_mission_item: MISSION_ACK INVALID_SEQUENCE, the
             # upload stays open; ArduPilot asks for the expected item again on its 1 s

@@ -67,8 +67,11 @@ class MissionsMixin(GcsBase):
         reply = self.mission.handle(msg, now_s)
         # every protocol answer on the asking link (MissionItemProtocol.cpp: _link.get_chan())
         out.reply(*reply.messages)
-        if kind == "MISSION_COUNT" and self.mission.uploading:
-            self._mission_route = out.asker  # the upload's link: re-sent requests, timeout
+        if kind == "MISSION_COUNT" and self.mission.partner == src:
+            # the upload's link (init_send_requests: ``link = &_link``; a partner's restart
+            # from another link moves it): re-sent requests, timeout. A refused MISSION_COUNT
+            # from another client leaves it where it is.
+            self._mission_route = out.asker
         for sev, text in reply.statustexts:
             self._text(out, sev, text)
         if reply.mission_changed:
