@@ -11,7 +11,9 @@ Read in ArduPilot's source (ArduPilot/ardupilot master; docs/ground-station.md c
   FAILED for a message it cannot send);
 * ``libraries/GCS_MAVLink/MissionItemProtocol.cpp``: ``handle_mission_count`` DENIES a
   MISSION_COUNT from another system or component while ``receiving`` (the upload goes
-  on); ``handle_mission_item`` checks the sequence, then the sender (DENIED).
+  on); ``handle_mission_item`` checks the sequence, then the sender (DENIED);
+* ``libraries/GCS_MAVLink/GCS_Param.cpp`` (master): ``handle_param_set`` and
+  ``param_io_timer`` answer with PARAM_ERROR (``send_param_error``, to the sender).
 
 In memory: a GcsCore behind real MAVLink 2 bytes (tests/gcs_harness.py).
 """
@@ -19,11 +21,14 @@ In memory: a GcsCore behind real MAVLink 2 bytes (tests/gcs_harness.py).
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import pytest
-from gcs_harness import M, acks, of_type, ready_link, texts
+from gcs_harness import GcsLink, M, acks, of_type, ready_link, texts
 
+from ipi_mav.autopilot.params import ParamStore
 from ipi_mav.mavlink.codec import MavCodec
 
 ACC, DEN, FAIL = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED
@@ -155,3 +160,67 @@ def test_the_denied_count_does_not_move_the_uploads_link() -> None:
     resent = [to for m, to in core.tick_routed(4.5).routed()
               if m.get_type() == "MISSION_REQUEST"]
     assert resent == ["C"]
+
+
+# ---------------------------------------------------------------------------- PARAM_ERROR
+def _errors(r: list[Any]) -> list[tuple[str, int, int, int, int]]:
+    return [(m.param_id, m.param_index, m.error, m.target_system, m.target_component)
+            for m in of_type(r, "PARAM_ERROR")]
+
+
+def test_param_error_exists_in_the_installed_dialect() -> None:
+    assert M.MAVLINK_MSG_ID_PARAM_ERROR == 345 and hasattr(M, "MAVLink_param_error_message")
+
+
+def test_param_set_refused_also_gets_param_error() -> None:
+    link = GcsLink()  # MAVProxy's 255/230
+    out_of_range = M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+    r = link.send(M.MAVLink_param_set_message(1, 1, b"NO_SUCH", 1.0, 9))
+    assert of_type(r, "PARAM_VALUE") == []
+    assert _errors(r) == [("NO_SUCH", -1, M.MAV_PARAM_ERROR_DOES_NOT_EXIST, 255, 230)]
+    assert texts(r) == ["Unknown parameter NO_SUCH"]
+    for value in (7.0, math.nan, math.inf, 2.5):  # FS_GCS_ENABLE is INT8 0..4
+        r = link.send(M.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", value, 9))
+        assert [v.param_value for v in of_type(r, "PARAM_VALUE")] == [2.0]  # unchanged
+        assert _errors(r) == [("FS_GCS_ENABLE", -1, out_of_range, 255, 230)], value
+    # a tuning whose gains are refused is a value out of range too
+    r = link.send(M.MAVLink_param_set_message(1, 1, b"IPI_KP", 1e-30, 9))
+    assert [e[2] for e in _errors(r)] == [out_of_range] and link.state.params["IPI_KP"] != 1e-30
+    r = link.send(M.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", 3.0, 9))
+    assert _errors(r) == [] and of_type(r, "PARAM_VALUE")[0].param_value == 3.0
+
+
+def test_param_read_of_an_unknown_name_or_index_gets_param_error() -> None:
+    link = GcsLink()
+    missing = M.MAV_PARAM_ERROR_DOES_NOT_EXIST
+    r = link.send(M.MAVLink_param_request_read_message(1, 1, b"NO_SUCH", -1))
+    assert of_type(r, "PARAM_VALUE") == [] and _errors(r) == [("NO_SUCH", -1, missing, 255, 230)]
+    r = link.send(M.MAVLink_param_request_read_message(1, 1, b"", 999))
+    assert of_type(r, "PARAM_VALUE") == [] and _errors(r) == [("", 999, missing, 255, 230)]
+    r = link.send(M.MAVLink_param_request_read_message(1, 1, b"SYSID_MYGCS", -1))
+    assert _errors(r) == [] and len(of_type(r, "PARAM_VALUE")) == 1
+
+
+def test_a_set_that_cannot_be_stored_is_permission_denied(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    link = GcsLink(params=ParamStore(path=tmp_path / "v.parm"))
+
+    def fail(*args: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", fail)
+    r = link.send(M.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", 3.0, 9))
+    assert [v.param_value for v in of_type(r, "PARAM_VALUE")] == [2.0]
+    assert [e[2] for e in _errors(r)] == [M.MAV_PARAM_ERROR_PERMISSION_DENIED]
+
+
+def test_param_error_goes_to_the_asker_only() -> None:
+    core = GcsLink().core
+    codec, ap = MavCodec(system_id=255, component_id=190), MavCodec(system_id=1, component_id=1)
+    for msg in (M.MAVLink_param_set_message(1, 1, b"NO_SUCH", 1.0, 9),
+                M.MAVLink_param_set_message(1, 1, b"WP_DEPTH_TOL", 50.0, 9),
+                M.MAVLink_param_request_read_message(1, 1, b"NO_SUCH", -1)):
+        (decoded,) = ap.feed(codec.encode(msg))
+        routed = core.handle_routed(decoded, 1.0, "A").routed()
+        assert [to for m, to in routed if m.get_type() == "PARAM_ERROR"] == ["A"]

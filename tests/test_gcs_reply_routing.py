@@ -87,7 +87,7 @@ def _split(routed: list[tuple[Any, Any]]) -> tuple[set[str], set[str]]:
     (M.MAVLink_param_set_message(1, 1, b"WP_DEPTH_TOL", 1.0, M.MAV_PARAM_TYPE_REAL32), set(),
      {"PARAM_VALUE"}),
     (M.MAVLink_param_set_message(1, 1, b"WP_DEPTH_TOL", 50.0, M.MAV_PARAM_TYPE_REAL32),
-     {"PARAM_VALUE"}, {"STATUSTEXT"}),
+     {"PARAM_VALUE", "PARAM_ERROR"}, {"STATUSTEXT"}),
     (M.MAVLink_param_request_list_message(1, 1), {"PARAM_VALUE"}, set()),
     (M.MAVLink_mission_count_message(1, 1, 2, 0), {"MISSION_REQUEST"}, set()),
     (M.MAVLink_mission_request_list_message(1, 1, 0), {"MISSION_COUNT"}, set()),

@@ -1,4 +1,4 @@
-"""The autopilot's parameters and the MAVLink parameter protocol, as ArduPilot speaks it.
+"""The autopilot's parameters: the table, the store, the file, as ArduPilot keeps them.
 
 This module owns
 
@@ -16,29 +16,14 @@ This module owns
   are this project's own;
 * :class:`ParamStore`: values, stable indices, range checks, atomic
   persistence to a text file (MAVProxy ``.parm`` format, ``NAME VALUE``
-  lines), and the sans-IO protocol handler :meth:`ParamStore.handle` for
-  PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name and by index) and PARAM_SET.
-
-Protocol semantics (MAVLink parameter microservice; ArduPilot's
-``GCS_Param.cpp`` where the spec leaves room):
-
-* every PARAM_VALUE carries ``param_count`` = number of parameters and the
-  parameter's own ``param_index`` (its position in the table; stable for the
-  life of the process);
-* **C-cast encoding** (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST``, as
-  ArduPilot): ``param_value`` is the value converted to float; ``param_type``
-  is the stored type (INT8/INT16/INT32 or REAL32). In PARAM_SET the stored
-  type wins and the sender's ``param_type`` is ignored (ArduPilot does the same;
-  MAVProxy sends REAL32 for every set);
-* PARAM_SET of a known parameter is **always answered with PARAM_VALUE**: the
-  new value if accepted, the unchanged value if refused (out of range,
-  non-finite, not an integer for an INT type, or an ``IPI_*`` value whose
-  resulting I + PI gains the rule of :func:`tuning_error` refuses: not
-  finite, not float32, outside the bound of
-  :func:`ipi_mav.control.tuning.gains_error`), plus a STATUSTEXT saying why;
-  nothing refused is persisted;
-* an unknown name or index gets no PARAM_VALUE (there is no NACK in the
-  protocol) but a STATUSTEXT naming it.
+  lines) and the PARAM_VALUE of a parameter (:meth:`ParamStore.param_value`):
+  ``param_count`` = number of parameters, ``param_index`` its position in the
+  table (stable for the life of the process), **C-cast encoding**
+  (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST``, as ArduPilot: ``param_value``
+  is the value converted to float, ``param_type`` the stored type, INT8/INT16/INT32
+  or REAL32); :meth:`ParamStore.set` says why a value is refused and with which
+  MAV_PARAM_ERROR. The protocol's answers (PARAM_REQUEST_READ, PARAM_SET,
+  PARAM_ERROR) are :mod:`ipi_mav.gcs.param_protocol`'s.
 
 REAL32 values are stored rounded to float32, so the echo is bit-identical to
 what was stored and what a later read returns.
@@ -49,7 +34,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 
@@ -71,7 +56,6 @@ __all__ = [
     "NPSAUV_KP_M_S_PER_RAD",
     "PARAM_NAME_MAX",
     "PARAM_SPECS",
-    "ParamReply",
     "ParamSetResult",
     "ParamSpec",
     "ParamStore",
@@ -79,30 +63,19 @@ __all__ = [
     "tuning_error",
 ]
 
-_SEV_WARNING = mavlink2.MAV_SEVERITY_WARNING
 _TUNING_NAMES = ("IPI_KP", "IPI_DEAD_T", "IPI_ZETA", "IPI_WN", "IPI_K")
 
 
 @dataclass(frozen=True)
 class ParamSetResult:
-    """Outcome of :meth:`ParamStore.set`: accepted or not, the stored value, why."""
+    """Outcome of :meth:`ParamStore.set`: accepted or not, the stored value, why, and the
+    MAV_PARAM_ERROR of a refusal (0 when accepted)."""
 
     name: str
     accepted: bool
     value: float
     reason: str = ""
-
-
-@dataclass
-class ParamReply:
-    """What :meth:`ParamStore.handle` produced: ``messages`` (PARAM_VALUE to send),
-    ``statustexts`` ((MAV_SEVERITY, text) pairs), ``changed`` (names whose value changed),
-    ``refused`` (names whose PARAM_SET was refused: their PARAM_VALUE echoes the old value)."""
-
-    messages: list[mavlink2.MAVLink_message] = field(default_factory=list)
-    statustexts: list[tuple[int, str]] = field(default_factory=list)
-    changed: list[str] = field(default_factory=list)
-    refused: list[str] = field(default_factory=list)
+    error: int = mavlink2.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
 
 
 def load_param_file(path: str | os.PathLike[str]) -> dict[str, float]:
@@ -300,7 +273,8 @@ class ParamStore:
         then stays as it was, so memory and file never disagree).
         """
         if name not in self._index:
-            return ParamSetResult(name, False, math.nan, f"unknown parameter {name!r}")
+            return ParamSetResult(name, False, math.nan, f"unknown parameter {name!r}",
+                                  mavlink2.MAV_PARAM_ERROR_DOES_NOT_EXIST)
         spec = self.spec(name)
         old = self._values[name]
         why = spec.check(value) or self._tuning_refusal(name, spec.coerce(value))
@@ -311,13 +285,14 @@ class ParamStore:
             self._values[name] = new
             if self.hold_saves:  # written later by the holder (debounced)
                 self.dirty = True
-                return ParamSetResult(name, True, new)
+                return ParamSetResult(name, True, new, error=0)
             try:
                 self.save()
             except ConfigError as exc:  # not persisted: not accepted either
                 self._values[name] = old
-                return ParamSetResult(name, False, old, f"{name} not saved: {exc}")
-        return ParamSetResult(name, True, new)
+                return ParamSetResult(name, False, old, f"{name} not saved: {exc}",
+                                      mavlink2.MAV_PARAM_ERROR_PERMISSION_DENIED)
+        return ParamSetResult(name, True, new, error=0)
 
     def save(self) -> None:
         """Write every value to :attr:`path` atomically (no-op without a path).
@@ -353,48 +328,3 @@ class ParamStore:
             param_count=self.count,
             param_index=self._index[name],
         )
-
-    def handle(self, msg: mavlink2.MAVLink_message) -> ParamReply:
-        """Answer one PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET message.
-
-        Targeting (system/component) is the caller's job. Other messages give
-        an empty reply.
-        """
-        reply = ParamReply()
-        kind = msg.get_type()
-        if kind == "PARAM_REQUEST_LIST":
-            reply.messages.extend(self.param_value(n) for n in self.names)
-        elif kind == "PARAM_REQUEST_READ":
-            index = int(msg.param_index)
-            name = _clean_id(msg.param_id)
-            if index >= 0:
-                if index < self.count:
-                    reply.messages.append(self.param_value(self._specs[index].name))
-                else:
-                    reply.statustexts.append(
-                        (_SEV_WARNING, f"Param index {index} out of range 0..{self.count - 1}"))
-            elif name in self._index:
-                reply.messages.append(self.param_value(name))
-            else:
-                reply.statustexts.append((_SEV_WARNING, f"Unknown parameter {name}"))
-        elif kind == "PARAM_SET":
-            name = _clean_id(msg.param_id)
-            if name not in self._index:
-                reply.statustexts.append((_SEV_WARNING, f"Unknown parameter {name}"))
-                return reply
-            old = self._values[name]
-            result = self.set(name, float(msg.param_value))
-            if not result.accepted:
-                reply.statustexts.append((_SEV_WARNING, result.reason))
-                reply.refused.append(name)
-            elif result.value != old:
-                reply.changed.append(name)
-            reply.messages.append(self.param_value(name))
-        return reply
-
-
-def _clean_id(param_id: object) -> str:
-    """A PARAM_* ``param_id`` as a plain str (pymavlink gives str, NUL-stripped)."""
-    if isinstance(param_id, bytes):
-        param_id = param_id.decode("ascii", errors="replace")
-    return str(param_id).split("\x00", 1)[0].strip()

@@ -9,8 +9,8 @@ and ``time_boot_ms`` scale with the simulation's speed-up.
 
 Where each message goes (:meth:`GcsCore.handle_routed`, :meth:`GcsCore.tick_routed`):
 a direct answer (COMMAND_ACK, MESSAGE_INTERVAL, a requested message, PARAM_VALUE for a
-read or a refused set, the parameter list, the mission protocol, TIMESYNC, PING, FTP) to
-the link and address that asked only; a broadcast (STATUSTEXT, PARAM_VALUE after an
+read or a refused set, PARAM_ERROR, the parameter list, the mission protocol, TIMESYNC,
+PING, FTP) to the link and address that asked only; a broadcast (STATUSTEXT, PARAM_VALUE after an
 accepted PARAM_SET, AUTO's progress, the telemetry) to every link: ArduPilot's split
 (docs/ground-station.md, "Where answers go"). The port sends; :meth:`GcsCore.handle`
 and :meth:`GcsCore.tick` give the same messages without the routing.
@@ -72,6 +72,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ipi_mav.gcs.commands import CommandsMixin
 from ipi_mav.gcs.missions import MissionsMixin
+from ipi_mav.gcs.param_protocol import answer
 from ipi_mav.gcs.setpoints import SetpointsMixin
 from ipi_mav.gcs.signing import SigningMixin
 from ipi_mav.gcs.telemetry import TelemetryMixin
@@ -209,12 +210,12 @@ class GcsCore(CommandsMixin, SetpointsMixin, MissionsMixin, TelemetryMixin, Sign
             if started:
                 out.reply(*self._param_values(self.param_transfers.next_batch(src)))
             return
-        reply = self.params.handle(msg)
+        reply = answer(self.params, msg)  # (ipi_mav.gcs.param_protocol)
         if kind == "PARAM_SET" and not reply.refused:
             # AP_Param::save -> GCS::send_parameter_value: to all active channels
             # (libraries/GCS_MAVLink/GCS_Param.cpp, libraries/AP_Param/AP_Param.cpp)
             out.msgs.extend(reply.messages)
-        else:  # a read, or a refused set (GCS_MAVLINK::send_parameter_value: this chan)
+        else:  # a read, a refused set, PARAM_ERROR (GCS_MAVLINK::send_*: this chan)
             out.reply(*reply.messages)
         for sev, text in reply.statustexts:
             self._text(out, sev, text)
