@@ -68,6 +68,20 @@ def test_a_stick_during_the_experiment_aborts_it_and_keeps_the_gains_exactly(
     assert gains(r) == old
 
 
+def test_a_stick_held_when_the_start_is_commanded_refuses_it_with_the_reason() -> None:
+    r = ready(kp=0.40, dead_s=15.0)
+    old, old_params = gains(r), dict(r.params.values)
+    r.send(manual(r=500))
+    r.fly(0.2)
+    assert r.command(ATUNE, 1).result == M.MAV_RESULT_FAILED
+    assert "Autotune: refused: pilot input: yaw +0.50" in r.texts(), r.texts()
+    assert not r.state.autotune.active
+    assert gains(r) == old and dict(r.params.values) == old_params
+    r.fly(5.0)  # the stick went stale (FS_PILOT_TIMEOUT 3 s): now it starts
+    assert r.command(ATUNE, 1).result == M.MAV_RESULT_ACCEPTED
+    assert r.state.autotune.active
+
+
 def _tune(*, sticks: bool) -> Rig:
     """A whole auto-tune (3 deg doublet on an IPDT plant of Kp 0.40, d 15 s, while the
     parameters say 0.5888 / 11.47; about 190 s of sim time);

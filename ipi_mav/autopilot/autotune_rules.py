@@ -35,9 +35,12 @@ from ipi_mav.autopilot.pilot import Sticks, held_stick
 __all__ = ["start_refusal", "stop_reason"]
 
 
-def start_refusal(intent: Intent, failsafes: Mapping[str, str], depth_ok: bool) -> str:
+def start_refusal(intent: Intent, failsafes: Mapping[str, str], depth_ok: bool,
+                  manual: Sticks | None = None, now_s: float = math.nan) -> str:
     """Why an auto-tune cannot start now ("" if it can): armed, ALT_HOLD, a depth, no
-    failsafe."""
+    failsafe, and no stick held by the pilot (``manual`` at sim time ``now_s`` [s]; the
+    rule that would end the experiment at its first update, :func:`stop_reason`, refuses
+    it up front instead)."""
     if not intent.armed:
         return "not armed"
     if intent.mode != Mode.ALT_HOLD:
@@ -46,7 +49,8 @@ def start_refusal(intent: Intent, failsafes: Mapping[str, str], depth_ok: bool) 
         return f"failsafe {next(iter(failsafes))} active"
     if not depth_ok or intent.depth_target_m is None:
         return "no depth"
-    return ""
+    stick = "" if manual is None else held_stick(manual, intent.mode, now_s)
+    return f"pilot input: {stick}" if stick else ""
 
 
 def stop_reason(intent: Intent, failsafes: Mapping[str, str], depth_m: float,

@@ -313,18 +313,20 @@ class CommandsMixin(GcsBase):
             self._text(out, WARNING, f"Autotune: param1 must be 1 (start) or 0 (abort), "
                        f"got {p1!r}")
             return DENIED
-        if self._autotune_start(out):
+        if self._autotune_start(now_s, out):
             return FAILED
         self._autotune_tick(now_s, out)
         return ACCEPTED
 
-    def _autotune_start(self, out: Out) -> str:
-        """Start the experiment if the rules allow it; "" or the refusal (sent as STATUSTEXT)."""
+    def _autotune_start(self, now_s: float, out: Out) -> str:
+        """Start the experiment at sim time ``now_s`` [s] if the rules allow it; "" or the
+        refusal (sent as STATUSTEXT)."""
         from ipi_mav.autopilot.autotune_apply import config_from_params, start_refusal
 
         tel = self.state.telemetry
         why = start_refusal(self.state.intent(), self.state.failsafes,
-                            tel.valid and tel.sensor_ok and math.isfinite(tel.depth_m))
+                            tel.valid and tel.sensor_ok and math.isfinite(tel.depth_m),
+                            self.state.manual, now_s)
         if not why:
             try:
                 why = self.state.autotune.start(config_from_params(self.params.get))
@@ -340,7 +342,7 @@ class CommandsMixin(GcsBase):
         from ipi_mav.autopilot.autotune_apply import apply_result
 
         if self.state.autotune.due(now_s):
-            self._autotune_start(out)
+            self._autotune_start(now_s, out)
         boot_ms = max(0, int(now_s * 1000.0)) & 0xFFFFFFFF
         for ev in self.state.autotune.drain():
             failed = ev.text.startswith("Autotune: failed")
