@@ -2,7 +2,7 @@
 
 Everything on 127.0.0.1 and free ports; both children are stopped by PID
 (SIGTERM, then SIGKILL after a grace period). Also a small pymavlink client
-with bounded waits.
+with bounded waits, and :func:`interrupt` for the tests that start ``ipi-mav up``.
 """
 
 from __future__ import annotations
@@ -24,6 +24,17 @@ from pymavlink import mavutil
 from ipi_mav.mavlink.transport import UdpTransport
 
 CLI = [sys.executable, "-m", "ipi_mav"]
+
+
+def interrupt(proc: subprocess.Popen[Any], grace_s: float = 30.0) -> None:
+    """Stop a command as Ctrl-C does (SIGINT: ``ipi-mav up`` stops both children and
+    closes its logs), kill it if it has not ended within ``grace_s`` [s], and reap it."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
 
 
 class Emulator:

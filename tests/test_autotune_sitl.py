@@ -17,7 +17,6 @@ station, and through a lockstep link with delay.
 from __future__ import annotations
 
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from gcs_emulator import MavClient, free_ports
+from gcs_emulator import MavClient, free_ports, interrupt
 
 from ipi_mav.autopilot.core import NPSAUV_DEAD_TIME_S, NPSAUV_KP_M_S_PER_RAD
 from ipi_mav.autopilot.params import load_param_file
@@ -74,12 +73,7 @@ def test_autotune_through_up_and_a_pymavlink_ground_station(tmp_path: Path,
         finally:
             if client is not None:
                 client.close()
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            interrupt(proc)
     starts = [m for m in texts if m.startswith("Autotune: started")]
     assert starts, texts
     phases = [m for m in texts if m.startswith("Autotune:")]

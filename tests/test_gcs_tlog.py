@@ -12,14 +12,13 @@ import json
 import logging
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from gcs_emulator import MavClient, free_ports
+from gcs_emulator import MavClient, free_ports, interrupt
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -119,12 +118,7 @@ def test_up_out_writes_gcs_tlog_both_directions_readable_by_mavlogdump(tmp_path:
         finally:
             if client is not None:
                 client.close()
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            interrupt(proc)
     assert proc.returncode == 0
     t1 = time.time()
     path = out / "gcs.tlog"

@@ -4,13 +4,12 @@ command line refuses such a tuning with one line on stderr, exit 2."""
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from gcs_emulator import MavClient, free_ports
+from gcs_emulator import MavClient, free_ports, interrupt
 
 from ipi_mav.autopilot.params import ParamStore
 
@@ -47,12 +46,7 @@ def test_up_with_a_bad_params_entry_starts_warns_and_flies(tmp_path: Path) -> No
         finally:
             if client is not None:
                 client.close()
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            interrupt(proc)
         assert proc.stderr is not None
         err = proc.stderr.read()
     assert proc.returncode == 0, err

@@ -11,7 +11,6 @@ yaw stick -> ``get_pilot_desired_yaw_rate``, forward stick -> ``motors.set_forwa
 from __future__ import annotations
 
 import math
-import signal
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from gcs_emulator import MavClient, free_ports
+from gcs_emulator import MavClient, free_ports, interrupt
 
 pytestmark = pytest.mark.integration
 
@@ -97,9 +96,4 @@ def test_stabilize_yaw_stick_is_a_rate_and_forward_raises_the_speed(tmp_path: Pa
         assert after > before + 0.25, (before, after)
     finally:
         client.close()
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+        interrupt(proc)

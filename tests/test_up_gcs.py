@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from gcs_emulator import MavClient, free_ports
+from gcs_emulator import MavClient, free_ports, interrupt
 
 from ipi_mav.autopilot.params import load_param_file
 
@@ -87,10 +87,5 @@ def test_up_keeps_saved_params_across_restarts(tmp_path: Path) -> None:
         finally:
             if client is not None:
                 client.close()
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            interrupt(proc)
     assert proc.returncode == 0
