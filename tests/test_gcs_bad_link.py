@@ -41,6 +41,8 @@ M = mavlink2
 #: A datagram released this late [s], or a 50 ms sleep overslept this much: the machine
 #: did not keep the link's time.
 LATE_LIMIT_S = 0.5
+#: A SiK/3DR telemetry radio's air rate [bit/s] (a bandwidth, not a port).
+RADIO_BPS = 57_600
 
 
 # ------------------------------------------------------------------ the program, in memory
@@ -413,13 +415,13 @@ def test_relay_udpout_pushes_to_the_listening_ground_station() -> None:
 
 
 @pytest.mark.integration
-def test_parameter_list_through_reordering_duplicates_and_a_57600_radio(
+def test_parameter_list_through_reordering_duplicates_and_a_telemetry_radio(
         up_factory: Callable[..., Up]) -> None:
     """A pymavlink script fetches every parameter as MAVProxy does (the list, then the
     missing ones by index) while PARAM_VALUEs arrive reordered, duplicated and through a
-    57600 bit/s serializer with its drop-tail queue."""
+    telemetry radio's serializer (:data:`RADIO_BPS`) with its drop-tail queue."""
     up = up_factory(["--gcs-link-reorder", "0.2", "--gcs-link-duplicate", "0.2",
-                     "--gcs-link-bandwidth-bps", "57600"], speedup=1.0)
+                     "--gcs-link-bandwidth-bps", str(RADIO_BPS)], speedup=1.0)
     client = MavClient(up.url)
     order: list[int] = []
 
