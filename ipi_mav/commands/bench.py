@@ -7,7 +7,8 @@ cores in one process, the model step and codec costs, the autopilot's
 processing latency, real-time pacing and link-emulator delay errors, sweep
 throughput with 1 and 2 workers, and each process's peak memory. Prints a
 table, or JSON with ``--json`` (``--out FILE`` also writes the JSON, atomically).
-The full run takes under two minutes; ``--quick`` about half a minute.
+The full run takes about two minutes (126 s on a quiet 2-vCPU AMD EPYC); ``--quick``
+about half a minute.
 The machine's load changes the figures: compare medians and ratios of one run.
 """
 
