@@ -124,6 +124,15 @@ def test_the_lockstep_trials_are_flown_again_with_the_receive_spin_off(
     assert report["lockstep_nospin_spin_off"] is True
 
 
+def test_the_full_bench_flies_the_lockstep_trial_a_demo_flies() -> None:
+    """60 s trials: the sim's default is then numba (when installed), as for ``ipi-mav
+    run`` flights of 60 s or more and the demo; the other step is flown beside it."""
+    from sim.vehicles.npsauv.model_backend import NUMBA_DEFAULT_MIN_S
+
+    assert BenchConfig().lockstep_sim_s == NUMBA_DEFAULT_MIN_S
+    assert BenchConfig.quick_config().lockstep_sim_s < NUMBA_DEFAULT_MIN_S
+
+
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(ConfigError, match="trials"):
         BenchConfig(trials=1)

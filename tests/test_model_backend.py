@@ -308,3 +308,59 @@ def test_auto_falls_back_to_python_when_numba_breaks(monkeypatch: pytest.MonkeyP
 
 def test_ipdt_vehicle_has_no_model_backend() -> None:
     assert SimCore(SimConfig(vehicle="ipdt")).model_backend is None
+
+
+# ------------------------------------------------- the sim process's default
+
+
+@pytest.mark.parametrize(("lockstep", "duration_s", "expected"), [
+    (True, 60.0, "auto"),       # long enough to earn back numba's import
+    (True, 3000.0, "auto"),
+    (True, 59.9, "python"),     # too short
+    (True, None, "python"),     # open-ended: a process for ground stations
+    (False, 600.0, "python"),   # real time: numba's speed buys nothing
+])
+def test_the_process_default_takes_numba_for_long_lockstep_flights(
+        monkeypatch: pytest.MonkeyPatch, lockstep: bool, duration_s: float | None,
+        expected: str) -> None:
+    monkeypatch.setattr(model_backend, "numba_available", lambda: True)
+    assert model_backend.default_process_backend(
+        lockstep=lockstep, duration_s=duration_s, environ={}) == expected
+    assert model_backend.NUMBA_DEFAULT_MIN_S == 60.0
+
+
+def test_the_process_default_without_numba_or_with_the_environment_variable(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(model_backend, "numba_available", lambda: False)
+    assert model_backend.default_process_backend(
+        lockstep=True, duration_s=600.0, environ={}) == "python"
+    # IPI_MAV_MODEL decides whenever it is set, for any flight
+    env = {"IPI_MAV_MODEL": "python"}
+    assert model_backend.default_process_backend(
+        lockstep=False, duration_s=None, environ=env) == "auto"
+    assert resolve_model_backend("auto", environ=env) == "python"
+
+
+@pytest.mark.parametrize(("duration_s", "lockstep", "expected"), [
+    (60.0, True, "auto"), (20.0, True, "python"), (600.0, False, "python")])
+def test_run_specs_and_the_sim_command_line_share_the_default(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, duration_s: float, lockstep: bool,
+        expected: str) -> None:
+    """``ipi-mav run``'s specs (``flight_configs``) and ``ipi-mav sim``'s options pick the
+    backend by the same rule; an explicit choice wins in both."""
+    from ipi_mav.autopilot.schedule import parse_depth_steps
+    from ipi_mav.cli import build_parser
+    from ipi_mav.commands import sim as sim_command
+    from ipi_mav.experiments.specs import RunSpec, flight_configs
+
+    monkeypatch.delenv("IPI_MAV_MODEL", raising=False)
+    monkeypatch.setattr(model_backend, "numba_available", lambda: True)
+    spec = RunSpec(schedule=parse_depth_steps("0:20"), duration_s=duration_s,
+                   lockstep=lockstep)
+    assert flight_configs(spec, work=tmp_path).sim.process.sim.model_backend == expected
+    explicit = RunSpec(schedule=parse_depth_steps("0:20"), duration_s=duration_s,
+                       lockstep=lockstep, model_backend="python")
+    assert flight_configs(explicit, work=tmp_path).sim.process.sim.model_backend == "python"
+    argv = ["--duration-s", str(duration_s), *(() if lockstep else ("--realtime",))]
+    args = build_parser().parse_args(["sim", *argv])
+    assert sim_command.setup_from_args(args).process.sim.model_backend == expected

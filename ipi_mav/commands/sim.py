@@ -19,7 +19,6 @@ import argparse
 import json
 import logging
 import math
-import os
 import signal
 import sys
 from pathlib import Path
@@ -124,11 +123,12 @@ def _add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
     veh.add_argument("--noiseless", action="store_true", help="exact sensors (no noise)")
     veh.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     veh.add_argument("--model-backend", choices=("python", "numba", "auto"), default=None,
-                     help="NPS AUV II step: python (the default unless IPI_MAV_MODEL is set), "
-                          "numba (pip install 'ipi-mav[fast]'; in lockstep the sim is the "
-                          "busier process, and numba makes a run about 1.4x faster for ~1 s "
-                          "of start-up and ~110 MB), auto (IPI_MAV_MODEL, else numba when "
-                          "installed); all give bit-identical runs")
+                     help="NPS AUV II step: python, numba (in lockstep the sim is the "
+                          "busier process, and numba makes a run about 1.4x faster for "
+                          "~0.6 CPU s of start-up and ~110 MB), auto (IPI_MAV_MODEL, else "
+                          "numba when installed); default: numba for a lockstep flight of "
+                          "--duration-s 60 or more, else python (IPI_MAV_MODEL decides when "
+                          "set); all give bit-identical runs")
 
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -174,7 +174,7 @@ def setup_from_args(args: argparse.Namespace) -> Any:
     from sim.setup import SimSetup
     from sim.sitl import SimProcessConfig
     from sim.sitl_core import SitlConfig
-    from sim.vehicles.npsauv.model_backend import MODEL_BACKEND_ENV
+    from sim.vehicles.npsauv.model_backend import default_process_backend
 
     if not math.isfinite(args.heading_deg):
         raise ConfigError(f"--heading-deg {args.heading_deg} is invalid: must be finite")
@@ -186,7 +186,8 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         surge=args.surge, u_m_s=args.speed, ipdt_kp=args.kp, ipdt_dead_time_s=args.dead_time_s,
         sensors=SensorConfig.noiseless() if args.noiseless else SensorConfig(), seed=args.seed,
         model_backend=(args.model_backend if args.model_backend is not None
-                       else "auto" if MODEL_BACKEND_ENV in os.environ else "python"),
+                       else default_process_backend(lockstep=not args.realtime,
+                                                    duration_s=args.duration_s)),
     )
     sitl_cfg = SitlConfig(
         mode="realtime" if args.realtime else "lockstep", rate_hz=args.rate_hz,

@@ -14,7 +14,6 @@ the same builders, so both fly the same configuration, field for field.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -145,8 +144,9 @@ class RunSpec:
     model_backend
         The simulator's NPS AUV II step (``ipi-mav sim --model-backend``): ``"python"``,
         ``"numba"`` (``pip install 'ipi-mav[fast]'``) or ``"auto"``; None (default): the
-        simulator's own default (python, unless ``IPI_MAV_MODEL`` is set); every backend
-        flies the same bytes (docs/npsauv.md "Model backends").
+        simulator's own default (:func:`sim.vehicles.npsauv.model_backend.default_process_backend`:
+        numba for a lockstep flight of at least 60 s, else python; ``IPI_MAV_MODEL`` decides
+        when set); every backend flies the same bytes (docs/npsauv.md "Model backends").
     heading_loop
         The autopilot's PD heading hold on the rudder (default True); False: the rudder
         held at zero (``HeadingLoopConfig.enabled``): a link delay then reaches the depth
@@ -251,12 +251,13 @@ def sim_setup(spec: RunSpec, *, work: Path, duration_s: float | None) -> SimSetu
     from sim.setup import SimSetup
     from sim.sitl import SimProcessConfig
     from sim.sitl_core import SitlConfig
-    from sim.vehicles.npsauv.model_backend import MODEL_BACKEND_ENV
+    from sim.vehicles.npsauv.model_backend import default_process_backend
 
     d = spec.depth_loop
     ipdt = spec.vehicle == "ipdt"
     backend = (spec.model_backend if spec.model_backend is not None and spec.vehicle == "npsauv"
-               else "auto" if MODEL_BACKEND_ENV in os.environ else "python")
+               else default_process_backend(lockstep=spec.lockstep, duration_s=duration_s)
+               if spec.vehicle == "npsauv" else "python")
     surge, u0 = sim_surge(spec.speed_schedule, spec.surge_speed_m_s, free_ok=not ipdt)
     sim = SimConfig(vehicle=spec.vehicle,
                     initial_depth_m=(20.0 if spec.initial_depth_m is None

@@ -33,7 +33,9 @@ class BenchConfig:
     trials
         Repeated trials of the raw/lockstep/in-process/micro figures (>= 2).
     lockstep_sim_s
-        Sim time flown per lockstep trial [s] (> 0).
+        Sim time flown per lockstep trial [s] (> 0). 60 s: the shortest flight whose
+        sim takes numba by default (``NUMBA_DEFAULT_MIN_S``), so the trial flies what
+        ``ipi-mav run`` and the demo fly.
     raw_round_trips
         Round trips per raw trial (>= 100).
     realtime_s
@@ -52,7 +54,7 @@ class BenchConfig:
 
     quick: bool = False
     trials: int = 5
-    lockstep_sim_s: float = 40.0
+    lockstep_sim_s: float = 60.0
     raw_round_trips: int = 2000
     realtime_s: float = 5.0
     realtime_trials: int = 3

@@ -5,8 +5,11 @@ Each lockstep trial is what ``ipi-mav run`` starts
 exchange, tlog, CSV and truth CSV written); each is preceded by a raw-floor trial
 (:class:`~ipi_mav.experiments.bench.raw.Echo`), so that every cycle is divided by
 the round trip measured just before it. With two usable CPUs or more the trial is
-repeated with both processes pinned to one CPU, with numba installed with the
-sim on the numba model step, and with the adaptive receive spin of both programs off
+repeated with both processes pinned to one CPU, with the sim on the other model step
+than its default (numba installed: ``lockstep_numba_*`` when the trial's default is the
+Python model, ``lockstep_python_*`` when it is numba, as for a flight of 60 s or more:
+:func:`sim.vehicles.npsauv.model_backend.default_process_backend`), and with the
+adaptive receive spin of both programs off
 (``--lockstep-spin-max-us 0`` / ``--spin-max-us 0``: the CPU each program spends on its
 own work per exchange, comparable with a build that has no busy-poll).
 """
@@ -60,7 +63,7 @@ def lockstep_trial(work: Path, sim_s: float, seed: int, rss: RssTracker, *,
                    model_backend=model_backend, cpu="none" if pin_cpu is not None else cpu,
                    sim_args=() if spin else ("--lockstep-spin-max-us", "0"),
                    autopilot_args=() if spin else ("--spin-max-us", "0"))
-    sim_role = "sim" if model_backend is None else f"sim_{model_backend}"
+    sim_role = "sim_numba" if _backend_of(model_backend, sim_s) == "numba" else "sim"
     # start-up is not measured: a loaded host may take long to import (ready in 120 s)
     procs = SitlProcesses(spec, work, duration_s=sim_s, ready_timeout_s=120.0)
     cpu_before = children_cpu_s()
@@ -72,6 +75,17 @@ def lockstep_trial(work: Path, sim_s: float, seed: int, rss: RssTracker, *,
     figures = _trial_figures(work, children_cpu_s() - cpu_before - cpu_startup)
     figures["placement"] = procs.placement
     return figures
+
+
+def _backend_of(model_backend: ModelBackend | None, sim_s: float) -> str:
+    """The model step a lockstep trial of ``sim_s`` flies (None: the sim's default)."""
+    from sim.vehicles.npsauv.model_backend import (
+        default_process_backend,
+        resolve_model_backend,
+    )
+
+    return resolve_model_backend(model_backend or default_process_backend(
+        lockstep=True, duration_s=sim_s))
 
 
 def _fly(procs: SitlProcesses, sim_s: float, rss: RssTracker, sim_role: str,
@@ -148,7 +162,9 @@ class _Trials:
     raw_after: float = math.nan
     ls: list[dict[str, Any]] = field(default_factory=list)
     pinned: list[dict[str, Any]] = field(default_factory=list)
-    jit: list[dict[str, Any]] = field(default_factory=list)
+    #: the trials with the sim on the other model step than the default (:attr:`other_backend`)
+    other: list[dict[str, Any]] = field(default_factory=list)
+    other_backend: str = ""
     nospin: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -168,8 +184,8 @@ def measure_lockstep(cfg: BenchConfig, work: Path, rss: RssTracker) -> dict[str,
         [x["cycle_us"] / r for x, r in zip(ls, t.raw_medians, strict=True)])
     if t.pinned:
         res.update(_pinned_figures(t))
-    if t.jit:
-        res.update(_numba_figures(t))
+    if t.other:
+        res.update(_other_backend_figures(t))
     res.update(_cpu_figures(ls))
     res.update(_nospin_figures(t.nospin))
     res["lockstep_placement"] = ls[0]["placement"] if ls else {}
@@ -184,9 +200,12 @@ def _interleaved_trials(cfg: BenchConfig, work: Path, rss: RssTracker) -> _Trial
     from sim.vehicles.npsauv.model_backend import numba_available
 
     echo = Echo(work, rss)
-    with_numba = numba_available()
     cpus = sorted(os.sched_getaffinity(0))
     t = _Trials(pin_cpu=cpus[-1] if len(cpus) > 1 else None)
+    if _backend_of(None, cfg.lockstep_sim_s) == "numba":
+        t.other_backend = "python"
+    elif numba_available():
+        t.other_backend = "numba"
     try:
         echo.trial(200)  # warm-up
         for i in range(cfg.trials):
@@ -199,9 +218,10 @@ def _interleaved_trials(cfg: BenchConfig, work: Path, rss: RssTracker) -> _Trial
                                                cfg.lockstep_sim_s, i, rss, pin_cpu=t.pin_cpu))
             t.nospin.append(lockstep_trial(work / f"lockstep-nospin-{i}", cfg.lockstep_sim_s,
                                            i, rss, spin=False))
-            if with_numba:
-                t.jit.append(lockstep_trial(work / f"lockstep-numba-{i}", cfg.lockstep_sim_s,
-                                            i, rss, model_backend="numba"))
+            if t.other_backend:
+                t.other.append(lockstep_trial(
+                    work / f"lockstep-{t.other_backend}-{i}", cfg.lockstep_sim_s, i, rss,
+                    model_backend=t.other_backend))  # type: ignore[arg-type]
         rtts = echo.trial(cfg.raw_round_trips)  # after the last lockstep trial, too
         t.raw_all += rtts
         t.raw_after = pct(rtts, 50.0) * 1e6
@@ -227,18 +247,19 @@ def _pinned_figures(t: _Trials) -> dict[str, Any]:
     return res
 
 
-def _numba_figures(t: _Trials) -> dict[str, Any]:
-    jit = t.jit
-    res: dict[str, Any] = {"lockstep_numba_rtf": spread([x["rtf"] for x in jit])}
-    res["lockstep_numba_rtf"]["note"] = (
-        "as lockstep_rtf with the sim process on the numba model step "
-        "(ipi-mav run --model-backend numba); same bytes, more memory")
-    res["lockstep_numba_cycle_over_raw"] = spread(
-        [x["cycle_us"] / r for x, r in zip(jit, t.raw_medians, strict=True)])
-    res["lockstep_numba_sim_cpu_per_cycle_us"] = spread(
-        [x["sim_cpu_per_cycle_us"] for x in jit])
-    res["lockstep_numba_ap_cpu_per_cycle_us"] = spread(
-        [x["ap_cpu_per_cycle_us"] for x in jit])
+def _other_backend_figures(t: _Trials) -> dict[str, Any]:
+    other, b = t.other, t.other_backend
+    res: dict[str, Any] = {f"lockstep_{b}_rtf": spread([x["rtf"] for x in other])}
+    res[f"lockstep_{b}_rtf"]["note"] = (
+        f"as lockstep_rtf with the sim process on the {b} model step "
+        f"(ipi-mav run --model-backend {b}); same bytes"
+        + (", more memory" if b == "numba" else ", less memory"))
+    res[f"lockstep_{b}_cycle_over_raw"] = spread(
+        [x["cycle_us"] / r for x, r in zip(other, t.raw_medians, strict=True)])
+    res[f"lockstep_{b}_sim_cpu_per_cycle_us"] = spread(
+        [x["sim_cpu_per_cycle_us"] for x in other])
+    res[f"lockstep_{b}_ap_cpu_per_cycle_us"] = spread(
+        [x["ap_cpu_per_cycle_us"] for x in other])
     return res
 
 

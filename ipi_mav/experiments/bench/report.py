@@ -11,6 +11,10 @@ from ipi_mav.fileio import json_clean
 
 __all__ = ["format_markdown", "format_table", "targets", "to_json"]
 
+#: The lockstep trials flown again on the other model step than the trial's default
+#: (``lockstep_numba_*`` or ``lockstep_python_*``, ipi_mav.experiments.bench.lockstep).
+_OTHER_BACKENDS = ("numba", "python")
+
 
 def targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Issue 8's targets against the figures of this run."""
@@ -35,14 +39,19 @@ def targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
         **({"2 workers >= 1.8x, every point as programs": (
             res["sweep_programs_per_min"]["speedup_2_over_1"], 1.8, True)}
            if "sweep_programs_per_min" in res else {}),
-        # the programs' processes in their default configuration (sim, autopilot, the
-        # real-time sim, the raw-floor echo); the bench process itself (in-process loops,
-        # with numba when installed) and the sim on the numba step are reported beside them
-        "max RSS per process < 150 MB (sim, autopilot, echo)": (
+        # the programs' processes on the Python model (sim, autopilot, the real-time sim,
+        # the raw-floor echo); the bench process itself (in-process loops, with numba when
+        # installed) and the sim on the numba step (the default of a lockstep flight of
+        # 60 s or more) are reported beside them
+        "max RSS per process < 150 MB (sim on the Python model, autopilot, echo)": (
             max(v for k, v in res["rss_mb"].items()
                 if k not in ("children_max", "bench", "sim_numba")), 150.0, False),
         **({"RSS < 150 MB, sim on the numba model": (res["rss_mb"]["sim_numba"], 150.0, False)}
            if "sim_numba" in res["rss_mb"] else {}),
+        # issue 19: "a sim process under 200 MB either way"
+        "every program's process < 200 MB (either model step)": (
+            max(v for k, v in res["rss_mb"].items() if k not in ("children_max", "bench")),
+            200.0, False),
     }
     if "ratios" in res:
         rows.update(issue19_targets(res))
@@ -112,15 +121,17 @@ def _table_lockstep(res: dict[str, Any]) -> list[str]:
             _row("lockstep, spin off: autopilot CPU per cycle [us]",
                  res["lockstep_nospin_ap_cpu_per_cycle_us"]),
         ]
-    if "lockstep_numba_rtf" in res:
+    for b in _OTHER_BACKENDS:
+        if f"lockstep_{b}_rtf" not in res:
+            continue
         lines += [
-            _row("lockstep, sim on numba: sim s per wall s", res["lockstep_numba_rtf"]),
-            _row("lockstep, sim on numba: cycle / raw round trip",
-                 res["lockstep_numba_cycle_over_raw"], "10.2f"),
-            _row("lockstep, sim on numba: sim CPU per cycle [us]",
-                 res["lockstep_numba_sim_cpu_per_cycle_us"]),
-            _row("lockstep, sim on numba: autopilot CPU per cycle [us]",
-                 res["lockstep_numba_ap_cpu_per_cycle_us"]),
+            _row(f"lockstep, sim on {b}: sim s per wall s", res[f"lockstep_{b}_rtf"]),
+            _row(f"lockstep, sim on {b}: cycle / raw round trip",
+                 res[f"lockstep_{b}_cycle_over_raw"], "10.2f"),
+            _row(f"lockstep, sim on {b}: sim CPU per cycle [us]",
+                 res[f"lockstep_{b}_sim_cpu_per_cycle_us"]),
+            _row(f"lockstep, sim on {b}: autopilot CPU per cycle [us]",
+                 res[f"lockstep_{b}_ap_cpu_per_cycle_us"]),
         ]
     if "lockstep_pinned_rtf" in res:
         lines += [
@@ -254,15 +265,17 @@ def _md_lockstep(res: dict[str, Any]) -> list[tuple[str, str]]:
              f"{res['lockstep_nospin_sim_cpu_per_cycle_us']['median']:.0f} / "
              f"{res['lockstep_nospin_ap_cpu_per_cycle_us']['median']:.0f}"),
         ]
-    if "lockstep_numba_rtf" in res:
+    for b in _OTHER_BACKENDS:
+        if f"lockstep_{b}_rtf" not in res:
+            continue
         rows += [
-            ("lockstep, sim on the numba step (`--model-backend numba`): sim s per wall s",
-             _sp(res["lockstep_numba_rtf"])),
-            ("lockstep, sim on numba: cycle / raw round trip",
-             _sp(res["lockstep_numba_cycle_over_raw"], ".2f")),
-            ("lockstep, sim on numba: CPU per cycle in flight, sim / autopilot [µs]",
-             f"{res['lockstep_numba_sim_cpu_per_cycle_us']['median']:.0f} / "
-             f"{res['lockstep_numba_ap_cpu_per_cycle_us']['median']:.0f}"),
+            (f"lockstep, sim on the {b} step (`--model-backend {b}`): sim s per wall s",
+             _sp(res[f"lockstep_{b}_rtf"])),
+            (f"lockstep, sim on {b}: cycle / raw round trip",
+             _sp(res[f"lockstep_{b}_cycle_over_raw"], ".2f")),
+            (f"lockstep, sim on {b}: CPU per cycle in flight, sim / autopilot [µs]",
+             f"{res[f'lockstep_{b}_sim_cpu_per_cycle_us']['median']:.0f} / "
+             f"{res[f'lockstep_{b}_ap_cpu_per_cycle_us']['median']:.0f}"),
         ]
     if "lockstep_pinned_rtf" in res:
         rows += [

@@ -21,6 +21,11 @@ Selection (:func:`resolve_model_backend`): an explicit ``"python"`` or ``"numba"
 (``SimConfig.model_backend``) wins; ``"auto"`` (the default) reads the environment
 variable ``IPI_MAV_MODEL`` (``python``, ``numba`` or ``auto``), and otherwise takes
 numba when it can be imported, else Python.
+
+The sim *process* asks for one only when it is told to (``--model-backend``); otherwise
+:func:`default_process_backend` picks by the flight: numba for a lockstep flight of at
+least :data:`NUMBA_DEFAULT_MIN_S` of sim time (its import is paid back), Python for
+shorter, real-time and open-ended ones.
 """
 
 from __future__ import annotations
@@ -39,8 +44,10 @@ from sim.vehicles.npsauv.params import NpsAuvParams
 __all__ = [
     "MODEL_BACKENDS",
     "MODEL_BACKEND_ENV",
+    "NUMBA_DEFAULT_MIN_S",
     "ModelBackend",
     "VehicleModel",
+    "default_process_backend",
     "make_model",
     "numba_available",
     "resolve_model_backend",
@@ -51,6 +58,13 @@ ModelBackend = Literal["auto", "python", "numba"]
 MODEL_BACKENDS: tuple[ModelBackend, ...] = ("auto", "python", "numba")
 #: Environment variable consulted by ``"auto"``.
 MODEL_BACKEND_ENV = "IPI_MAV_MODEL"
+
+#: A lockstep flight at least this long [s of sim time] takes numba in the sim process
+#: by default. Break-even, measured on a 2 vCPU AMD EPYC (docs/bench.md "Session 7"):
+#: numba's import with the compiled step cached costs the process ≈ 0.6 CPU s more than
+#: the Python model's, and saves ≈ 376 000 instructions per 100 Hz exchange (callgrind,
+#: in-process flight: 818 585 → 442 181), ≈ 10 ms of CPU per sim second: ≈ 60 s.
+NUMBA_DEFAULT_MIN_S = 60.0
 
 _log = logging.getLogger(__name__)
 
@@ -115,6 +129,26 @@ def resolve_model_backend(
             "pip install numba, or use the pure-Python backend (IPI_MAV_MODEL=python)"
         )
     return choice
+
+
+def default_process_backend(*, lockstep: bool, duration_s: float | None,
+                            environ: Mapping[str, str] | None = None) -> ModelBackend:
+    """The sim process's backend when none is asked for (``--model-backend`` absent).
+
+    ``"auto"`` when ``IPI_MAV_MODEL`` is set (it decides), or for a lockstep flight of at
+    least :data:`NUMBA_DEFAULT_MIN_S` of sim time (``duration_s``) with numba installed
+    (``"auto"`` then takes numba, and falls back to Python with a warning if numba is
+    broken); ``"python"`` otherwise: a real-time or open-ended flight gains little from
+    numba and would carry its ≈ 110 MB, a short one would not earn back the import.
+    Every backend flies the same bytes, so the choice changes speed only.
+    """
+    env = os.environ if environ is None else environ
+    if MODEL_BACKEND_ENV in env:
+        return "auto"
+    if (lockstep and duration_s is not None and duration_s >= NUMBA_DEFAULT_MIN_S
+            and numba_available()):
+        return "auto"
+    return "python"
 
 
 def make_model(params: NpsAuvParams, backend: ModelBackend = "auto", *,
