@@ -14,6 +14,10 @@ Compare two trees by pointing ``PYTHONPATH`` at each::
     PYTHONPATH=/path/to/old python tools/exchange_instructions.py --backend numba
     PYTHONPATH=$PWD python tools/exchange_instructions.py --backend numba
 
+``--mode logs`` flies ``ipi_mav.experiments.inprocess.run_inprocess`` of the lockstep
+spec below, with the programs' ``run.tlog``, ``run.csv`` and ``truth.csv`` (the bench's
+``inprocess_logs_*``, the denominator of issue 19's CPU ratio), for 3 s and ``3 + --sim-s``.
+
 ``--processes`` flies the bench's lockstep setup (``ipi-mav run``'s RunSpec: the demo's
 depth steps, seed 1, 100 Hz, the sim's default model unless ``--backend`` is given) with
 each child interpreter under callgrind, for 3 s and for ``3 + --sim-s`` s, and prints
@@ -46,6 +50,18 @@ if sim_s > 0:
     _inprocess_trial(sim_s, codec=codec, seed=1, model_backend=backend)
 """
 _RATE_HZ = 100.0  # the bench's exchange rate
+
+_LOGS_CHILD = """
+import pathlib, sys, tempfile
+sim_s, backend = float(sys.argv[1]), sys.argv[2]
+from ipi_mav.autopilot.schedule import parse_depth_steps
+from ipi_mav.experiments.inprocess import run_inprocess
+from ipi_mav.experiments.runner import RunSpec
+spec = RunSpec(schedule=parse_depth_steps("0:20,5:30"), duration_s=sim_s, vehicle="npsauv",
+               lockstep=True, seed=1, sim_rate_hz=100.0, model_backend=backend)
+with tempfile.TemporaryDirectory() as out:
+    run_inprocess(spec, pathlib.Path(out) / "run", plot=False)
+"""
 
 _PROCESSES_CHILD = """
 import json, pathlib, sys
@@ -115,8 +131,9 @@ def process_instructions(sim_s: float, backend: str, spin: bool,
 
 def instructions(sim_s: float, backend: str, mode: str, timeout_s: float) -> int:
     """Instructions callgrind collected for one child flying ``sim_s`` after the warm-up."""
+    child = _LOGS_CHILD if mode == "logs" else _CHILD
     argv = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
-            sys.executable, "-c", _CHILD, repr(sim_s), backend, mode]
+            sys.executable, "-c", child, repr(sim_s), backend, mode]
     with tempfile.TemporaryDirectory(prefix="exchange-instr-") as cwd:
         # (not the caller's directory: a child's sys.path starts with its own, and
         # PYTHONPATH picks the tree)
@@ -135,9 +152,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backend", choices=("numba", "python"), default=None,
                    help="the sim's model step (default: numba in process; with "
                         "--processes, the sim's own default)")
-    p.add_argument("--mode", choices=("codec", "direct"), default="codec",
+    p.add_argument("--mode", choices=("codec", "direct", "logs"), default="codec",
                    help="codec: MAVLink bytes both ways (the bench's inprocess_rtf); "
-                        "direct: message objects")
+                        "direct: message objects; logs: run_inprocess with the programs' "
+                        "logs (the bench's inprocess_logs_*)")
     p.add_argument("--sim-s", type=float, default=10.0,
                    help="sim time counted [s] (--processes: 20 makes the 2000 exchanges "
                         "of docs/bench.md's table)")
@@ -168,8 +186,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{figures} instructions per exchange ({exchanges} exchanges)")
         return 0
     backend = args.backend or "numba"
-    base = instructions(0.0, backend, args.mode, args.timeout_s)
-    total = instructions(args.sim_s, backend, args.mode, args.timeout_s)
+    lead = _LEAD_S if args.mode == "logs" else 0.0  # (logs: the ends of the run cancel)
+    base = instructions(lead, backend, args.mode, args.timeout_s)
+    total = instructions(lead + args.sim_s, backend, args.mode, args.timeout_s)
     exchanges = round(args.sim_s * _RATE_HZ)
     print(f"{backend} {args.mode}: {(total - base) / exchanges:.0f} instructions per "
           f"exchange ({exchanges} exchanges)")
