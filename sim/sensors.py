@@ -160,7 +160,8 @@ class SensorSample(NamedTuple):
     euler_rad
         AHRS attitude (φ, θ, ψ), rad, zyx convention.
     quaternion
-        The same attitude as a unit quaternion (w, x, y, z), body to NED.
+        The same attitude as a unit quaternion (w, x, y, z), body to NED: computed when
+        read (HIL_SENSOR carries no attitude, so the sim's exchange never needs it).
     """
 
     time_usec: int
@@ -170,7 +171,12 @@ class SensorSample(NamedTuple):
     accel_body_m_s2: Vec3
     mag_body_gauss: Vec3 | None
     euler_rad: Vec3
-    quaternion: Quat
+
+    @property
+    def quaternion(self) -> Quat:
+        """:attr:`euler_rad` as a unit quaternion (w, x, y, z), body to NED."""
+        phi, theta, psi = self.euler_rad
+        return euler_to_quaternion(phi, theta, psi)
 
 
 class Sensors:
@@ -341,5 +347,4 @@ class Sensors:
             mag = (mb[0] + ms * n7, mb[1] + ms * n8, mb[2] + ms * n9)
         at = self._at
         a0, a1, a2 = phi + at * n10, theta + at * n11, psi + at * n12
-        return SensorSample(time_usec, pressure, self._temp, gyro, accel, mag, (a0, a1, a2),
-                            euler_to_quaternion(a0, a1, a2))
+        return SensorSample(time_usec, pressure, self._temp, gyro, accel, mag, (a0, a1, a2))
