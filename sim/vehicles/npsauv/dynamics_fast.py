@@ -545,7 +545,8 @@ class FastNpsAuv:
         if not isinstance(params, NpsAuvParams):
             raise ConfigError(f"FastNpsAuv needs NpsAuvParams, got {type(params).__name__}")
         self.params = params
-        self._prepare = KernelInputs(params)
+        # the bound method: called directly (an instance's __call__ goes through a slot)
+        self._prepare = KernelInputs(params).__call__
 
     def rhs(self, t_s: float, x: Sequence[float], u: Sequence[float],
             env: Environment | None = None) -> list[float]:
@@ -639,6 +640,17 @@ def _axpy(x: Sequence[float], h: float, k: Sequence[float]) -> list[float]:
 
 def _rk4_combine(x: Sequence[float], h6: float, a: Sequence[float], b: Sequence[float],
                  c: Sequence[float], d: Sequence[float]) -> list[float]:
-    """``x + h/6 (a + 2b + 2c + d)``, the same arithmetic as :func:`sim.integrate.rk4_step_list`."""
-    return [xi + h6 * (ai + 2.0 * bi + 2.0 * ci + di)
-            for xi, ai, bi, ci, di in zip(x, a, b, c, d, strict=True)]
+    """``x + h/6 (a + 2b + 2c + d)``, the same arithmetic as :func:`sim.integrate.rk4_step_list`
+    (written out, like :func:`_axpy`)."""
+    x0, x1, x2, x3, x4, x5, x6, x7, x8, x9, x10, x11 = x
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = b
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11 = c
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11 = d
+    return [x0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0), x1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            x2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2), x3 + h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+            x4 + h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4), x5 + h6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5),
+            x6 + h6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6), x7 + h6 * (a7 + 2.0 * b7 + 2.0 * c7 + d7),
+            x8 + h6 * (a8 + 2.0 * b8 + 2.0 * c8 + d8), x9 + h6 * (a9 + 2.0 * b9 + 2.0 * c9 + d9),
+            x10 + h6 * (a10 + 2.0 * b10 + 2.0 * c10 + d10),
+            x11 + h6 * (a11 + 2.0 * b11 + 2.0 * c11 + d11)]

@@ -256,7 +256,8 @@ class JitNpsAuv:
         if not isinstance(params, NpsAuvParams):
             raise ConfigError(f"JitNpsAuv needs NpsAuvParams, got {type(params).__name__}")
         self.params = params
-        self._inputs = KernelInputs(params)
+        # the bound method: called directly (an instance's __call__ goes through a slot)
+        self._inputs = KernelInputs(params).__call__
         self._last_prep: tuple[tuple[float, ...], ...] | None = None
         self._last_coef: NDArray[np.float64] | None = None
         self._rk4 = _compiled_fn("rk4")
