@@ -72,18 +72,19 @@ _US_PER_S = 1_000_000
 _PITCH_LIMIT_RAD = math.radians(89.9)
 
 
-def _check_state(x: list[float], t_s: float) -> None:
-    """Raise :class:`SimulationError` for a non-finite state or a pitch at ±90°."""
+def _check_state(x: list[float], t_us: int) -> None:
+    """Raise :class:`SimulationError` for a non-finite state or a pitch at ±90° (at sim
+    time ``t_us`` [µs], only read for the message)."""
     # one sum is non-finite iff a term is (or the finite terms overflow: then the
     # written-out check decides)
     if not math.isfinite(sum(x)) and not _all_finite(x):
         raise SimulationError(
-            f"the simulation diverged at t = {t_s:.3f} s (non-finite state "
+            f"the simulation diverged at t = {t_us / _US_PER_S:.3f} s (non-finite state "
             f"{x}); reduce physics_dt_s or check the parameters"
         )
     if abs(x[4]) >= _PITCH_LIMIT_RAD:
         raise SimulationError(
-            f"pitch reached {math.degrees(x[4]):.2f}° at t = {t_s:.3f} s: the zyx "
+            f"pitch reached {math.degrees(x[4]):.2f}° at t = {t_us / _US_PER_S:.3f} s: the zyx "
             "Euler kinematics are singular at ±90°, outside the model's envelope; check "
             "the disturbance and the commands"
         )
@@ -256,7 +257,7 @@ class SimCore:
             self._t_us = t_us
             self._steps += 1
             self._x = x
-        _check_state(x, self.t_s)
+        _check_state(x, t_us)
         self._sample = self._truth = None
         # specific force: mean kinematic acceleration over the interval (body derivative
         # plus omega x v) minus gravity, in body axes
