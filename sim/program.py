@@ -209,12 +209,16 @@ class SimProgram:
             row = TruthRow(self.plant.truth(), core.applied_command.stern_rad)
             out.records.extend([row] * self._truths)
         chooser = self._chooser
+        pre = None
         if chooser is None or chooser.update(steps=core.stats.steps, now_s=now_s):
             pre = core.speculate()
             if pre:
                 self._ahead = self.codec.encode_ahead(pre)
         if t_sensor is not None and self._last_answer is not None:
-            self._predict(self._last_answer, t_sensor)
+            if pre or not core.answer_change_due:
+                self._predict(self._last_answer, t_sensor)
+            else:  # a repeat of the last answer would not match: decoded when it comes
+                self._expected = None
         return out
 
     def on_idle(self, now_s: float) -> Output:

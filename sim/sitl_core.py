@@ -225,6 +225,13 @@ class SitlCore(SitlState):
         self._spec = spec
         return spec.msgs
 
+    @property
+    def answer_change_due(self) -> bool:
+        """Whether the answer to the outstanding HIL_SENSOR is expected to change the
+        controls (the rhythm :meth:`speculate` skips on; False without speculation)."""
+        speculator, t_us = self._speculator, self._awaiting_us
+        return speculator is not None and t_us is not None and speculator.change_due(t_us)
+
     def _adopt(self, spec: Speculation, now_s: float) -> list[mavlink2.MAVLink_message]:
         """The answer confirmed the speculative step: the bookkeeping of
         :meth:`_lockstep_answer` (through ``decode``'s repeat path), nothing else."""

@@ -85,6 +85,13 @@ class Speculator:
                 self._change_gap_us, self._gap_repeats = gap, 0
         self._change_us = t_us
 
+    def change_due(self, t_us: int) -> bool:
+        """Whether the answer to the sensor stamped ``t_us`` [µs] is expected to change the
+        controls: the changes came at a steady period, and it is one period after the last."""
+        change_us = self._change_us
+        return bool(self._gap_repeats) and change_us is not None and (
+            t_us == change_us + self._change_gap_us)
+
     def take(self, cmd: ActuatorCommand, key: tuple[float, ...]) -> Speculation | None:
         """Step the plant ahead under ``cmd`` (the answer must repeat ``key`` to keep it).
 
@@ -95,8 +102,7 @@ class Speculator:
         """
         plant = self._plant
         t0 = plant.time_usec
-        change_us = self._change_us
-        if self._gap_repeats and change_us is not None and t0 == change_us + self._change_gap_us:
+        if self.change_due(t0):
             self._stats.speculation_skips += 1
             return None
         snap = plant.snapshot()
