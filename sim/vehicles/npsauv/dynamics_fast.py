@@ -469,12 +469,16 @@ def deriv(x: Any, act: Any, k: Any, env: Any, stations: Any) -> Any:
     mn -= hrdx * sn
 
     # --- restoring, -g(eta) ---
+    # (w_b cth and gx_ cth once each: the products the written-out terms would form first;
+    # (-a) b == -(a b) exactly, so -gx_ cth sphi is -(gx_ cth) sphi)
+    wb_cth = w_b * cth
+    gx_cth = gx_ * cth
     fx -= w_b * sth
-    fy += w_b * cth * sphi
-    fz += w_b * cth * cphi
+    fy += wb_cth * sphi
+    fz += wb_cth * cphi
     mk -= -gy_ * cth * cphi + gz_ * cth * sphi
-    mm -= gz_ * sth + gx_ * cth * cphi
-    mn -= -gx_ * cth * sphi - gy_ * sth
+    mm -= gz_ * sth + gx_cth * cphi
+    mn -= -gx_cth * sphi - gy_ * sth
 
     # --- external load ---
     fx += tx

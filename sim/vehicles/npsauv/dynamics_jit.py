@@ -81,7 +81,7 @@ _I_STATIONS = _N_CONST + 12
 #: there would not reach a cached ``_rk4``. Where the hash differs, the two are compiled
 #: without the cache (correct, slower to start) and a test fails until this is updated
 #: (which also changes this file, so numba drops the stale cache).
-DERIV_SOURCE_SHA256 = "cb2c547fb9e52826e1f54cefcb5d32231421a644dc0eeee845b343ec0ffcb671"
+DERIV_SOURCE_SHA256 = "b652af265162b0de4d5a284433926cc7d39c3d2d09190bc9b6cce48db0cfc7c1"
 
 
 def deriv_source_sha256() -> str:
