@@ -217,7 +217,8 @@ class SitlCore(SitlState):
         if (speculator is None or self._spec is not None or self._state != "running"
                 or self._awaiting_us is None or key is None):
             return []
-        if self._end_us is not None and self._plant.time_usec + self._period_us >= self._end_us:
+        # (the outstanding sensor's time is the plant's: no step ahead is out)
+        if self._end_us is not None and self._awaiting_us + self._period_us >= self._end_us:
             return []
         spec = speculator.take(m.last_cmd, key)
         if spec is None:

@@ -155,7 +155,7 @@ class SitlState:
 
     def _sent_step(self, sensor: mavlink2.MAVLink_message) -> None:
         self._sensor_msg = sensor
-        self._awaiting_us = self._plant.time_usec
+        self._awaiting_us = sensor.time_usec  # the plant's time: the step's own stamp
         self.stats.sensors_sent += 1
 
     def _step(self, cmd: ActuatorCommand) -> bool:
