@@ -66,9 +66,10 @@ __all__ = ["PEER_SILENCE_S", "PEER_STALL_S", "SimProgram"]
 
 _log = logging.getLogger("ipi_mav.sim")
 
-_ID_SENSOR = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
-_ID_ACTUATOR = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-_ID_TRUTH = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+# (told apart by class: an isinstance is cheaper than the get_msgId() method call)
+_SENSOR = mavlink2.MAVLink_hil_sensor_message
+_ACTUATOR = mavlink2.MAVLink_hil_actuator_controls_message
+_TRUTH = mavlink2.MAVLink_hil_state_quaternion_message
 #: Wall seconds the autopilot must be silent, while the sim listens, before another
 #: address may take its place (a restarted autopilot binds a new port; a stranger cannot
 #: cut in on a live one). The rule: :mod:`ipi_mav.mavlink.peer`, docs/sim-link.md.
@@ -174,7 +175,7 @@ class SimProgram:
                     latch.refuse()  # noise, or a stranger without the restart sign
                     decoded = []
             for msg in decoded:
-                if msg.get_msgId() == _ID_ACTUATOR:
+                if isinstance(msg, _ACTUATOR):
                     t_sent = self._sent_at.pop(int(msg.time_usec), None)
                     if t_sent is not None:
                         self.rtt_s.append(now_s - t_sent)
@@ -291,10 +292,9 @@ class SimProgram:
         t_sensor: int | None = None
         for i, msg in enumerate(msgs):
             datagrams.append((encode(msg) if frames is None else frames[i], None))
-            mid = msg.get_msgId()
-            if mid == _ID_SENSOR:
+            if isinstance(msg, _SENSOR):
                 t_sensor = int(msg.time_usec)
-            elif mid == _ID_TRUTH:
+            elif isinstance(msg, _TRUTH):
                 truths += 1
         self._sent, self._truths, self._t_sensor = True, truths, t_sensor
 
