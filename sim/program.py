@@ -186,7 +186,7 @@ class SimProgram:
         msgs += core.poll(now_s=now_s)
         if msgs:
             self._pack(msgs, out)
-        if core.has_events or core.finished:
+        if core.unsettled:
             self._settle(out)
         return out
 
@@ -211,7 +211,7 @@ class SimProgram:
             out.records.extend([row] * self._truths)
         chooser = self._chooser
         pre = None
-        if chooser is None or chooser.update(steps=core.stats.steps, now_s=now_s):
+        if chooser is None or chooser.update(core.stats.steps, now_s):
             pre = core.speculate()
             if pre:
                 self._ahead = self.codec.encode_ahead(pre)
@@ -232,7 +232,7 @@ class SimProgram:
         msgs = core.poll(now_s=now_s)
         if msgs:
             self._pack(msgs, out)
-        if core.has_events or core.finished:
+        if core.unsettled:
             self._settle(out)
         return out
 

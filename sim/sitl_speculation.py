@@ -169,7 +169,7 @@ class SpeculationChooser:
         """Epochs measured so far."""
         return self._epochs
 
-    def update(self, *, steps: int, now_s: float) -> bool:
+    def update(self, steps: int, now_s: float) -> bool:
         """Report the step count and wall time after a sensor went out; speculate now?"""
         n = steps - self._n0
         if not n >= self._len:

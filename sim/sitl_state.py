@@ -118,6 +118,12 @@ class SitlState:
         """True if :meth:`drain_events` would return something."""
         return bool(self._events)
 
+    @property
+    def unsettled(self) -> bool:
+        """True if there are events to drain or the run has ended (one look instead of
+        :attr:`has_events` and :attr:`finished`, on the shell's every datagram)."""
+        return bool(self._events) or self._state == "finished"
+
     def drain_events(self) -> list[str]:
         """Diagnostics since the last call (timeouts, start, end), oldest first."""
         out = list(self._events)
