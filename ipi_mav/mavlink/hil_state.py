@@ -185,13 +185,23 @@ def msg_to_sensor(msg: mavlink2.MAVLink_hil_sensor_message) -> HilSensorReading:
 
 # -- ground truth --------------------------------------------------------------
 
-def _int_clip(x: float, limit: int) -> int:
-    """``x`` rounded to an int and clipped to ±``limit``; 0 if ``x`` is not finite."""
-    try:
-        v = round(x)  # an int (x is a float)
-    except (ValueError, OverflowError):  # NaN, ±inf
-        return 0
-    return -limit if v < -limit else (limit if v > limit else v)
+#: The limits of HIL_STATE_QUATERNION's integer fields, in :func:`truth_to_msg`'s order
+#: (lat, lon, alt, vx, vy, vz, true and indicated airspeed, xacc, yacc, zacc).
+_TRUTH_INT_LIMITS = (_INT32, _INT32, _INT32, _INT16, _INT16, _INT16, 65535, 65535,
+                     _INT16, _INT16, _INT16)
+
+
+def _int_clips(values: tuple[float, ...], limits: tuple[int, ...]) -> list[int]:
+    """Each of ``values`` rounded to an int and clipped to ±its limit; 0 if not finite
+    (one call for the message's eleven fields)."""
+    out: list[int] = []
+    for x, limit in zip(values, limits, strict=True):
+        try:
+            v = round(x)  # an int (x is a float)
+        except (ValueError, OverflowError):  # NaN, ±inf
+            v = 0
+        out.append(-limit if v < -limit else (limit if v > limit else v))
+    return out
 
 
 def truth_to_msg(*, time_usec: int, quaternion: Quat, rates_body_rad_s: Vec3,
@@ -227,14 +237,12 @@ def truth_to_msg(*, time_usec: int, quaternion: Quat, rates_body_rad_s: Vec3,
     vn, ve, vd = velocity_ned_m_s
     mg = 1000.0 / 9.80665
     f = specific_force_body_m_s2
-    spd = _int_clip(abs(speed_m_s) * 100.0, 65535)
+    spd = abs(speed_m_s) * 100.0
     return mavlink2.MAVLink_hil_state_quaternion_message(
         int(time_usec), [float(q) for q in quaternion],
         rates_body_rad_s[0], rates_body_rad_s[1], rates_body_rad_s[2],
-        _int_clip(lat * 1e7, _INT32), _int_clip(lon * 1e7, _INT32), _int_clip(-d * 1000.0, _INT32),
-        _int_clip(vn * 100.0, _INT16), _int_clip(ve * 100.0, _INT16), _int_clip(vd * 100.0, _INT16),
-        spd, spd,
-        _int_clip(f[0] * mg, _INT16), _int_clip(f[1] * mg, _INT16), _int_clip(f[2] * mg, _INT16),
+        *_int_clips((lat * 1e7, lon * 1e7, -d * 1000.0, vn * 100.0, ve * 100.0, vd * 100.0,
+                     spd, spd, f[0] * mg, f[1] * mg, f[2] * mg), _TRUTH_INT_LIMITS),
     )
 
 
