@@ -40,7 +40,8 @@ an in-process router may pass 0.0 throughout, as lockstep needs no wall time):
 - :meth:`on_idle` when nothing arrived by :meth:`deadline_s`: lockstep re-sends and
   timeouts, real-time steps, the connect timeout.
 
-The same :class:`~ipi_mav.program.Output` object is returned by every call, cleared
+Each call returns one of the program's two :class:`~ipi_mav.program.Output` objects
+(one for :meth:`after_send`, which holds records only, one for the others), cleared
 first: consume it before the next call.
 """
 
@@ -126,12 +127,14 @@ class SimProgram:
         self._wait_start_s: float | None = None
         self._sent_at: dict[int, float] = {}
         self._out = Output()
+        self._after = Output()  # after_send's: it only ever holds records
         # the speculative step's messages, packed ahead (see SitlCore.speculate)
         self._ahead: EncodedAhead | None = None
         # the autopilot's last answer, and its predicted next one (same controls): a
         # datagram equal to it byte for byte needs no decoding (MavCodec.expect)
         self._last_answer: mavlink2.MAVLink_message | None = None
         self._expected: ExpectedFrame | None = None
+        self._expected_ids = (0, 0, 0)  # its sequence number, system and component ids
         # what after_send owes the last output: was there one, its truth messages, and
         # the time_usec of its HIL_SENSOR
         self._sent = False
@@ -158,7 +161,9 @@ class SimProgram:
     def on_datagram(self, data: bytes, source: Address, now_s: float) -> Output:
         """One datagram from ``source``: decode it if the latch admits it, let the core
         answer, and return the answer (and any steps or re-sends due by ``now_s``)."""
-        out = self._out.clear()
+        out = self._out  # (it holds datagrams and the stop only: after_send has its own)
+        out.datagrams.clear()
+        out.stop = None
         latch, core = self.latch, self.core
         if latch.peer is None and self._connect_expired(now_s):
             return self._settle(out)
@@ -180,10 +185,10 @@ class SimProgram:
                     if t_sent is not None:
                         self.rtt_s.append(now_s - t_sent)
                     self._last_answer = msg
-                msgs += core.handle(msg, now_s=now_s)
+                msgs += core.handle(msg, now_s)
         else:
             latch.refuse()
-        msgs += core.poll(now_s=now_s)
+        msgs += core.poll(now_s)
         if msgs:
             self._pack(msgs, out)
         if core.unsettled:
@@ -193,8 +198,11 @@ class SimProgram:
     def after_send(self, now_s: float) -> Output:
         """The work the last output's sends deferred: stamp the HIL_SENSOR's send time
         (``now_s``), return the truth rows as records, take the next step ahead and pack
-        it (lockstep speculation), predict the autopilot's next answer."""
-        out = self._out.clear()
+        it (lockstep speculation), predict the autopilot's next answer (its own
+        :class:`~ipi_mav.program.Output`, holding records only)."""
+        out = self._after
+        if out.records:
+            out.records.clear()
         if not self._sent:
             return out
         self._sent = False
@@ -229,7 +237,7 @@ class SimProgram:
         if self.latch.peer is None and self._connect_expired(now_s):
             return self._settle(out)
         core = self.core
-        msgs = core.poll(now_s=now_s)
+        msgs = core.poll(now_s)
         if msgs:
             self._pack(msgs, out)
         if core.unsettled:
@@ -306,11 +314,15 @@ class SimProgram:
             # its time (nothing else keeps it)
             predicted = last
             predicted.time_usec = t_sensor
+            seq, src_system, src_component = self._expected_ids  # (its header's)
         else:
             predicted = hil.repeat_actuator_msg(last, time_usec=t_sensor)
-        self._expected = self.codec.expect(predicted, seq=last.get_seq() + 1,
-                                           src_system=last.get_srcSystem(),
-                                           src_component=last.get_srcComponent())
+            seq, src_system, src_component = (last.get_seq(), last.get_srcSystem(),
+                                              last.get_srcComponent())
+        seq = (seq + 1) & 0xFF
+        self._expected_ids = (seq, src_system, src_component)
+        self._expected = self.codec.expect(predicted, seq=seq, src_system=src_system,
+                                           src_component=src_component)
 
     def _settle(self, out: Output) -> Output:
         """Log the core's events; note in ``out`` that the run ended, if it did."""

@@ -84,6 +84,8 @@ from sim.sitl_state import SitlState
 __all__ = ["OnTimeout", "Plant", "SitlConfig", "SitlCore", "SitlMode", "SitlStats",
            "SnapshotPlant"]
 
+_ACTUATOR = mavlink2.MAVLink_hil_actuator_controls_message
+
 
 class SitlCore(SitlState):
     """The SITL state machine: autopilot messages in, sim-link messages out.
@@ -119,7 +121,7 @@ class SitlCore(SitlState):
             self._events.append(f"autopilot connected: real time ×{self._cfg.speedup:g}")
 
     # -- the interface ------------------------------------------------------------
-    def handle(self, msg: mavlink2.MAVLink_message, *, now_s: float,
+    def handle(self, msg: mavlink2.MAVLink_message, now_s: float,
                ) -> list[mavlink2.MAVLink_message]:
         """Take one message from the autopilot; return the messages to send back.
 
@@ -137,15 +139,15 @@ class SitlCore(SitlState):
         if state == "waiting":
             self._start(now_s, out)
             state = self._state
-        mid = msg.get_msgId()
         spec = self._spec
         if spec is not None:
-            if (mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-                    and int(msg.time_usec) == spec.t0_us):
+            # (by class: the confirming answer takes no get_msgId() call)
+            if isinstance(msg, _ACTUATOR) and int(msg.time_usec) == spec.t0_us:
                 c = msg.controls
                 if (c[0], c[1], c[2], c[3], c[4]) == spec.key:
                     return self._adopt(spec, now_s)
             self._unspeculate()
+        mid = msg.get_msgId()
         if mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
             self.stats.actuators_received += 1
             if self._lockstep:
@@ -249,7 +251,10 @@ class SitlCore(SitlState):
         m = self._msgs
         m.next_hb_us, m.next_truth_us = spec.next_hb_us, spec.next_truth_us
         msgs = spec.msgs
-        self._sent_step(msgs[-1])
+        # (_sent_step, inline)
+        self._sensor_msg = sensor = msgs[-1]
+        self._awaiting_us = sensor.time_usec
+        stats.sensors_sent += 1
         self._last_send_s = self._wait_start_s = now_s
         self._next_timeout_s = now_s + self._cfg.lockstep_timeout_s
         return msgs
@@ -268,7 +273,7 @@ class SitlCore(SitlState):
         stats.actuators_applied += 1
         stats.age_usec.append(self._plant.time_usec - echo)
 
-    def poll(self, *, now_s: float) -> list[mavlink2.MAVLink_message]:
+    def poll(self, now_s: float) -> list[mavlink2.MAVLink_message]:
         """Let wall time pass: re-sends, timeouts, and (real time) the paced steps.
 
         Parameters
