@@ -130,6 +130,7 @@ class SimCore:
         prop0 = cfg.initial_prop_rpm()
         self._plant = make_plant(cfg, self._h_s)  # the vehicle's model (sim.vehicles)
         self._x, stern0, prop_trim = self._plant.start()
+        self._step = self._plant.stepper()  # the model's step function (fetched once)
         if prop_trim is not None and cfg.prop_rpm is None:
             prop0 = prop_trim
         self._command = ActuatorCommand(stern_rad=stern0, prop_rpm=prop0)
@@ -245,7 +246,7 @@ class SimCore:
             sat = self._saturated = (cmd, act.saturate(cmd))
         target = sat[1]
         dist_us = self._dist_start_us
-        step = self._plant.stepper()
+        step = self._step
         for _ in range(n):
             u_model = advance_to(target, h)  # exact mean actuator positions over the step
             disturbed = dist_us is not None and t_us >= dist_us

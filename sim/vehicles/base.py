@@ -51,7 +51,8 @@ class Plant(Protocol):
         ...
 
     def stepper(self) -> StepFunction:
-        """The function advancing the state by one physics step (fetched once per advance)."""
+        """The function advancing the state by one physics step (fetched once, when the
+        :class:`sim.core.SimCore` is built: it must not change over the plant's life)."""
         ...
 
     def snapshot(self) -> object:
