@@ -32,6 +32,7 @@ Needs valgrind; takes a few minutes (the interpreter's start-up runs under it tw
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -50,6 +51,9 @@ if sim_s > 0:
     _inprocess_trial(sim_s, codec=codec, seed=1, model_backend=backend)
 """
 _RATE_HZ = 100.0  # the bench's exchange rate
+# the children's (and their children's) string hashing fixed: with a random seed the
+# interpreter's start-up and dict layouts vary by a few thousand instructions per run
+_ENV = {**os.environ, "PYTHONHASHSEED": "0"}
 
 _LOGS_CHILD = """
 import pathlib, sys, tempfile
@@ -109,7 +113,7 @@ def process_instructions(sim_s: float, backend: str, spin: bool,
         argv = [sys.executable, "-c", _PROCESSES_CHILD, str(wrapper), str(Path(tmp) / "run"),
                 repr(sim_s), backend, "spin" if spin else "nospin"]
         done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s,
-                              check=False, cwd=tmp)  # (see instructions())
+                              check=False, cwd=tmp, env=_ENV)  # (see instructions())
         counts: dict[str, int] = {}
         for f in out.iterdir():
             text = f.read_text(errors="replace")
@@ -138,7 +142,7 @@ def instructions(sim_s: float, backend: str, mode: str, timeout_s: float) -> int
         # (not the caller's directory: a child's sys.path starts with its own, and
         # PYTHONPATH picks the tree)
         done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s,
-                              check=False, cwd=cwd)
+                              check=False, cwd=cwd, env=_ENV)
     found = re.search(r"Collected : (\d+)", done.stderr)
     if done.returncode != 0 or found is None:
         tail = done.stderr.strip().splitlines()[-3:]
