@@ -44,7 +44,7 @@ from typing import IO, Any, Self
 
 __all__ = [
     "StreamingFile", "atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_text",
-    "json_clean", "pid_alive", "remove_stale_temps", "salvage_temp", "temp_path",
+    "json_clean", "json_text", "pid_alive", "remove_stale_temps", "salvage_temp", "temp_path",
 ]
 
 _counter = itertools.count()
@@ -170,6 +170,8 @@ def json_clean(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {str(k): json_clean(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
+        if _clean_numbers(obj):  # (a timing list: copied in C, no call per item)
+            return list(obj)
         return [json_clean(v) for v in obj]
     item = getattr(obj, "tolist", None)  # numpy scalars and arrays, without importing numpy
     if item is not None and callable(item):
@@ -177,10 +179,54 @@ def json_clean(obj: Any) -> Any:
     return obj
 
 
+def _clean_numbers(items: list[Any] | tuple[Any, ...]) -> bool:
+    """True if ``items`` are all plain ints or all plain finite floats (nothing to clean;
+    the checks loop in C). Subclasses (bool, numpy's float64) and mixtures: False."""
+    kinds = set(map(type, items))
+    if kinds == _FLOAT:
+        return all(map(math.isfinite, items))
+    return kinds <= _INT
+
+
+_FLOAT, _INT = frozenset({float}), frozenset({int})
+_CONTAINERS = frozenset({dict, list})
+
+
+def json_text(data: Any, *, indent: int | None = 2, sort_keys: bool = False,
+              inline_lists: bool = False) -> str:
+    """``data`` cleaned by :func:`json_clean` as JSON text (no trailing newline).
+
+    ``inline_lists``: with ``indent``, a list that holds no list or dict is written on one
+    line (``[1, 2, 3]``) instead of one item a line; the same data, and json's C encoder
+    writes those lists (the pure-Python one behind ``indent`` costs a few calls per
+    number: the autopilot's stats file has thousands of timings).
+    """
+    clean = json_clean(data)
+    if indent is None or not inline_lists:
+        return json.dumps(clean, indent=indent, sort_keys=sort_keys, allow_nan=False)
+    return _indented(clean, " " * indent, "\n", sort_keys)
+
+
+def _indented(obj: Any, step: str, newline: str, sort_keys: bool) -> str:
+    """``obj`` (clean JSON data) indented by ``step`` per level below ``newline`` (a
+    newline and the current indentation), flat lists on one line."""
+    inner = newline + step
+    if type(obj) is dict and obj:
+        items = sorted(obj.items()) if sort_keys else obj.items()
+        body = ("," + inner).join(f"{json.dumps(k)}: {_indented(v, step, inner, sort_keys)}"
+                                  for k, v in items)
+        return "{" + inner + body + newline + "}"
+    if type(obj) is list and obj and not _CONTAINERS.isdisjoint(map(type, obj)):
+        body = ("," + inner).join(_indented(v, step, inner, sort_keys) for v in obj)
+        return "[" + inner + body + newline + "]"
+    return json.dumps(obj, allow_nan=False)  # a scalar, a flat list, {} or []
+
+
 def atomic_write_json(path: str | os.PathLike[str], data: Any, *, indent: int | None = 2,
-                      sort_keys: bool = False) -> None:
-    """Write ``data`` as JSON (cleaned by :func:`json_clean`, a trailing newline), atomically."""
-    text = json.dumps(json_clean(data), indent=indent, sort_keys=sort_keys, allow_nan=False)
+                      sort_keys: bool = False, inline_lists: bool = False) -> None:
+    """Write ``data`` as JSON (:func:`json_text`: cleaned by :func:`json_clean`; flat lists
+    on one line if ``inline_lists``), a trailing newline, atomically."""
+    text = json_text(data, indent=indent, sort_keys=sort_keys, inline_lists=inline_lists)
     atomic_write_text(path, text + "\n")
 
 

@@ -248,6 +248,10 @@ def test_the_stats_report_has_the_keys_the_runner_reads() -> None:
     assert data["sensor_messages"] == 3 and data["datagrams_in"] == 3
     assert data["control_updates"] == 1 and data["processing_us"]["count"] == 3
     assert {"cpu_s", "core", "codec", "failsafe", "realtime_factor"} <= set(data)
+    # the recent intervals (tools/flood.py): each end in whole µs of the shell's clock
+    recent = data["sensor_interval_recent"]
+    assert recent["clock"] == "monotonic" and recent["us"] == [10_000, 10_000]
+    assert recent["end_us"] == [10_000, 20_000]
 
 
 def test_bad_settings_are_refused() -> None:

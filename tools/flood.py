@@ -245,8 +245,8 @@ def _span_p99(stats: dict[str, Any], t0: float, t1: float) -> tuple[float, int]:
     """(p99 [ms], count) of the sensor intervals ending within [t0, t1] (exact, from the
     stats file's ``sensor_interval_recent``)."""
     rec = stats.get("sensor_interval_recent") or {}
-    vals = sorted(us / 1e3 for end, us in zip(rec.get("end_s", []), rec.get("us", []),
-                                              strict=True) if t0 <= end <= t1)
+    vals = sorted(us / 1e3 for end, us in zip(rec.get("end_us", []), rec.get("us", []),
+                                              strict=True) if t0 <= end / 1e6 <= t1)
     if not vals:
         return math.nan, 0
     k = min(len(vals) - 1, math.ceil(0.99 * len(vals)) - 1)  # nearest rank

@@ -76,16 +76,18 @@ class AutopilotRunStats:
 
     def recent_intervals(self, count: int = 3000) -> dict[str, Any]:
         """The last ``count`` sensor intervals, each with its end on the shell's clock
-        (``time.monotonic``) [s] and its length [µs]: any span of the last ~30 s (at
-        100 Hz) can be judged exactly (a test's flood, ``tools/flood.py``)."""
+        (``time.monotonic``) [whole µs, ``end_us``] and its length [µs, ``us``]: any span
+        of the last ~30 s (at 100 Hz) can be judged exactly (a test's flood,
+        ``tools/flood.py``). Whole microseconds, not seconds with six decimals: the same
+        resolution, and an int is written without the float's shortest-repr search."""
         import numpy as np
 
         last = self.last_sensor_wall_s
         if not self.cycle_s or last != last:
-            return {"clock": "monotonic", "end_s": [], "us": []}
+            return {"clock": "monotonic", "end_us": [], "us": []}
         iv = np.asarray(self.cycle_s, dtype=np.float64)[-count:]
         t = last - (np.cumsum(iv[::-1]) - iv[::-1])[::-1]
-        return {"clock": "monotonic", "end_s": np.round(t, 6).tolist(),
+        return {"clock": "monotonic", "end_us": np.round(t * 1e6).astype(np.int64).tolist(),
                 "us": np.round(iv * 1e6).astype(int).tolist()}
 
     def interval_windows(self, window_s: float = 1.0) -> dict[str, Any]:

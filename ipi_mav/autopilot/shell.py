@@ -207,7 +207,8 @@ class AutopilotProcess:
                 spin = getattr(self.transport, "adaptive_spin", None)
                 report["receive_spin"] = None if spin is None else spin.report()
                 report["cpus"] = allowed_cpus()
-                atomic_write_json(cfg.stats_path, report)
+                # (flat lists on one line: thousands of timings, json's C encoder)
+                atomic_write_json(cfg.stats_path, report, inline_lists=True)
         return self.stats
 
     def _loop(self, csv: CsvLogWriter | None, tlog: TlogWriter | None) -> None:
