@@ -251,7 +251,7 @@ def test_the_stats_report_has_the_keys_the_runner_reads() -> None:
     # the recent intervals (tools/flood.py): each end in whole µs of the shell's clock
     recent = data["sensor_interval_recent"]
     assert recent["clock"] == "monotonic" and recent["us"] == [10_000, 10_000]
-    assert recent["end_us"] == [10_000, 20_000]
+    assert recent["end_us"] == [10_000, 20_000] and data["codec"]["tlog_repacked"] == 0
 
 
 def test_bad_settings_are_refused() -> None:

@@ -112,6 +112,7 @@ class AutopilotCore:
                  speed_schedule: SpeedSchedule | None = None) -> None:
         self.config = config if config is not None else AutopilotConfig()
         self.state = state if state is not None else VehicleState(mode=Mode.ALT_HOLD, armed=True)
+        self._commander = self.state.commander  # (the arming, read at every answer)
         self.schedule = schedule
         if schedule is not None:  # the schedule sets targets through the commander
             self.state.commander.set_schedule(schedule)
@@ -193,7 +194,7 @@ class AutopilotCore:
         if nxt is None or time_usec >= nxt:
             self._ahead = None
             return None
-        armed = self.state.armed
+        armed = self._commander.armed
         msg = hil.actuator_command_to_msg(self._cmd, time_usec=time_usec,
                                           lockstep=self.config.lockstep, armed=armed,
                                           scaling=self._scaling)
@@ -224,8 +225,8 @@ class AutopilotCore:
         counted and ignored.
         """
         mtype = msg.get_type()
-        if mtype == "HIL_SENSOR":
-            return self._on_sensor(msg)
+        if mtype == "HIL_SENSOR" and getattr(msg, "id", 0) == 0:
+            return self.on_sensor(msg)
         if mtype == "HIL_STATE_QUATERNION":
             self.stats.state_messages += 1
             self._truth.update(msg)
@@ -233,7 +234,7 @@ class AutopilotCore:
         if mtype == "HEARTBEAT":
             self.stats.sim_heartbeats += 1
             return []
-        self.stats.other_messages += 1
+        self.stats.other_messages += 1  # (a HIL_SENSOR of another instance too)
         return []
 
     def retune(self, **changes: Any) -> None:
@@ -305,10 +306,9 @@ class AutopilotCore:
         self._next_update_us = None
         self._m.last_depth_for_rate_m = None
 
-    def _on_sensor(self, msg: Any) -> list[Any]:
-        if int(getattr(msg, "id", 0)) != 0:
-            self.stats.other_messages += 1
-            return []
+    def on_sensor(self, msg: Any) -> list[Any]:
+        """:meth:`handle` of a ``HIL_SENSOR`` of instance 0 (the program, which told the
+        message apart already, calls it directly): its ``HIL_ACTUATOR_CONTROLS``."""
         self.stats.sensor_messages += 1
         t_us = int(msg.time_usec)
         if self._blind:
@@ -321,13 +321,14 @@ class AutopilotCore:
             self.stats.sim_resets += 1  # the simulator restarted: start over
             self._reset_run()
         self._last_t_us = t_us
-        self._m.gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
+        m = self._m
+        m.gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
         if int(msg.fields_updated) & _ABS_PRESSURE_UPDATED:
-            tr = self._truth
-            if not self._m.accept_pressure(
-                    t_us / 1e6, float(msg.abs_pressure), float(msg.temperature),
-                    atmosphere_hpa=self._atm_hpa, rho_g=self._rho_g, gate=self.gate,
-                    params=self.state.params, vd_m_s=tr.v_ned_m_s[2] if tr.valid else math.nan):
+            tr = self._truth  # (positional arguments: this runs for every sensor message)
+            if not m.accept_pressure(t_us / 1e6, float(msg.abs_pressure),
+                                     float(msg.temperature), self._atm_hpa, self._rho_g,
+                                     self.gate, self.state.params,
+                                     tr.v_ned_m_s[2] if tr.valid else math.nan):
                 self.stats.rejected_samples += 1  # implausible: the last good depth is kept
         if self._next_update_us is None or t_us >= self._next_update_us:
             self._control_update(t_us)
@@ -337,7 +338,7 @@ class AutopilotCore:
                 nxt = t_us + period
             self._next_update_us = nxt
         self.stats.actuator_messages += 1
-        armed = self.state.armed
+        armed = self._commander.armed
         ahead = self._ahead
         if ahead is not None:
             self._ahead = None

@@ -162,6 +162,8 @@ class FailsafeMonitor:
         self._gcs_wall_s: float | None = None
         self._next_eval_s = -math.inf
         self._seen_telemetry: object = None
+        #: the commander's read-only view of the latched failsafes (one object for good)
+        self._latched = state.commander.failsafes
 
     @property
     def active(self) -> tuple[str, ...]:
@@ -174,7 +176,7 @@ class FailsafeMonitor:
         if count != self._count:
             self._count = count
             self._sensor_wall_s = wall_s
-            if "sim_link" in self.state.failsafes:
+            if "sim_link" in self._latched:
                 self._clear("sim_link", "Simulator link restored")
                 if self._on_sim_link is not None:
                     self._on_sim_link(False)
@@ -200,7 +202,7 @@ class FailsafeMonitor:
             self._seen_telemetry = tel
             self._check_depth()
         gate = self._gate
-        if gate is not None and (gate.consecutive or "depth_sensor" in st.failsafes):
+        if gate is not None and (gate.consecutive or "depth_sensor" in self._latched):
             self._check_sensor()
 
     def close(self) -> None:

@@ -169,6 +169,7 @@ class AutopilotProgram:
         self._tlog = cfg.tlog
         self._pack = self.packer.pack
         self._feed, self._encode, self._handle = self.codec.feed, self.codec.encode, core.handle
+        self._on_sensor = core.on_sensor
 
     # ------------------------------------------------------------------ views
     @property
@@ -187,7 +188,7 @@ class AutopilotProgram:
         """The stats JSON: :meth:`AutopilotRunStats.as_dict` plus core, codec and failsafes."""
         data = self.final_stats().as_dict()
         data["core"] = dict(vars(self.core.stats))
-        data["codec"] = dict(vars(self.codec.stats))
+        data["codec"] = {**vars(self.codec.stats), "tlog_repacked": self.packer.repacked}
         data["failsafe"] = {**vars(self.failsafe.stats),
                             "rejected_samples": self.core.gate.rejected}
         for port in self.side_ports:  # the ground-station port's counters (issue 14)
@@ -220,14 +221,14 @@ class AutopilotProgram:
         dg = out.datagrams
         if dg:
             dg.clear()
-        if source != self.sim_source.address and self.sim_source.address is not None:
+        sim_address = self.sim_source.address
+        if source != sim_address and sim_address is not None:
             return self._foreign(source, now_s, out)
         if self._start_s is None:
             self._start_s = self._last_hello_s = self._last_side_s = now_s
         self._rx_s = now_s
         core, to_log, encode, handle = self.core, self._to_log, self._encode, self._handle
-        sensed = False
-        new = 0
+        sensed, new = False, 0
         for msg in self._feed(data):
             if msg.get_type() != "HIL_SENSOR" or msg.id != 0:
                 # ground truth, heartbeats, ...: given to the core, logged as received
@@ -249,7 +250,7 @@ class AutopilotProgram:
                 continue
             if not self._started:
                 self._first_sensor(t_msg, now_s)
-            replies = handle(msg)
+            replies = self._on_sensor(msg)  # (told apart already: no second dispatch)
             # the frame packed ahead if the core answered with the message it promised
             # (identity; take_ahead also checks the sequence number)
             ahead, frames = self._ahead, None
@@ -263,7 +264,7 @@ class AutopilotProgram:
                 answer = [encode(r) for r in replies]
             for frame in answer:
                 dg.append((frame, None))
-            to_log.append((max(0, t_msg), msg, answer))
+            to_log.append((t_msg if t_msg > 0 else 0, msg, answer))
             self._last_answer = answer
             self._prev_sensor_us = self._last_sensor_us
             self._last_sensor_us = t_msg

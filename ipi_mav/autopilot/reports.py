@@ -75,7 +75,7 @@ class Measurements:
             self.depth_rate_m_s = (depth - self.last_depth_for_rate_m) / dt_s
         self.last_depth_for_rate_m = depth if depth_ok else None
 
-    def accept_pressure(self, now_s: float, p_hpa: float, temperature_c: float, *,
+    def accept_pressure(self, now_s: float, p_hpa: float, temperature_c: float,
                         atmosphere_hpa: float, rho_g: float, gate: SensorGate,
                         params: Mapping[str, float], vd_m_s: float) -> bool:
         """Take a pressure sample if the gate finds it plausible (False: rejected).
@@ -89,8 +89,7 @@ class Measurements:
                  if math.isfinite(p_hpa) and p_hpa >= 0.0 else math.nan)
         max_rate = params.get("FS_DRATE_MAX", 5.0)
         xtol = params.get("FS_PRESS_XTOL", 1.0)
-        if not gate.accept(now_s=now_s, depth_m=depth, max_rate_m_s=max_rate, vd_m_s=vd_m_s,
-                           xtol_m=xtol):
+        if not gate.accept(now_s, depth, max_rate, vd_m_s, xtol):  # (positional: every sample)
             return False
         self.pressure_hpa = p_hpa
         self.depth_m = depth

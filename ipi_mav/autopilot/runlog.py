@@ -39,7 +39,6 @@ bit-reproducible run and exact to read back.
 from __future__ import annotations
 
 import io
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -259,10 +258,6 @@ def _header_line() -> str:
 
 
 def _format_row(values: tuple[float, ...]) -> str:
-    return ",".join(_fmt(v) for v in values) + "\n"
-
-
-def _fmt(value: float) -> str:
-    if math.isnan(value):
-        return "nan"
-    return repr(value)
+    # repr: the shortest text that reads back to the same float; every NaN is "nan"
+    # (a loop in C: one row per control update of a flight)
+    return ",".join(map(repr, values)) + "\n"

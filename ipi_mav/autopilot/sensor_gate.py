@@ -132,7 +132,7 @@ class SensorGate:
             return self._dr_m
         return self.last_good_depth_m
 
-    def accept(self, *, now_s: float, depth_m: float, max_rate_m_s: float,
+    def accept(self, now_s: float, depth_m: float, max_rate_m_s: float,
                vd_m_s: float = math.nan, xtol_m: float = 0.0) -> bool:
         """True if the sample at sim time ``now_s`` [s] with ``depth_m`` [m, down] is plausible.
 

@@ -58,13 +58,7 @@ from ipi_mav.mavlink.datagram import (
 )
 from ipi_mav.mavlink.endpoint import LOOPBACK, Endpoint
 from ipi_mav.mavlink.spin import AdaptiveSpin
-from ipi_mav.mavlink.udp import (
-    MAX_DATAGRAM,
-    UdpSocket,
-    check_port,
-    free_udp_port,
-    so_timestampns,
-)
+from ipi_mav.mavlink.udp import MAX_DATAGRAM, UdpSocket, check_port, free_udp_port, so_timestampns
 
 __all__ = [
     "Address",
@@ -302,7 +296,7 @@ class UdpTransport(UdpSocket):
             self._rcvtimeo_s = timeout_s
         t0 = time.perf_counter()
         try:
-            data, addr = self._recvfrom(MAX_DATAGRAM)
+            got: tuple[bytes, Address] = self._recvfrom(MAX_DATAGRAM)
         except BlockingIOError:  # the kernel's timeout
             return None
         except ConnectionRefusedError:  # an ICMP error was reported: wait out the rest
@@ -310,7 +304,11 @@ class UdpTransport(UdpSocket):
             return self._recv_select(remaining) if remaining > 0.0 else None
         except OSError as exc:
             raise LinkError(f"UDP receive failed on {self.local_address}: {exc}") from exc
-        return self._got(data, addr)
+        if self._learn:  # (_got inline: one call and one tuple less per datagram)
+            self._peer = got[1]
+        stats = self.stats
+        stats.datagrams_in, stats.bytes_in = stats.datagrams_in + 1, stats.bytes_in + len(got[0])
+        return got
 
     def _read_stamped(self) -> Stamped:
         """One non-blocking read with its arrival time (raises BlockingIOError if none)."""
