@@ -140,6 +140,11 @@ class SimProgram:
         self._sent = False
         self._truths = 0
         self._t_sensor: int | None = None
+        # the last HIL_SENSOR sent and its frame: a re-send (the same message object, at
+        # start-up or after a lockstep timeout) goes out as the same bytes, sequence
+        # number included, as a retransmission should; a new number would put every later
+        # frame one ahead of the autopilot's logged numbering (and make it re-pack each)
+        self._sensor_frame: tuple[mavlink2.MAVLink_message, bytes] | None = None
 
     # -- views --------------------------------------------------------------------------
     @property
@@ -298,9 +303,17 @@ class SimProgram:
         datagrams = out.datagrams
         truths = 0
         t_sensor: int | None = None
+        last_sensor = self._sensor_frame
         for i, msg in enumerate(msgs):
-            datagrams.append((encode(msg) if frames is None else frames[i], None))
+            if frames is not None:
+                frame = frames[i]
+            elif last_sensor is not None and msg is last_sensor[0]:
+                frame = last_sensor[1]  # a re-send: the same bytes
+            else:
+                frame = encode(msg)
+            datagrams.append((frame, None))
             if isinstance(msg, _SENSOR):
+                self._sensor_frame = (msg, frame)
                 t_sensor = int(msg.time_usec)
             elif isinstance(msg, _TRUTH):
                 truths += 1

@@ -230,3 +230,21 @@ def test_no_autopilot_ends_the_run_at_the_connect_timeout() -> None:
     out = prog.on_idle(3.5)
     assert out.stop is not None and "no autopilot spoke within 0.5 s" in out.stop
     assert prog.finished and prog.connect_timed_out
+
+
+def test_a_re_sent_sensor_message_goes_out_as_the_same_bytes() -> None:
+    """A start-up re-send is a retransmission: the same frame, sequence number included,
+    so the next frame's number follows the first send's (the autopilot logs the frames
+    of each source numbered contiguously and would otherwise re-pack every later one)."""
+    prog, ap = _program(freewheel_resend_s=0.05), Autopilot()
+    first = prog.on_datagram(ap.hello(), AP, 0.0)
+    sensor = [data for data, _ in first.datagrams][-1]
+    prog.after_send(0.0)
+    out = prog.on_idle(0.06)
+    assert _types(out.datagrams) == ["HIL_SENSOR"]
+    assert [data for data, _ in out.datagrams] == [sensor]
+    prog.after_send(0.06)
+    nxt = prog.on_datagram(ap.receive(sensor)[0], AP, 0.07)
+    seqs = [data[4] for data, _ in nxt.datagrams]
+    assert seqs[0] == (sensor[4] + 1) & 0xFF  # no number used up by the re-send
+    assert prog.core.stats.resends == 1
