@@ -173,7 +173,8 @@ class FailsafeMonitor:
     def service(self, *, sim_time_s: float, wall_s: float) -> None:
         """Evaluate the failsafes at sim time ``sim_time_s`` [s] and wall time ``wall_s`` [s]."""
         count = self._sensor_count()
-        if count != self._count:
+        fresh = count != self._count  # a sensor message since the last call
+        if fresh:
             self._count = count
             self._sensor_wall_s = wall_s
             if "sim_link" in self._latched:
@@ -185,16 +186,18 @@ class FailsafeMonitor:
             mygcs = int(_param(self.state, "SYSID_MYGCS"))
             if hb.pop(mygcs, None) is not None:
                 self._gcs_wall_s = wall_s
-                if "gcs" in self.state.failsafes:
+                if "gcs" in self._latched:
                     self._clear("gcs", "GCS Failsafe Cleared")
         # Each check runs only when its inputs can have changed (this is called after
         # every sensor datagram from the simulator): the two wall-clock timeouts at most every
-        # _EVAL_INTERVAL_S of wall time, the depth limit when the control side published
-        # new telemetry (once per control update), the sensor failsafe while samples are
-        # being rejected or it is active.
+        # _EVAL_INTERVAL_S of wall time (the simulator link's not at a fresh sensor message:
+        # 0 s of silence never exceeds FS_SIM_TIMEOUT, >= 0.05 s), the depth limit when the
+        # control side published new telemetry (once per control update), the sensor
+        # failsafe while samples are being rejected or it is active.
         if wall_s >= self._next_eval_s:
             self._next_eval_s = wall_s + _EVAL_INTERVAL_S
-            self._check_sim_link(wall_s)
+            if not fresh:
+                self._check_sim_link(wall_s)
             self._check_gcs(wall_s)
         st = self.state
         tel = st.telemetry
@@ -211,7 +214,7 @@ class FailsafeMonitor:
     # ------------------------------------------------------------------ the checks
     def _check_sim_link(self, wall_s: float) -> None:
         st = self.state
-        if self._sensor_wall_s is None or "sim_link" in st.failsafes:
+        if self._sensor_wall_s is None or "sim_link" in self._latched:
             return
         if int(_param(st, "FS_SIM_ENABLE")) == 0:
             return
@@ -225,7 +228,7 @@ class FailsafeMonitor:
 
     def _check_gcs(self, wall_s: float) -> None:
         st = self.state
-        if self._gcs_wall_s is None or "gcs" in st.failsafes or not st.armed:
+        if self._gcs_wall_s is None or "gcs" in self._latched or not st.armed:
             return
         action = int(_param(st, "FS_GCS_ENABLE"))
         timeout = _param(st, "FS_GCS_TIMEOUT")
@@ -248,7 +251,7 @@ class FailsafeMonitor:
         if not tel.valid or not math.isfinite(tel.depth_m):
             return
         limit = _param(st, "FS_DEPTH_MAX")
-        active = "depth_limit" in st.failsafes
+        active = "depth_limit" in self._latched
         if not active and tel.depth_m > limit:
             action = int(_param(st, "FS_DEPTH_ENABLE"))
             if action == 0:
@@ -266,7 +269,7 @@ class FailsafeMonitor:
         if gate is None:
             return
         st = self.state
-        active = "depth_sensor" in st.failsafes
+        active = "depth_sensor" in self._latched
         if not active and gate.consecutive >= int(_param(st, "FS_BAD_SAMPLES")):
             self.stats.sensor_trips += 1
             gate.latch()
