@@ -31,11 +31,15 @@ STATUSTEXT queue, oldest overwritten, 5-s prune).
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from ipi_mav.autopilot.run_stats import AutopilotRunStats
+from ipi_mav.fileio import json_text
 
 _ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 20_000.0
@@ -50,6 +54,18 @@ def _tool() -> Any:
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def test_the_tool_reads_the_recent_intervals_of_the_stats_file() -> None:
+    # (the stats file as the shell writes it: end_us, whole µs of the monotonic clock)
+    flood = _tool()
+    st = AutopilotRunStats()
+    st.cycle_s.extend([0.010, 0.011, 0.012, 0.013, 0.014])
+    st.last_sensor_wall_s = 100.0
+    stats = json.loads(json_text(st.as_dict(), inline_lists=True))
+    assert stats["sensor_interval_recent"]["end_us"][-2:] == [99_986_000, 100_000_000]
+    assert flood._span_p99(stats, 99.98, 100.0) == (14.0, 2)  # the last two intervals
+    assert flood._span_p99(stats, 0.0, 50.0)[1] == 0
 
 
 @pytest.mark.integration
