@@ -1,9 +1,13 @@
-"""Real-time pacing of the sim's shell: how long before each step it stops sleeping.
+"""Real-time pacing of the sim's shell: how long before each step it stops sleeping,
+and how long before it computes the step.
 
 The shell sleeps until :attr:`SpinWindow.window_s` before each real-time step is due,
-then busy-polls to the deadline (:class:`RealtimePacer`); :class:`SpinWindow` keeps
-that window just longer than the recent wake-up lateness of the sleeps. No clock of
-its own: the shell's clock and receive are passed in.
+then busy-polls (:class:`RealtimePacer`); :class:`SpinWindow` keeps that window just
+longer than the recent wake-up lateness of the sleeps. :class:`StepLead` is how long
+before the due time the shell computes the step (physics, sensors, frames): it then
+holds the frames and sends them at the due time, so a step's compute time (50–150 µs
+with the Python model, longer on a cold cache) is not added to its send time. No
+clock of its own: the shell's clock and receive are passed in.
 """
 
 from __future__ import annotations
@@ -14,7 +18,8 @@ from collections.abc import Callable
 from ipi_mav.errors import ConfigError
 from ipi_mav.program import Address
 
-__all__ = ["PREEMPTED_S", "SPIN_MAX_S", "RealtimePacer", "SpinWindow", "set_timer_slack"]
+__all__ = ["LEAD_MAX_S", "PREEMPTED_S", "SPIN_MAX_S", "RealtimePacer", "SpinWindow", "StepLead",
+           "set_timer_slack"]
 
 _SPIN_MIN_S = 0.0002  # adaptive real-time spin window: floor ...
 #: Ceiling of a fixed spin window [s] (half of a 100 Hz period).
@@ -113,6 +118,52 @@ class SpinWindow:
         w = self._margin * peak + self._pad_s
         self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (
             _SPIN_AUTO_MAX_S if w > _SPIN_AUTO_MAX_S else w)
+
+
+#: Ceiling of the step lead [s] (a fixed one, and the adaptive one's).
+LEAD_MAX_S = 0.002
+_LEAD_START_S = 0.0003  # the adaptive lead before any step was timed
+
+
+class StepLead:
+    """How long before a real-time step is due the shell computes it [s].
+
+    The shell computes the step ``lead_s`` before it is due (telling the program the
+    due time) and holds its frames until the due time; an actuator command that
+    arrives inside that lead takes effect one step later than it would have (the
+    sampling instant moves by ``lead_s``, well under a millisecond). Fixed
+    (``fixed_s``; 0: compute at the due time, the behaviour before the lead), or
+    adaptive: ``margin × peak + pad`` of the recent compute times, clamped to
+    [``pad_s``, :data:`LEAD_MAX_S`], the peak decaying with a half-life of
+    ``half_life_steps`` steps (5 s at 100 Hz). A compute time longer than the ceiling
+    is not counted (the sim lost the CPU while computing: no lead covers that, and a
+    long one would only move every step's sampling instant). No clock of its own: the
+    shell reports each step's compute time.
+    """
+
+    __slots__ = ("_decay", "_fixed", "_margin", "_pad_s", "_peak_s", "lead_s")
+
+    def __init__(self, fixed_s: float | None = None, *, margin: float = 1.5,
+                 pad_s: float = 0.00005, half_life_steps: int = 500) -> None:
+        if fixed_s is not None and not (math.isfinite(fixed_s) and 0.0 <= fixed_s <= LEAD_MAX_S):
+            raise ConfigError(f"fixed_s={fixed_s!r} is out of range: use 0..0.002 s")
+        self._fixed = fixed_s
+        self._margin = margin
+        self._pad_s = pad_s
+        self._decay = 0.5 ** (1.0 / half_life_steps)
+        self._peak_s = (_LEAD_START_S - pad_s) / margin
+        self.lead_s = _LEAD_START_S if fixed_s is None else fixed_s
+
+    def observe(self, compute_s: float) -> None:
+        """One step took ``compute_s`` seconds to compute (its frames ready)."""
+        if self._fixed is not None:
+            return
+        peak = self._peak_s * self._decay
+        if peak < compute_s <= LEAD_MAX_S:
+            peak = compute_s
+        self._peak_s = peak
+        lead = self._margin * peak + self._pad_s
+        self.lead_s = LEAD_MAX_S if lead > LEAD_MAX_S else lead
 
 
 class RealtimePacer:

@@ -11,7 +11,7 @@ from ipi_mav.mavlink import hil
 from ipi_mav.mavlink.endpoint import LOOPBACK
 from ipi_mav.mavlink.spin import DEFAULT_SPIN_MAX_S
 from sim.core import SimConfig
-from sim.pacing import SPIN_MAX_S
+from sim.pacing import LEAD_MAX_S, SPIN_MAX_S
 from sim.sitl_config import SitlConfig
 
 __all__ = ["SimProcessConfig"]
@@ -57,6 +57,11 @@ class SimProcessConfig:
         p99 2.2 ms) and a fixed 5 ms window covers at the price of half a core. The
         adaptive window costs a few % of a core when wake-ups are prompt and widens
         only while they are not.
+    realtime_step_lead_s
+        Real time: compute each step this long before it is due and send its frames at
+        the due time, s in [0, 0.002]; 0 = compute at the due time. Default None:
+        **adaptive** (:class:`sim.pacing.StepLead`: just longer than the recent compute
+        times of a step). A command arriving inside the lead takes effect one step later.
     adaptive_speculation
         Lockstep with ``sitl.speculate``: measure whether speculating pays right now
         and speculate only while it does
@@ -74,6 +79,7 @@ class SimProcessConfig:
     ready_file: Path | None = None
     truth_csv: Path | None = None
     realtime_spin_s: float | None = None
+    realtime_step_lead_s: float | None = None
     adaptive_speculation: bool = True
     lockstep_spin_max_s: float = DEFAULT_SPIN_MAX_S
 
@@ -81,6 +87,10 @@ class SimProcessConfig:
         rs = self.realtime_spin_s
         if rs is not None and not (math.isfinite(rs) and 0.0 <= rs <= SPIN_MAX_S):
             raise ConfigError(f"realtime_spin_s={rs!r} is out of range: use 0..0.005 s "
+                              "(or None: adaptive)")
+        lead = self.realtime_step_lead_s
+        if lead is not None and not (math.isfinite(lead) and 0.0 <= lead <= LEAD_MAX_S):
+            raise ConfigError(f"realtime_step_lead_s={lead!r} is out of range: use 0..0.002 s "
                               "(or None: adaptive)")
         if not 0 <= self.port <= 65535:
             raise ConfigError(f"port={self.port} is out of range: use 0..65535 (0 = a free port)")

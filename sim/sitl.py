@@ -32,7 +32,7 @@ from ipi_mav.fileio import atomic_write_text
 from ipi_mav.mavlink.endpoint import LOOPBACK
 from ipi_mav.mavlink.spin import AdaptiveSpin
 from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
-from sim.pacing import RealtimePacer, SpinWindow, set_timer_slack
+from sim.pacing import RealtimePacer, SpinWindow, StepLead, set_timer_slack
 from sim.process_config import SimProcessConfig
 from sim.program import SimProgram
 from sim.sitl_speculation import SpeculationChooser
@@ -51,6 +51,9 @@ __all__ = [
 ]
 
 _IDLE_WAIT_S = 0.1  # longest single wait: how quickly a stop request is noticed
+# a step computed ahead is given its due time plus this [s], so that the core's
+# floor((now - t0) / period) counts it whatever the rounding of t0 + k * period
+_DUE_EPS_S = 1e-6
 
 
 def write_ready_file(path: Path, *, host: str, port: int) -> None:
@@ -103,6 +106,8 @@ class SimProcess:
         self.program = SimProgram(config)
         #: the real-time busy-poll window (adapts during :meth:`run`)
         self.spin_window = SpinWindow(config.realtime_spin_s)
+        #: the real-time step lead (adapts during :meth:`run`)
+        self.step_lead = StepLead(config.realtime_step_lead_s)
         #: real time: the timer slack set for the sleeps [ns] (None: not set)
         self.timer_slack_ns: int | None = None
         if config.ready_file is not None:
@@ -134,6 +139,7 @@ class SimProcess:
         pacer = None
         if cfg.sitl.mode == "realtime":
             pacer = RealtimePacer(self.spin_window, recv, clock)
+            lead = self.step_lead
             self.timer_slack_ns = set_timer_slack(1000)  # sleeps end when asked
         t_first: float | None = None
         cpu0 = math.nan
@@ -152,8 +158,20 @@ class SimProcess:
                     out = on_idle(now) if got is None else on_datagram(got[0], got[1], now)
                 else:
                     steps = prog.steps
-                    got, now = pacer.wait(now, due, _IDLE_WAIT_S)
-                    out = on_idle(now) if got is None else on_datagram(got[0], got[1], now)
+                    early = due - lead.lead_s
+                    got, now = pacer.wait(now, early, _IDLE_WAIT_S)
+                    if got is not None:
+                        out = on_datagram(got[0], got[1], now)
+                    elif now < early:
+                        out = on_idle(now)
+                    else:  # within the lead: compute the step now, send it when due
+                        out = on_idle(now if now > due else due + _DUE_EPS_S)
+                        done = clock()
+                        if prog.steps != steps:
+                            lead.observe(done - now)
+                        while done < due:  # hold the frames to the due time (< 2 ms)
+                            done = clock()
+                        now = done
                     if prog.steps != steps:
                         pacer.stepped(now, due)
                 stop = out.stop  # the run ended (after the sends of its last output)
@@ -189,4 +207,6 @@ class SimProcess:
             spin_preemptions=self.spin_window.preemptions)
         spin = getattr(self._transport, "adaptive_spin", None)
         return dataclasses.replace(summary, receive_spin=None if spin is None else spin.report(),
-                                   cpus=allowed_cpus())
+                                   cpus=allowed_cpus(),
+                                   step_lead_us=(self.step_lead.lead_s * 1e6 if realtime
+                                                 else math.nan))

@@ -65,6 +65,9 @@ class SimSummary:
     spin_preemptions : int
         Real time: steps that came late although the sim woke in time (it lost the CPU
         while busy-polling: other jobs wanted it).
+    step_lead_us : float
+        Real time: how long before its due time a step was computed at the end of the
+        run, µs (:class:`sim.pacing.StepLead`; NaN in lockstep).
     """
 
     steps: int
@@ -87,6 +90,7 @@ class SimSummary:
     speculation_skips: int = 0
     spin_window_us: float = math.nan
     spin_preemptions: int = 0
+    step_lead_us: float = math.nan
     predicted_answers: int = 0
     speculation_epochs: int = 0
     speculation_epochs_on: int = 0

@@ -100,6 +100,11 @@ def _add_link_arguments(p: argparse.ArgumentParser) -> None:
                       help="real time: sleep until this long before each step, then busy-poll "
                            "[µs, 0..5000] (default auto: just longer than the recent wake-up "
                            "lateness, 200..5000 µs; 0 = sleep only, for crowded machines)")
+    link.add_argument("--realtime-step-lead-us", type=_lead_us, default=None, metavar="US|auto",
+                      help="real time: compute each step this long before it is due and send "
+                           "it when due [µs, 0..2000] (default auto: just longer than the "
+                           "recent compute time of a step; 0 = compute at the due time); a "
+                           "command arriving inside the lead takes effect one step later")
 
 
 def _add_vehicle_arguments(p: argparse.ArgumentParser) -> None:
@@ -146,16 +151,25 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     add_cpu_argument(run_g)
 
 
-def _spin_us(text: str) -> float | None:
+def _us_or_auto(text: str, bound_us: float) -> float | None:
     if text.strip().lower() == "auto":
         return None
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of µs or 'auto'") from None
-    if not (math.isfinite(value) and 0.0 <= value <= 5000.0):
-        raise argparse.ArgumentTypeError(f"{text} is out of range: use 0..5000 µs or 'auto'")
+    if not (math.isfinite(value) and 0.0 <= value <= bound_us):
+        raise argparse.ArgumentTypeError(
+            f"{text} is out of range: use 0..{bound_us:g} µs or 'auto'")
     return value
+
+
+def _spin_us(text: str) -> float | None:
+    return _us_or_auto(text, 5000.0)
+
+
+def _lead_us(text: str) -> float | None:
+    return _us_or_auto(text, 2000.0)
 
 
 def _write_json(path: Path, payload: dict[str, Any]) -> None:
@@ -204,6 +218,8 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         lockstep_spin_max_s=args.lockstep_spin_max_us * 1e-6,
         realtime_spin_s=(None if args.realtime_spin_us is None
                          else args.realtime_spin_us * 1e-6),
+        realtime_step_lead_s=(None if args.realtime_step_lead_us is None
+                              else args.realtime_step_lead_us * 1e-6),
     )
     return SimSetup(process=process, speculate=args.speculate, summary_json=args.summary_json,
                     cpu=args.cpu, verbose=args.verbose)
