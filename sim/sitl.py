@@ -32,6 +32,7 @@ from ipi_mav.fileio import atomic_write_text
 from ipi_mav.mavlink.endpoint import LOOPBACK
 from ipi_mav.mavlink.spin import AdaptiveSpin
 from ipi_mav.mavlink.transport import Address, Transport, UdpTransport
+from ipi_mav.program import Output
 from sim.pacing import RealtimePacer, SpinWindow, StepLead, set_timer_slack
 from sim.process_config import SimProcessConfig
 from sim.program import SimProgram
@@ -139,7 +140,6 @@ class SimProcess:
         pacer = None
         if cfg.sitl.mode == "realtime":
             pacer = RealtimePacer(self.spin_window, recv, clock)
-            lead = self.step_lead
             self.timer_slack_ns = set_timer_slack(1000)  # sleeps end when asked
         t_first: float | None = None
         cpu0 = math.nan
@@ -157,23 +157,7 @@ class SimProcess:
                     now = clock()
                     out = on_idle(now) if got is None else on_datagram(got[0], got[1], now)
                 else:
-                    steps = prog.steps
-                    early = due - lead.lead_s
-                    got, now = pacer.wait(now, early, _IDLE_WAIT_S)
-                    if got is not None:
-                        out = on_datagram(got[0], got[1], now)
-                    elif now < early:
-                        out = on_idle(now)
-                    else:  # within the lead: compute the step now, send it when due
-                        out = on_idle(now if now > due else due + _DUE_EPS_S)
-                        done = clock()
-                        if prog.steps != steps:
-                            lead.observe(done - now)
-                        while done < due:  # hold the frames to the due time (< 2 ms)
-                            done = clock()
-                        now = done
-                    if prog.steps != steps:
-                        pacer.stepped(now, due)
+                    out = self._realtime_turn(pacer, now, due)
                 stop = out.stop  # the run ended (after the sends of its last output)
                 if out.datagrams:
                     peer = prog.latch.peer
@@ -198,6 +182,30 @@ class SimProcess:
         return self._summary(math.nan if t_first is None else clock() - t_first,
                              math.nan if t_first is None else time.process_time() - cpu0,
                              realtime=pacer is not None)
+
+    def _realtime_turn(self, pacer: RealtimePacer, now: float, due: float) -> Output:
+        """One turn of the real-time loop: wait (sleep, then spin) until a datagram or the
+        step lead before ``due``; a step then is computed at once for its due time and
+        its frames held until ``due`` (:class:`sim.pacing.StepLead`)."""
+        prog, clock, lead = self.program, self._clock, self.step_lead
+        steps = prog.steps
+        early = due - lead.lead_s
+        got, now = pacer.wait(now, early, _IDLE_WAIT_S)
+        if got is not None:
+            out = prog.on_datagram(got[0], got[1], now)
+        elif now < early:
+            out = prog.on_idle(now)
+        else:  # within the lead: compute the step now, send it when due
+            out = prog.on_idle(now if now > due else due + _DUE_EPS_S)
+            done = clock()
+            if prog.steps != steps:
+                lead.observe(done - now)
+            while done < due:  # hold the frames to the due time (< 2 ms)
+                done = clock()
+            now = done
+        if prog.steps != steps:
+            pacer.stepped(now, due)
+        return out
 
     def _summary(self, wall_s: float, cpu_s: float, *, realtime: bool) -> SimSummary:
         """The program's summary plus the shell's spin windows and placement."""
