@@ -56,6 +56,38 @@ def set_timer_slack(slack_ns: int = 1000) -> int | None:
         return None
 
 
+class _PeakWindow:
+    """``margin × peak + pad`` clamped to [``lo_s``, ``hi_s``], where ``peak`` is the
+    largest recent sample, decaying with a half-life of ``half_life`` samples; a sample
+    above ``hi_s`` is not counted (no window that size would cover it). Starts where the
+    window is ``start_s``."""
+
+    __slots__ = ("_decay", "_hi_s", "_lo_s", "_margin", "_pad_s", "peak_s")
+
+    def __init__(self, start_s: float, *, margin: float, pad_s: float, half_life: int,
+                 lo_s: float, hi_s: float) -> None:
+        self._margin = margin
+        self._pad_s = pad_s
+        self._lo_s = lo_s
+        self._hi_s = hi_s
+        self._decay = 0.5 ** (1.0 / half_life)
+        self.peak_s = (start_s - pad_s) / margin
+
+    def step(self, sample_s: float | None) -> float:
+        """One sample's decay, and ``sample_s`` taken if it is the new peak (None: held,
+        nothing taken); the window after it [s]."""
+        peak = self.peak_s * self._decay
+        if sample_s is not None and peak < sample_s <= self._hi_s:
+            peak = sample_s
+        self.peak_s = peak
+        return self.window_s()
+
+    def window_s(self) -> float:
+        """The window for the current peak [s]."""
+        w = self._margin * self.peak_s + self._pad_s
+        return self._lo_s if w < self._lo_s else (self._hi_s if w > self._hi_s else w)
+
+
 class SpinWindow:
     """How long before each real-time step the sim stops sleeping and busy-polls.
 
@@ -73,18 +105,15 @@ class SpinWindow:
     No clock of its own: the shell reports each sleep's lateness.
     """
 
-    __slots__ = ("_decay", "_fixed", "_hold", "_hold_sleeps", "_margin", "_pad_s", "_peak_s",
-                 "preemptions", "window_s")
+    __slots__ = ("_fixed", "_hold", "_hold_sleeps", "_peak", "preemptions", "window_s")
 
     def __init__(self, fixed_s: float | None = None, *, margin: float = 1.5,
                  pad_s: float = 0.0001, half_life_sleeps: int = 500) -> None:
         if fixed_s is not None and not (math.isfinite(fixed_s) and 0.0 <= fixed_s <= SPIN_MAX_S):
             raise ConfigError(f"fixed_s={fixed_s!r} is out of range: use 0..0.005 s")
         self._fixed = fixed_s
-        self._margin = margin
-        self._pad_s = pad_s
-        self._decay = 0.5 ** (1.0 / half_life_sleeps)
-        self._peak_s = (0.002 - pad_s) / margin
+        self._peak = _PeakWindow(0.002, margin=margin, pad_s=pad_s, half_life=half_life_sleeps,
+                                 lo_s=_SPIN_MIN_S, hi_s=_SPIN_AUTO_MAX_S)
         self._hold = 0
         self._hold_sleeps = half_life_sleeps // 2
         #: steps late although the sim woke in time (preempted while spinning)
@@ -95,13 +124,11 @@ class SpinWindow:
         """One sleep came back ``late_s`` seconds after the time asked for (>= 0)."""
         if self._fixed is not None:
             return
-        peak = self._peak_s * self._decay
         if self._hold:
             self._hold -= 1
-        elif peak < late_s <= _SPIN_AUTO_MAX_S:
-            peak = late_s
-        self._peak_s = peak
-        self._set(peak)
+            self.window_s = self._peak.step(None)
+        else:
+            self.window_s = self._peak.step(late_s)
 
     def preempted(self) -> None:
         """A step came late although the sim woke in time: it lost the CPU while
@@ -110,14 +137,9 @@ class SpinWindow:
         self.preemptions += 1
         if self._fixed is not None:
             return
-        self._peak_s *= 0.5
+        self._peak.peak_s *= 0.5
         self._hold = self._hold_sleeps
-        self._set(self._peak_s)
-
-    def _set(self, peak: float) -> None:
-        w = self._margin * peak + self._pad_s
-        self.window_s = _SPIN_MIN_S if w < _SPIN_MIN_S else (
-            _SPIN_AUTO_MAX_S if w > _SPIN_AUTO_MAX_S else w)
+        self.window_s = self._peak.window_s()
 
 
 #: Ceiling of the step lead [s] (a fixed one, and the adaptive one's).
@@ -141,29 +163,22 @@ class StepLead:
     shell reports each step's compute time.
     """
 
-    __slots__ = ("_decay", "_fixed", "_margin", "_pad_s", "_peak_s", "lead_s")
+    __slots__ = ("_fixed", "_peak", "lead_s")
 
     def __init__(self, fixed_s: float | None = None, *, margin: float = 1.5,
                  pad_s: float = 0.00005, half_life_steps: int = 500) -> None:
         if fixed_s is not None and not (math.isfinite(fixed_s) and 0.0 <= fixed_s <= LEAD_MAX_S):
             raise ConfigError(f"fixed_s={fixed_s!r} is out of range: use 0..0.002 s")
         self._fixed = fixed_s
-        self._margin = margin
-        self._pad_s = pad_s
-        self._decay = 0.5 ** (1.0 / half_life_steps)
-        self._peak_s = (_LEAD_START_S - pad_s) / margin
+        self._peak = _PeakWindow(_LEAD_START_S, margin=margin, pad_s=pad_s,
+                                 half_life=half_life_steps, lo_s=pad_s, hi_s=LEAD_MAX_S)
         self.lead_s = _LEAD_START_S if fixed_s is None else fixed_s
 
     def observe(self, compute_s: float) -> None:
         """One step took ``compute_s`` seconds to compute (its frames ready)."""
         if self._fixed is not None:
             return
-        peak = self._peak_s * self._decay
-        if peak < compute_s <= LEAD_MAX_S:
-            peak = compute_s
-        self._peak_s = peak
-        lead = self._margin * peak + self._pad_s
-        self.lead_s = LEAD_MAX_S if lead > LEAD_MAX_S else lead
+        self.lead_s = self._peak.step(compute_s)
 
 
 class RealtimePacer:
