@@ -251,10 +251,7 @@ class SitlCore(SitlState):
         m = self._msgs
         m.next_hb_us, m.next_truth_us = spec.next_hb_us, spec.next_truth_us
         msgs = spec.msgs
-        # (_sent_step, inline)
-        self._sensor_msg = sensor = msgs[-1]
-        self._awaiting_us = sensor.time_usec
-        stats.sensors_sent += 1
+        self._sent_step(msgs[-1])
         self._last_send_s = self._wait_start_s = now_s
         self._next_timeout_s = now_s + self._cfg.lockstep_timeout_s
         return msgs

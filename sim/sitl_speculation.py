@@ -102,8 +102,7 @@ class Speculator:
         """
         plant = self._plant
         t0 = plant.time_usec
-        change_us = self._change_us  # (change_due(t0), inline: on every step)
-        if self._gap_repeats and change_us is not None and t0 == change_us + self._change_gap_us:
+        if self.change_due(t0):
             self._stats.speculation_skips += 1
             return None
         snap = plant.snapshot()
