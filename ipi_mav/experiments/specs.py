@@ -255,9 +255,12 @@ def sim_setup(spec: RunSpec, *, work: Path, duration_s: float | None) -> SimSetu
 
     d = spec.depth_loop
     ipdt = spec.vehicle == "ipdt"
-    backend = (spec.model_backend if spec.model_backend is not None and spec.vehicle == "npsauv"
-               else default_process_backend(lockstep=spec.lockstep, duration_s=duration_s)
-               if spec.vehicle == "npsauv" else "python")
+    if spec.vehicle != "npsauv":
+        backend = "python"  # (only the NPS AUV II has a model step to choose)
+    elif spec.model_backend is not None:
+        backend = spec.model_backend
+    else:
+        backend = default_process_backend(lockstep=spec.lockstep, duration_s=duration_s)
     surge, u0 = sim_surge(spec.speed_schedule, spec.surge_speed_m_s, free_ok=not ipdt)
     sim = SimConfig(vehicle=spec.vehicle,
                     initial_depth_m=(20.0 if spec.initial_depth_m is None
